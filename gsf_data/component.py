@@ -1,0 +1,75 @@
+"""Component names and where each component's files live under a dataset root.
+
+Components are named as in the manifest: "frames", "calibration", "boxes", "lidar/<sensor>" and
+"camera/<sensor>". Per-frame components (frames, lidar/*, camera/*) hold one row per frame and
+are aligned shard by shard; boxes hold one row per box; calibration is one file, one row per
+(log_id, sensor).
+"""
+
+from __future__ import annotations
+
+import re
+
+from gsf_data.errors import DatasetError
+
+CALIBRATION = "calibration"
+FRAMES = "frames"
+BOXES = "boxes"
+SENSOR_KINDS = ("lidar", "camera")
+CALIBRATION_FILE = "calibration.parquet"
+
+# Names become directory and file names, and a leading "." or "_" would hide them from the
+# directory scans of pandas/pyarrow/Spark, so both are restricted to a portable alphabet.
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+def check_name(name: str, what: str) -> str:
+    """Return `name` if it is a usable sensor or shard name, else raise DatasetError."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise DatasetError(
+            f"{what} {name!r} is not a valid name: expected letters, digits, '.', '_' or '-', "
+            "starting with a letter or digit"
+        )
+    return name
+
+
+def check_component(name: str) -> str:
+    """Return `name` if it is a valid component name, else raise DatasetError."""
+    if name in (FRAMES, CALIBRATION, BOXES):
+        return name
+    kind, _, sensor = name.partition("/")
+    if kind in SENSOR_KINDS and sensor:
+        check_name(sensor, f"{kind} sensor")
+        return name
+    raise DatasetError(
+        f"unknown component {name!r}: expected frames, calibration, boxes, lidar/<sensor> "
+        "or camera/<sensor>"
+    )
+
+
+def is_per_frame(name: str) -> bool:
+    """Whether a component holds exactly one row per frame (frames, lidar/*, camera/*)."""
+    return name == FRAMES or name.partition("/")[0] in SENSOR_KINDS
+
+
+def is_sharded(name: str) -> bool:
+    """Whether a component is stored as one file per shard (all but calibration)."""
+    return name != CALIBRATION
+
+
+def sensor_kind(name: str) -> str | None:
+    """ "lidar" or "camera" for a sensor component, None for the others."""
+    kind = name.partition("/")[0]
+    return kind if kind in SENSOR_KINDS else None
+
+
+def sensor_name(name: str) -> str:
+    """The sensor of "lidar/<sensor>" or "camera/<sensor>"."""
+    if sensor_kind(name) is None:
+        raise DatasetError(f"component {name!r} is not a sensor component")
+    return name.partition("/")[2]
+
+
+def shard_file(component: str, shard: str) -> str:
+    """Path of a component's shard file relative to the dataset root (POSIX separators)."""
+    return f"{component}/{shard}.parquet"

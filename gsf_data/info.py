@@ -1,0 +1,125 @@
+"""`info`: what a dataset holds, as a JSON-ready summary and as text for the terminal."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.compute as pc
+
+from gsf_data import component as comp
+from gsf_data.dataset import Dataset
+
+
+def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
+    """Summary of a dataset (resolving components from its parents).
+
+    Keys: path, format, version, parent, num_frames, splits, logs, shards, lidar
+    ({sensor: scans, points_per_scan min/mean/max, invalid_dropped}), camera ({sensor: images,
+    resolutions {"WxH": count}, encodings}), boxes (count, valid, per_category,
+    mean_num_lidar_points) or None, components ({name: files, bytes, source}).
+    """
+    ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
+    frames = ds.read_component(comp.FRAMES, columns=["log_id"])
+    summary: dict[str, Any] = {
+        "path": str(ds.root),
+        "format": ds.manifest.format,
+        "version": ds.manifest.version,
+        "parent": None if ds.parent is None else str(ds.parent.root),
+        "num_frames": len(ds),
+        "splits": ds.splits,
+        "logs": len(set(frames.column("log_id").to_pylist())),
+        "shards": len(ds.shard_names),
+        "lidar": {},
+        "camera": {},
+        "boxes": None,
+        "components": {},
+    }
+    for sensor in ds.lidar_sensors:
+        table = ds.read_component(f"lidar/{sensor}", columns=["x", "num_invalid_dropped"])
+        points = pc.list_value_length(table.column("x")).to_numpy(zero_copy_only=False)
+        summary["lidar"][sensor] = {
+            "scans": table.num_rows,
+            "points_per_scan": _stats(points),
+            "invalid_dropped": int(pc.sum(table.column("num_invalid_dropped")).as_py() or 0),
+        }
+    for sensor in ds.camera_sensors:
+        table = ds.read_component(f"camera/{sensor}", columns=["width", "height", "encoding"])
+        sizes = Counter(
+            f"{w}x{h}"
+            for w, h in zip(
+                table.column("width").to_pylist(), table.column("height").to_pylist(), strict=True
+            )
+        )
+        summary["camera"][sensor] = {
+            "images": table.num_rows,
+            "resolutions": dict(sizes),
+            "encodings": dict(Counter(table.column("encoding").to_pylist())),
+        }
+    if comp.BOXES in ds.components:
+        table = ds.read_component(comp.BOXES, columns=["category", "num_lidar_points", "valid"])
+        points = table.column("num_lidar_points").to_numpy()
+        summary["boxes"] = {
+            "count": table.num_rows,
+            "valid": int(pc.sum(table.column("valid")).as_py() or 0),
+            "per_category": dict(sorted(Counter(table.column("category").to_pylist()).items())),
+            "mean_num_lidar_points": float(points.mean()) if len(points) else None,
+        }
+    for name in ds.components:
+        owner = ds.owner(name)
+        files = owner.manifest.components[name]
+        summary["components"][name] = {
+            "files": len(files),
+            "bytes": sum(f.bytes for f in files),
+            "source": "this dataset" if owner is ds else str(owner.root),
+        }
+    return summary
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The summary as lines of text."""
+    lines = [
+        f"dataset   {summary['path']} ({summary['format']} v{summary['version']})",
+        f"parent    {summary['parent'] or '-'}",
+        f"frames    {summary['num_frames']} in {summary['shards']} shards, {summary['logs']} logs; "
+        + ", ".join(f"{k}: {v}" for k, v in summary["splits"].items()),
+    ]
+    for sensor, info in summary["lidar"].items():
+        p = info["points_per_scan"]
+        mean = "-" if p["mean"] is None else f"{p['mean']:.1f}"
+        lines.append(
+            f"lidar     {sensor}: {info['scans']} scans, points/scan min {p['min']} mean "
+            f"{mean} max {p['max']}, {info['invalid_dropped']} invalid dropped"
+        )
+    for sensor, info in summary["camera"].items():
+        sizes = ", ".join(f"{k} ({v})" for k, v in info["resolutions"].items())
+        lines.append(f"camera    {sensor}: {info['images']} images, {sizes}")
+    boxes = summary["boxes"]
+    if boxes is not None:
+        per = ", ".join(f"{k}: {v}" for k, v in boxes["per_category"].items())
+        mean = boxes["mean_num_lidar_points"]
+        lines.append(
+            f"boxes     {boxes['count']} ({boxes['valid']} valid; {per or 'none'}); mean LiDAR "
+            f"points per box {'-' if mean is None else f'{mean:.1f}'}"
+        )
+    for name, info in summary["components"].items():
+        source = "" if info["source"] == "this dataset" else f"  (from {info['source']})"
+        lines.append(f"  {name:<24} {info['files']:>4} files {_human(info['bytes']):>10}{source}")
+    return "\n".join(lines)
+
+
+def _stats(values: np.ndarray) -> dict[str, Any]:
+    if len(values) == 0:
+        return {"min": None, "mean": None, "max": None}
+    return {"min": int(values.min()), "mean": float(values.mean()), "max": int(values.max())}
+
+
+def _human(num_bytes: int) -> str:
+    size = float(num_bytes)
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if size < 1024 or unit == "GiB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    return f"{size:.1f} TiB"

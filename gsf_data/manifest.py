@@ -1,0 +1,254 @@
+"""The dataset manifest: `manifest.json`, the last file a write puts in place.
+
+Its presence is what makes a directory a finished dataset; it lists every file with its rows,
+size and sha256 so readers can detect a replaced file cheaply (size) and `validate` thoroughly
+(hash). The JSON layout is documented in `docs/format.md`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gsf_data.atomic import atomic_write_bytes
+from gsf_data.component import SENSOR_KINDS, check_component, check_name
+from gsf_data.errors import DatasetError
+from gsf_data.schema import FORMAT_NAME, FORMAT_VERSION
+
+MANIFEST_FILE = "manifest.json"
+
+_EXPECTED = f"a JSON object written by gsf with format {FORMAT_NAME!r} and version {FORMAT_VERSION}"
+
+
+def file_sha256(path: Path, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file, read in chunks so shard size does not bound memory."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk_bytes):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class FileRecord:
+    """One file of a component: `path` relative to the dataset root (POSIX), its row count,
+    size in bytes and hex sha256."""
+
+    path: str
+    rows: int
+    bytes: int
+    sha256: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"path": self.path, "rows": self.rows, "bytes": self.bytes, "sha256": self.sha256}
+
+    @staticmethod
+    def from_json(data: Any, where: str) -> FileRecord:
+        obj = _object(data, where)
+        return FileRecord(
+            path=_typed(obj, "path", str, where),
+            rows=_count(obj, "rows", where),
+            bytes=_count(obj, "bytes", where),
+            sha256=_typed(obj, "sha256", str, where),
+        )
+
+    @staticmethod
+    def of(root: Path, relative: str, rows: int) -> FileRecord:
+        """Record an existing file under `root` (hashes it)."""
+        path = root / relative
+        return FileRecord(
+            path=relative, rows=rows, bytes=path.stat().st_size, sha256=file_sha256(path)
+        )
+
+
+@dataclass(frozen=True)
+class ShardEntry:
+    """One shard: its name (e.g. "part-00000"), number of frames and the logs it holds."""
+
+    name: str
+    rows: int
+    log_ids: tuple[str, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "rows": self.rows, "log_ids": list(self.log_ids)}
+
+    @staticmethod
+    def from_json(data: Any, where: str) -> ShardEntry:
+        obj = _object(data, where)
+        log_ids = _typed(obj, "log_ids", list, where)
+        if not all(isinstance(x, str) for x in log_ids):
+            raise DatasetError(f"{where}.log_ids: expected a list of strings")
+        return ShardEntry(
+            name=_typed(obj, "name", str, where),
+            rows=_count(obj, "rows", where),
+            log_ids=tuple(log_ids),
+        )
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """The contents of `manifest.json`.
+
+    parent: path of the parent dataset relative to this dataset's root, or None.
+    sensors: {"lidar": {name: info}, "camera": {name: info}}, info free-form JSON.
+    splits: {split: number of frames}; num_frames: their sum.
+    shards: in dataset order; global frame index i runs through them in this order.
+    components: {component name: files}; sharded components list one file per shard, in shard
+        order; "calibration" lists its single file.
+    provenance: free-form JSON (command, spec, seed, gsf version, created_at, ...).
+    """
+
+    parent: str | None
+    sensors: dict[str, dict[str, dict[str, Any]]]
+    splits: dict[str, int]
+    num_frames: int
+    shards: tuple[ShardEntry, ...]
+    components: dict[str, tuple[FileRecord, ...]]
+    provenance: dict[str, Any] = field(default_factory=dict)
+    format: str = FORMAT_NAME
+    version: int = FORMAT_VERSION
+
+    @property
+    def shard_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.shards)
+
+    def files(self) -> list[FileRecord]:
+        """Every file this manifest lists (not the parent's)."""
+        return [f for files in self.components.values() for f in files]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": self.format,
+            "version": self.version,
+            "parent": self.parent,
+            "num_frames": self.num_frames,
+            "splits": dict(self.splits),
+            "sensors": {kind: dict(self.sensors.get(kind, {})) for kind in SENSOR_KINDS},
+            "shards": [s.to_json() for s in self.shards],
+            "components": {
+                name: [f.to_json() for f in files] for name, files in self.components.items()
+            },
+            "provenance": self.provenance,
+        }
+
+    @staticmethod
+    def from_json(data: Any, source: str) -> Manifest:
+        """Parse manifest JSON; `source` (the file) is named in every error."""
+        obj = _object(data, source)
+        fmt = obj.get("format")
+        if fmt != FORMAT_NAME:
+            raise DatasetError(f"{source}: format is {fmt!r}; expected {_EXPECTED}")
+        version = obj.get("version")
+        if version != FORMAT_VERSION:
+            raise DatasetError(
+                f"{source}: format version {version!r} is not supported; this gsf reads "
+                f"version {FORMAT_VERSION}"
+            )
+        parent = obj.get("parent")
+        if parent is not None and not isinstance(parent, str):
+            raise DatasetError(f"{source}: 'parent' must be a path string or null")
+
+        sensors_obj = _object(obj.get("sensors", {}), f"{source}: sensors")
+        sensors: dict[str, dict[str, dict[str, Any]]] = {}
+        for kind in SENSOR_KINDS:
+            entries = _object(sensors_obj.get(kind, {}), f"{source}: sensors.{kind}")
+            sensors[kind] = {
+                check_name(name, f"{source}: {kind} sensor"): _object(
+                    info, f"{source}: sensors.{kind}.{name}"
+                )
+                for name, info in entries.items()
+            }
+        unknown = set(sensors_obj) - set(SENSOR_KINDS)
+        if unknown:
+            raise DatasetError(
+                f"{source}: sensors has unknown kinds {sorted(unknown)}; expected lidar, camera"
+            )
+
+        splits_obj = _object(obj.get("splits"), f"{source}: splits")
+        splits = {name: _count(splits_obj, name, f"{source}: splits") for name in splits_obj}
+        shards = tuple(
+            ShardEntry.from_json(s, f"{source}: shards[{i}]")
+            for i, s in enumerate(_typed(obj, "shards", list, source))
+        )
+        components: dict[str, tuple[FileRecord, ...]] = {}
+        for name, files in _object(obj.get("components"), f"{source}: components").items():
+            try:
+                check_component(name)
+            except DatasetError as e:
+                raise DatasetError(f"{source}: components: {e}") from None
+            if not isinstance(files, list):
+                raise DatasetError(f"{source}: components.{name}: expected a list of files")
+            components[name] = tuple(
+                FileRecord.from_json(f, f"{source}: components.{name}[{i}]")
+                for i, f in enumerate(files)
+            )
+        return Manifest(
+            parent=parent,
+            sensors=sensors,
+            splits=splits,
+            num_frames=_count(obj, "num_frames", source),
+            shards=shards,
+            components=components,
+            provenance=_object(obj.get("provenance", {}), f"{source}: provenance"),
+        )
+
+    @staticmethod
+    def load(root: Path) -> Manifest:
+        """Read `root/manifest.json`; any problem is one DatasetError naming the file."""
+        path = Path(root) / MANIFEST_FILE
+        if not Path(root).is_dir():
+            raise DatasetError(f"{root}: not a directory; expected a gsf dataset directory")
+        if not path.is_file():
+            hint = (
+                " (a write was started here but not finalized)"
+                if (Path(root) / "_staging").exists()
+                else ""
+            )
+            raise DatasetError(f"{path}: no manifest; expected a gsf dataset directory{hint}")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            raise DatasetError(
+                f"{path}: cannot read manifest ({e}); expected {_EXPECTED}"
+            ) from None
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise DatasetError(
+                f"{path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg}); "
+                f"expected {_EXPECTED}"
+            ) from None
+        return Manifest.from_json(data, str(path))
+
+    def save(self, root: Path) -> None:
+        """Write `root/manifest.json` atomically."""
+        text = json.dumps(self.to_json(), indent=2, sort_keys=False) + "\n"
+        atomic_write_bytes(Path(root) / MANIFEST_FILE, text.encode("utf-8"))
+
+
+def _object(value: Any, where: str) -> dict[str, Any]:
+    if not isinstance(value, Mapping):
+        raise DatasetError(f"{where}: expected a JSON object, got {type(value).__name__}")
+    return dict(value)
+
+
+def _typed(obj: Mapping[str, Any], key: str, kind: type, where: str) -> Any:
+    if key not in obj:
+        raise DatasetError(f"{where}: missing field {key!r}")
+    value = obj[key]
+    if not isinstance(value, kind):
+        raise DatasetError(
+            f"{where}: field {key!r} must be a {kind.__name__}, got {type(value).__name__}"
+        )
+    return value
+
+
+def _count(obj: Mapping[str, Any], key: str, where: str) -> int:
+    value = _typed(obj, key, int, where)
+    if isinstance(value, bool) or value < 0:
+        raise DatasetError(f"{where}: field {key!r} must be a non-negative integer, got {value!r}")
+    return value

@@ -1,0 +1,117 @@
+"""Arrow schemas of every dataset component: the one place the on-disk columns are defined.
+
+`docs/format.md` documents each column; change both together. Matrices are stored row-major as
+fixed-size lists of float64 (16 values for a 4x4 pose, 9 for a 3x3 intrinsic matrix).
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+FORMAT_NAME = "gsf-dataset"
+FORMAT_VERSION = 1
+
+POSE = pa.list_(pa.float64(), 16)
+MATRIX3 = pa.list_(pa.float64(), 9)
+
+# The key every per-frame component carries, so readers can zip shards and check alignment.
+FRAME_KEY = ("log_id", "frame_id")
+
+FRAMES = pa.schema(
+    [
+        pa.field("log_id", pa.string(), nullable=False),
+        pa.field("frame_id", pa.int64(), nullable=False),
+        pa.field("timestamp_ns", pa.int64(), nullable=False),
+        pa.field("split", pa.string(), nullable=False),
+        pa.field("world_from_ego", POSE, nullable=False),
+    ]
+)
+
+CALIBRATION = pa.schema(
+    [
+        pa.field("log_id", pa.string(), nullable=False),
+        pa.field("sensor", pa.string(), nullable=False),
+        pa.field("kind", pa.string(), nullable=False),  # "lidar" | "camera"
+        pa.field("model", pa.string()),  # sensor preset or product name
+        pa.field("ego_from_sensor", POSE, nullable=False),
+        # cameras
+        pa.field("K", MATRIX3),
+        pa.field("width", pa.int32()),
+        pa.field("height", pa.int32()),
+        pa.field("distortion_model", pa.string()),
+        pa.field("distortion", pa.list_(pa.float64())),
+        # lidars
+        pa.field("beam_elevations", pa.list_(pa.float64())),  # radians, ring 0 first (lowest)
+        pa.field("azimuth_step", pa.float64()),  # radians per azimuth column
+        pa.field("min_range", pa.float64()),
+        pa.field("max_range", pa.float64()),
+    ]
+)
+
+LIDAR = pa.schema(
+    [
+        pa.field("log_id", pa.string(), nullable=False),
+        pa.field("frame_id", pa.int64(), nullable=False),
+        pa.field("timestamp_ns", pa.int64(), nullable=False),
+        pa.field("x", pa.list_(pa.float32()), nullable=False),
+        pa.field("y", pa.list_(pa.float32()), nullable=False),
+        pa.field("z", pa.list_(pa.float32()), nullable=False),
+        pa.field("intensity", pa.list_(pa.float32()), nullable=False),
+        # null where the source had no ring / azimuth column information
+        pa.field("ring", pa.list_(pa.int16())),
+        pa.field("azimuth_idx", pa.list_(pa.int32())),
+        pa.field("num_invalid_dropped", pa.int32(), nullable=False),
+    ]
+)
+
+CAMERA = pa.schema(
+    [
+        pa.field("log_id", pa.string(), nullable=False),
+        pa.field("frame_id", pa.int64(), nullable=False),
+        pa.field("timestamp_ns", pa.int64(), nullable=False),
+        pa.field("image", pa.binary(), nullable=False),
+        pa.field("encoding", pa.string(), nullable=False),  # "png" | "jpeg"
+        pa.field("width", pa.int32(), nullable=False),
+        pa.field("height", pa.int32(), nullable=False),
+    ]
+)
+
+BOXES = pa.schema(
+    [
+        pa.field("log_id", pa.string(), nullable=False),
+        pa.field("frame_id", pa.int64(), nullable=False),
+        pa.field("track_id", pa.string(), nullable=False),
+        pa.field("category", pa.string(), nullable=False),
+        pa.field("x", pa.float64(), nullable=False),
+        pa.field("y", pa.float64(), nullable=False),
+        pa.field("z", pa.float64(), nullable=False),
+        pa.field("length", pa.float64(), nullable=False),
+        pa.field("width", pa.float64(), nullable=False),
+        pa.field("height", pa.float64(), nullable=False),
+        pa.field("yaw", pa.float64(), nullable=False),
+        # points of all LiDARs inside the box, and the same count per LiDAR sensor
+        pa.field("num_lidar_points", pa.int32(), nullable=False),
+        pa.field("num_lidar_points_by_sensor", pa.map_(pa.string(), pa.int32()), nullable=False),
+        # fraction of the box visible, null until `gsf-data visibility` computes it
+        pa.field("visibility", pa.float32()),
+        pa.field("valid", pa.bool_(), nullable=False),
+    ]
+)
+
+
+def component_schema(component: str) -> pa.Schema:
+    """The schema of a component named as in the manifest: "frames", "lidar/<sensor>", ..."""
+    head = component.split("/", 1)[0]
+    try:
+        return {
+            "frames": FRAMES,
+            "calibration": CALIBRATION,
+            "lidar": LIDAR,
+            "camera": CAMERA,
+            "boxes": BOXES,
+        }[head]
+    except KeyError:
+        raise ValueError(
+            f"unknown component {component!r}: expected frames, calibration, boxes, "
+            "lidar/<sensor> or camera/<sensor>"
+        ) from None

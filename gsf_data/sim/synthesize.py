@@ -1,0 +1,301 @@
+"""`gsf-data synth`: whole synthetic logs (LiDAR, cameras, boxes, poses) written as a dataset.
+
+Each log is generated from its own seed, SeedSequence([seed, log_index]), and written as its
+own shard, so the output is identical whatever the worker count and an interrupted run resumes
+from the logs already committed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+from tqdm import tqdm
+
+from gsf_data.counter_rng import stream_key
+from gsf_data.errors import DatasetError
+from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
+from gsf_data.manifest import Manifest
+from gsf_data.points_in_boxes import count_points_in_boxes
+from gsf_data.se3 import inverse, transform_points, yaw_of
+from gsf_data.sim.camera import CameraModel, camera_rig, render
+from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, LIDAR_PRESETS, LidarModel, simulate_scan
+from gsf_data.sim.scene import Scene, SurfaceSet, generate_scene
+from gsf_data.sim.world import FrameWorld
+from gsf_data.tables import calibration_table, frame_tables
+from gsf_data.writer import ShardRecord, committed_shard, finalize, shard_name, write_shard
+
+LIDAR_NAME = "lidar_top"
+DEFAULT_IMAGE_SIZE = {"panoramic": (320, 180), "stereo": (384, 180), "none": (0, 0)}
+LOG_EPOCH_NS = 1_700_000_000 * 10**9  # first log's start; later logs start an hour apart
+
+
+@dataclass(frozen=True)
+class SynthSpec:
+    """Everything that determines a synthetic dataset's content (recorded in its manifest)."""
+
+    logs: int
+    frames: int
+    rig: str = "panoramic"
+    seed: int = 0
+    image_width: int | None = None  # None: the rig's default
+    image_height: int | None = None
+    image_encoding: str = "jpeg"
+    lidar_model: str = "hd64"
+    frame_interval_s: float = 0.1
+    val_fraction: float = 0.25
+    box_range: float = 120.0  # boxes for actors within this ground distance of the ego (m)
+
+    def __post_init__(self) -> None:
+        if self.logs < 1 or self.frames < 1:
+            raise ValueError(
+                f"synth: need at least 1 log and 1 frame, got {self.logs} x {self.frames}"
+            )
+        if self.rig not in DEFAULT_IMAGE_SIZE:
+            raise ValueError(f"synth: unknown rig {self.rig!r}: expected panoramic, stereo or none")
+        if self.lidar_model not in LIDAR_PRESETS:
+            raise ValueError(
+                f"synth: unknown LiDAR preset {self.lidar_model!r}: "
+                f"expected one of {sorted(LIDAR_PRESETS)}"
+            )
+        if self.image_encoding not in ("png", "jpeg"):
+            raise ValueError(
+                f"synth: image encoding must be png or jpeg, got {self.image_encoding!r}"
+            )
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"synth: val_fraction must be in [0, 1), got {self.val_fraction}")
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        width, height = DEFAULT_IMAGE_SIZE[self.rig]
+        return (self.image_width or width, self.image_height or height)
+
+    @property
+    def lidar(self) -> LidarModel:
+        return LIDAR_PRESETS[self.lidar_model]
+
+    @property
+    def cameras(self) -> list[CameraModel]:
+        return camera_rig(self.rig, *self.image_size)
+
+    def log_id(self, index: int) -> str:
+        return f"synth-s{self.seed}-{index:04d}"
+
+    def split(self, index: int) -> str:
+        """Whole logs go to one split: the last ~val_fraction of the logs are "val"."""
+        num_val = round(self.logs * self.val_fraction) if self.logs > 1 else 0
+        if self.val_fraction > 0 and self.logs > 1:
+            num_val = max(1, num_val)
+        return "val" if index >= self.logs - num_val else "train"
+
+
+class SyntheticLog:
+    """One log of a spec: its scene, calibration and frames, generated on demand."""
+
+    def __init__(self, spec: SynthSpec, index: int) -> None:
+        self.spec = spec
+        self.index = index
+        self.log_id = spec.log_id(index)
+        rng = np.random.default_rng(np.random.SeedSequence([spec.seed, index]))
+        self.scene: Scene = generate_scene(rng, spec.frames * spec.frame_interval_s, self.log_id)
+        self.actor_surfaces = [
+            SurfaceSet.from_mesh(a.mesh(), np.asarray(a.colour, np.float32))
+            for a in self.scene.actors
+        ]
+        self.cameras = spec.cameras
+
+    def calibration(self) -> list[SensorCalibration]:
+        lidar = self.spec.lidar
+        calibrations = [
+            SensorCalibration(
+                sensor=LIDAR_NAME,
+                kind="lidar",
+                model=lidar.name,
+                ego_from_sensor=EGO_FROM_ROOF_LIDAR,
+                beam_elevations=lidar.beam_elevations,
+                azimuth_step=lidar.azimuth_step,
+                min_range=lidar.min_range,
+                max_range=lidar.max_range,
+            )
+        ]
+        for cam in self.cameras:
+            calibrations.append(
+                SensorCalibration(
+                    sensor=cam.name,
+                    kind="camera",
+                    model=f"pinhole-hfov{cam.hfov_deg:g}",
+                    ego_from_sensor=cam.ego_from_camera,
+                    K=cam.K,
+                    width=cam.width,
+                    height=cam.height,
+                    distortion_model="none",
+                    distortion=np.zeros(0),
+                )
+            )
+        return calibrations
+
+    def time(self, frame_id: int) -> float:
+        return frame_id * self.spec.frame_interval_s
+
+    def timestamp_ns(self, frame_id: int) -> int:
+        return LOG_EPOCH_NS + self.index * 3600 * 10**9 + round(self.time(frame_id) * 1e9)
+
+    def world(self, frame_id: int) -> FrameWorld:
+        """The ray-casting world at this frame's instant."""
+        return FrameWorld(self.scene, self.time(frame_id), self.actor_surfaces)
+
+    def frame(self, frame_id: int) -> Frame:
+        spec = self.spec
+        t, stamp = self.time(frame_id), self.timestamp_ns(frame_id)
+        world = self.world(frame_id)
+        world_from_ego = self.scene.world_from_ego(t)
+        scan = simulate_scan(
+            spec.lidar,
+            world,
+            world_from_ego @ EGO_FROM_ROOF_LIDAR,
+            stream_key(spec.seed, self.log_id, frame_id, LIDAR_NAME),
+            stamp,
+        )
+        images = {
+            cam.name: CameraImage.from_array(
+                r.image, timestamp_ns=stamp, encoding=spec.image_encoding
+            )
+            for cam, r in zip(
+                self.cameras, render(self.cameras, world, world_from_ego), strict=True
+            )
+        }
+        return Frame(
+            log_id=self.log_id,
+            frame_id=frame_id,
+            timestamp_ns=stamp,
+            split=spec.split(self.index),
+            world_from_ego=world_from_ego,
+            lidar={LIDAR_NAME: scan},
+            camera=images,
+            boxes=self.boxes(frame_id, scan),
+        )
+
+    def boxes(self, frame_id: int, scan: LidarScan) -> Boxes:
+        """Exact boxes (ego frame) of the actors within box_range, with their point counts."""
+        t = self.time(frame_id)
+        ego_from_world = inverse(self.scene.world_from_ego(t))
+        poses = [ego_from_world @ a.world_from_object(t) for a in self.scene.actors]
+        sizes = np.array([a.size for a in self.scene.actors]).reshape(-1, 3)
+        centers = (
+            np.array([p[:3, 3] for p in poses]).reshape(-1, 3) + np.c_[0, 0, 1] * sizes[:, 2:] / 2
+        )
+        near = np.hypot(centers[:, 0], centers[:, 1]) <= self.spec.box_range
+        actors = [a for a, n in zip(self.scene.actors, near, strict=True) if n]
+        yaw = np.array([yaw_of(p) for p, n in zip(poses, near, strict=True) if n])
+        points_ego = transform_points(EGO_FROM_ROOF_LIDAR, scan.xyz.astype(np.float64))
+        counts = count_points_in_boxes(points_ego, centers[near], sizes[near], yaw)
+        return Boxes.create(
+            track_id=np.array([a.track_id for a in actors], dtype=object),
+            category=np.array([a.category for a in actors], dtype=object),
+            centers=centers[near],
+            dims=sizes[near],
+            yaw=yaw,
+            num_lidar_points_by_sensor={LIDAR_NAME: counts},
+        )
+
+    def frames(self) -> Iterator[Frame]:
+        for frame_id in range(self.spec.frames):
+            yield self.frame(frame_id)
+
+
+def _write_log(
+    root: Path, spec: SynthSpec, index: int, progress: Callable[[], None] | None
+) -> ShardRecord:
+    """Generate log `index` and commit it as shard `index` of the dataset at `root`."""
+    log = SyntheticLog(spec, index)
+    frames = []
+    for frame in log.frames():
+        frames.append(frame)
+        if progress is not None:
+            progress()
+    components = frame_tables(frames)
+    components["calibration"] = calibration_table(log.log_id, log.calibration())
+    return write_shard(root, shard_name(index), components)
+
+
+def _write_log_in_worker(root: Path, spec: SynthSpec, index: int) -> int:
+    _write_log(root, spec, index, None)
+    return index
+
+
+def _worker_init() -> None:
+    # workers already run in parallel; nested numba/open3d threads would only contend
+    numba.set_num_threads(1)
+
+
+def sensor_info(spec: SynthSpec) -> dict[str, dict[str, dict[str, Any]]]:
+    """The manifest's sensor summary of a synthetic dataset."""
+    lidar = spec.lidar
+    return {
+        "lidar": {
+            LIDAR_NAME: {
+                "model": lidar.name,
+                "beams": lidar.num_beams,
+                "azimuth_step_deg": lidar.azimuth_step_deg,
+                "max_range": lidar.max_range,
+            }
+        },
+        "camera": {
+            cam.name: {
+                "width": cam.width,
+                "height": cam.height,
+                "hfov_deg": cam.hfov_deg,
+                "encoding": spec.image_encoding,
+            }
+            for cam in spec.cameras
+        },
+    }
+
+
+def synthesize(
+    out: Path | str, spec: SynthSpec, *, workers: int = 1, progress: bool = True
+) -> Manifest:
+    """Write the synthetic dataset `spec` to `out`, resuming whatever is already committed.
+
+    A finished dataset with the same spec is left as it is; one made with another spec is an
+    error (choose another --out). Logs are generated by `workers` processes, each log from its
+    own seed, so the bytes do not depend on `workers`.
+    """
+    root = Path(out)
+    spec_json = dataclasses.asdict(spec)
+    if (root / "manifest.json").exists():
+        existing = Manifest.load(root)
+        if existing.provenance.get("spec") == spec_json:
+            return existing
+        raise DatasetError(
+            f"{root}: already holds a dataset made with other settings "
+            f"({existing.provenance.get('spec')}); expected an empty or matching --out"
+        )
+    todo = [i for i in range(spec.logs) if committed_shard(root, shard_name(i)) is None]
+    bar = tqdm(total=len(todo) * spec.frames, unit="frame", desc="synth", disable=not progress)
+    with bar:
+        if workers <= 1:
+            for index in todo:
+                _write_log(root, spec, index, lambda: bar.update(1))
+        else:
+            context = get_context("spawn")  # open3d and numba state must not be forked
+            with ProcessPoolExecutor(
+                min(workers, len(todo) or 1), mp_context=context, initializer=_worker_init
+            ) as pool:
+                futures = [pool.submit(_write_log_in_worker, root, spec, i) for i in todo]
+                for future in as_completed(futures):
+                    future.result()
+                    bar.update(spec.frames)
+    return finalize(
+        root,
+        [shard_name(i) for i in range(spec.logs)],
+        sensors=sensor_info(spec),
+        provenance={"command": "gsf-data synth", "spec": spec_json, "seed": spec.seed},
+    )

@@ -1,0 +1,449 @@
+"""Arrow tables of each component from the data model, and back: the one way to build them.
+
+Builders (`frames_table`, `lidar_table`, `camera_table`, `boxes_table`, `calibration_table`)
+return tables with exactly the schemas of `gsf_data.schema`, ready for `writer.write_shard`;
+several logs' tables of one component concatenate with `pyarrow.concat_tables`. Readers turn
+rows back into `gsf_data.frame` objects; list columns become numpy views on the Arrow buffers
+through their offsets (no per-point Python work).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+
+import numpy as np
+import pyarrow as pa
+
+from gsf_data import schema
+from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
+
+# ---------------------------------------------------------------------------------------------
+# building tables
+
+
+def frames_table(
+    log_id: str,
+    frame_ids: Sequence[int] | np.ndarray,
+    timestamps_ns: Sequence[int] | np.ndarray,
+    split: str | Sequence[str],
+    world_from_ego: np.ndarray,
+) -> pa.Table:
+    """The "frames" rows of one log.
+
+    frame_ids, timestamps_ns: (F,) int64 (ns); split: one split for the whole log or (F,);
+    world_from_ego: (F, 4, 4) float64 poses of the ego frame in the world frame.
+    """
+    frame_ids = _int64(frame_ids, "frames_table frame_ids")
+    n = len(frame_ids)
+    timestamps = _int64(timestamps_ns, "frames_table timestamps_ns")
+    splits = [split] * n if isinstance(split, str) else list(split)
+    poses = np.asarray(world_from_ego, dtype=np.float64)
+    if poses.shape != (n, 4, 4):
+        raise ValueError(f"frames_table: world_from_ego must be ({n}, 4, 4), got {poses.shape}")
+    _check_lengths("frames_table", frame_ids=n, timestamps_ns=len(timestamps), split=len(splits))
+    return pa.Table.from_arrays(
+        [
+            pa.array([log_id] * n, pa.string()),
+            pa.array(frame_ids),
+            pa.array(timestamps),
+            pa.array(splits, pa.string()),
+            _matrices(poses, schema.POSE),
+        ],
+        schema=schema.FRAMES,
+    )
+
+
+def lidar_table(
+    log_id: str, frame_ids: Sequence[int] | np.ndarray, scans: Sequence[LidarScan]
+) -> pa.Table:
+    """The "lidar/<sensor>" rows of one log: one scan per frame, points in the sensor frame.
+
+    Raises ValueError for non-finite coordinates or intensities: build scans with
+    `LidarScan.from_points`, which drops and counts them.
+    """
+    frame_ids = _int64(frame_ids, "lidar_table frame_ids")
+    _check_lengths("lidar_table", frame_ids=len(frame_ids), scans=len(scans))
+    for i, scan in enumerate(scans):
+        for name in ("x", "y", "z", "intensity"):
+            if not np.isfinite(getattr(scan, name)).all():
+                raise ValueError(
+                    f"lidar_table: scan of frame {int(frame_ids[i])} has non-finite {name}; "
+                    "expected finite values (LidarScan.from_points drops and counts them)"
+                )
+    n = len(scans)
+    return pa.Table.from_arrays(
+        [
+            pa.array([log_id] * n, pa.string()),
+            pa.array(frame_ids),
+            pa.array([s.timestamp_ns for s in scans], pa.int64()),
+            *(
+                _lists([getattr(s, name) for s in scans], pa.float32())
+                for name in ("x", "y", "z", "intensity")
+            ),
+            _lists([s.ring for s in scans], pa.int16()),
+            _lists([s.azimuth_idx for s in scans], pa.int32()),
+            pa.array([s.num_invalid_dropped for s in scans], pa.int32()),
+        ],
+        schema=schema.LIDAR,
+    )
+
+
+def camera_table(
+    log_id: str, frame_ids: Sequence[int] | np.ndarray, images: Sequence[CameraImage]
+) -> pa.Table:
+    """The "camera/<sensor>" rows of one log: one encoded image per frame."""
+    frame_ids = _int64(frame_ids, "camera_table frame_ids")
+    _check_lengths("camera_table", frame_ids=len(frame_ids), images=len(images))
+    n = len(images)
+    return pa.Table.from_arrays(
+        [
+            pa.array([log_id] * n, pa.string()),
+            pa.array(frame_ids),
+            pa.array([im.timestamp_ns for im in images], pa.int64()),
+            pa.array([im.data for im in images], pa.binary()),
+            pa.array([im.encoding for im in images], pa.string()),
+            pa.array([im.width for im in images], pa.int32()),
+            pa.array([im.height for im in images], pa.int32()),
+        ],
+        schema=schema.CAMERA,
+    )
+
+
+def boxes_table(
+    log_id: str, frame_ids: Sequence[int] | np.ndarray, boxes: Sequence[Boxes]
+) -> pa.Table:
+    """The "boxes" rows of one log: `boxes[i]` are the boxes of frame `frame_ids[i]`.
+
+    Rows come grouped by frame in the given order, as the format requires.
+    """
+    frame_ids = _int64(frame_ids, "boxes_table frame_ids")
+    _check_lengths("boxes_table", frame_ids=len(frame_ids), boxes=len(boxes))
+    parts = list(boxes) or [Boxes.empty()]
+    counts = np.array([len(b) for b in boxes], dtype=np.int64)
+    n = int(counts.sum())
+
+    def cat(name: str, dtype: type) -> np.ndarray:
+        return np.concatenate([np.asarray(getattr(b, name), dtype=dtype) for b in parts])
+
+    sensors = sorted({s for b in boxes for s in b.num_lidar_points_by_sensor})
+    # Every box carries every sensor's count, 0 for a frame whose Boxes do not name the sensor,
+    # so the map column reads back as one dense array per sensor.
+    by_sensor = np.zeros((n, len(sensors)), dtype=np.int32)
+    start = 0
+    for b in boxes:
+        for j, sensor in enumerate(sensors):
+            if sensor in b.num_lidar_points_by_sensor:
+                by_sensor[start : start + len(b), j] = b.num_lidar_points_by_sensor[sensor]
+        start += len(b)
+    sensor_map = pa.MapArray.from_arrays(
+        pa.array(np.arange(n + 1, dtype=np.int32) * len(sensors)),
+        pa.array(np.tile(np.array(sensors, dtype=object), n), pa.string()),
+        pa.array(by_sensor.ravel()),
+    )
+    visibility = cat("visibility", np.float32)
+    return pa.Table.from_arrays(
+        [
+            pa.array([log_id] * n, pa.string()),
+            pa.array(np.repeat(frame_ids, counts)),
+            pa.array(cat("track_id", object), pa.string()),
+            pa.array(cat("category", object), pa.string()),
+            *(
+                pa.array(cat(name, np.float64))
+                for name in ("x", "y", "z", "length", "width", "height", "yaw")
+            ),
+            pa.array(cat("num_lidar_points", np.int32)),
+            sensor_map.cast(schema.BOXES.field("num_lidar_points_by_sensor").type),
+            pa.array(visibility, mask=np.isnan(visibility)),
+            pa.array(cat("valid", bool)),
+        ],
+        schema=schema.BOXES,
+    )
+
+
+def calibration_table(log_id: str, calibrations: Iterable[SensorCalibration]) -> pa.Table:
+    """The "calibration" rows of one log, one per sensor."""
+    cals = list(calibrations)
+    sensors = [c.sensor for c in cals]
+    if len(set(sensors)) != len(sensors):
+        raise ValueError(f"calibration_table: sensor names repeat in {sensors}")
+
+    def optional_matrix(values: list[np.ndarray | None]) -> pa.Array:
+        flat = [None if v is None else v.ravel().tolist() for v in values]
+        return pa.array(flat, schema.MATRIX3)
+
+    def optional_list(values: list[np.ndarray | None]) -> pa.Array:
+        return pa.array([None if v is None else v.tolist() for v in values], pa.list_(pa.float64()))
+
+    n = len(cals)
+    return pa.Table.from_arrays(
+        [
+            pa.array([log_id] * n, pa.string()),
+            pa.array(sensors, pa.string()),
+            pa.array([c.kind for c in cals], pa.string()),
+            pa.array([c.model for c in cals], pa.string()),
+            _matrices(np.array([c.ego_from_sensor for c in cals]).reshape(n, 4, 4), schema.POSE),
+            optional_matrix([c.K for c in cals]),
+            pa.array([c.width for c in cals], pa.int32()),
+            pa.array([c.height for c in cals], pa.int32()),
+            pa.array([c.distortion_model for c in cals], pa.string()),
+            optional_list([c.distortion for c in cals]),
+            optional_list([c.beam_elevations for c in cals]),
+            pa.array([c.azimuth_step for c in cals], pa.float64()),
+            pa.array([c.min_range for c in cals], pa.float64()),
+            pa.array([c.max_range for c in cals], pa.float64()),
+        ],
+        schema=schema.CALIBRATION,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# reading tables
+
+
+def poses(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    """(R, 4, 4) float64 matrices of a fixed_size_list<double>[16] column (row-major)."""
+    array = _single_chunk(column)
+    return array.flatten().to_numpy(zero_copy_only=False).reshape(len(array), 4, 4)
+
+
+def lidar_scan_from_row(table: pa.Table, row: int) -> LidarScan:
+    """The scan in row `row` of a "lidar/<sensor>" table; arrays are views on Arrow memory."""
+    values = {
+        name: _list_row(table.column(name), row)
+        for name in ("x", "y", "z", "intensity", "ring", "azimuth_idx")
+    }
+    return LidarScan(
+        x=values["x"],
+        y=values["y"],
+        z=values["z"],
+        intensity=values["intensity"],
+        ring=values["ring"],
+        azimuth_idx=values["azimuth_idx"],
+        timestamp_ns=table.column("timestamp_ns")[row].as_py(),
+        num_invalid_dropped=table.column("num_invalid_dropped")[row].as_py(),
+    )
+
+
+def lidar_scans_from_table(table: pa.Table) -> list[LidarScan]:
+    """Every scan of a "lidar/<sensor>" table, in row order."""
+    lists = {
+        name: _list_rows(table.column(name))
+        for name in ("x", "y", "z", "intensity", "ring", "azimuth_idx")
+    }
+    timestamps = table.column("timestamp_ns").to_numpy()
+    dropped = table.column("num_invalid_dropped").to_numpy()
+    return [
+        LidarScan(
+            x=lists["x"][i],
+            y=lists["y"][i],
+            z=lists["z"][i],
+            intensity=lists["intensity"][i],
+            ring=lists["ring"][i],
+            azimuth_idx=lists["azimuth_idx"][i],
+            timestamp_ns=int(timestamps[i]),
+            num_invalid_dropped=int(dropped[i]),
+        )
+        for i in range(table.num_rows)
+    ]
+
+
+def camera_image_from_row(table: pa.Table, row: int) -> CameraImage:
+    """The image in row `row` of a "camera/<sensor>" table (still encoded)."""
+    return CameraImage(
+        data=table.column("image")[row].as_py(),
+        encoding=table.column("encoding")[row].as_py(),
+        width=table.column("width")[row].as_py(),
+        height=table.column("height")[row].as_py(),
+        timestamp_ns=table.column("timestamp_ns")[row].as_py(),
+    )
+
+
+def boxes_from_table(table: pa.Table) -> Boxes:
+    """All rows of a "boxes" table as one Boxes (the key columns are not kept)."""
+    n = table.num_rows
+
+    def floats(name: str) -> np.ndarray:
+        return table.column(name).to_numpy().astype(np.float64, copy=False)
+
+    visibility = _single_chunk(table.column("visibility")).to_numpy(zero_copy_only=False)
+    sensor_map = _single_chunk(table.column("num_lidar_points_by_sensor"))
+    offsets = sensor_map.offsets.to_numpy()
+    keys = sensor_map.keys.to_numpy(zero_copy_only=False)
+    items = sensor_map.items.to_numpy(zero_copy_only=False)
+    # Sliced map arrays keep the parent's key/item buffers: offsets index into them.
+    owner = np.repeat(np.arange(n), np.diff(offsets))
+    keys = keys[offsets[0] : offsets[-1]] if n else keys[:0]
+    items = items[offsets[0] : offsets[-1]] if n else items[:0]
+    by_sensor: dict[str, np.ndarray] = {}
+    for sensor in sorted(set(keys.tolist())):
+        counts = np.zeros(n, dtype=np.int32)
+        mine = keys == sensor
+        counts[owner[mine]] = items[mine]
+        by_sensor[str(sensor)] = counts
+    return Boxes(
+        track_id=np.asarray(table.column("track_id").to_numpy(zero_copy_only=False), dtype=object),
+        category=np.asarray(table.column("category").to_numpy(zero_copy_only=False), dtype=object),
+        x=floats("x"),
+        y=floats("y"),
+        z=floats("z"),
+        length=floats("length"),
+        width=floats("width"),
+        height=floats("height"),
+        yaw=floats("yaw"),
+        num_lidar_points=table.column("num_lidar_points").to_numpy().astype(np.int32, copy=False),
+        num_lidar_points_by_sensor=by_sensor,
+        visibility=np.asarray(visibility, dtype=np.float32),
+        valid=table.column("valid").to_numpy().astype(bool, copy=False),
+    )
+
+
+def calibrations_from_table(table: pa.Table) -> dict[str, dict[str, SensorCalibration]]:
+    """Calibration rows by log_id, then sensor name."""
+    rows = table.to_pylist()
+    result: dict[str, dict[str, SensorCalibration]] = {}
+    for row in rows:
+        k = row["K"]
+        result.setdefault(row["log_id"], {})[row["sensor"]] = SensorCalibration(
+            sensor=row["sensor"],
+            kind=row["kind"],
+            model=row["model"],
+            ego_from_sensor=np.array(row["ego_from_sensor"], dtype=np.float64).reshape(4, 4),
+            K=None if k is None else np.array(k, dtype=np.float64).reshape(3, 3),
+            width=row["width"],
+            height=row["height"],
+            distortion_model=row["distortion_model"],
+            distortion=None if row["distortion"] is None else np.array(row["distortion"]),
+            beam_elevations=(
+                None if row["beam_elevations"] is None else np.array(row["beam_elevations"])
+            ),
+            azimuth_step=row["azimuth_step"],
+            min_range=row["min_range"],
+            max_range=row["max_range"],
+        )
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+
+
+def _int64(values: Sequence[int] | np.ndarray, name: str) -> np.ndarray:
+    array = np.asarray(values)
+    if array.ndim != 1 or (array.size and not np.issubdtype(array.dtype, np.integer)):
+        raise ValueError(f"{name}: expected a 1-D integer array, got {array.dtype} {array.shape}")
+    return array.astype(np.int64, copy=False)
+
+
+def _check_lengths(what: str, **lengths: int) -> None:
+    if len(set(lengths.values())) > 1:
+        raise ValueError(f"{what}: lengths differ: {lengths}")
+
+
+def _matrices(values: np.ndarray, kind: pa.DataType) -> pa.Array:
+    size = kind.list_size
+    flat = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat), size)
+
+
+def _lists(arrays: Sequence[np.ndarray | None], value_type: pa.DataType) -> pa.Array:
+    """A list<value_type> array with one list per entry, null where the entry is None."""
+    dtype = value_type.to_pandas_dtype()
+    present = [a for a in arrays if a is not None]
+    lengths = np.array([0 if a is None else len(a) for a in arrays], dtype=np.int64)
+    offsets = np.zeros(len(arrays) + 1, dtype=np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    if offsets[-1] > np.iinfo(np.int32).max:
+        raise ValueError(
+            f"a list column of one table would hold {offsets[-1]} values; expected at most "
+            f"{np.iinfo(np.int32).max}: write fewer frames per shard"
+        )
+    values = (
+        np.concatenate([np.asarray(a, dtype=dtype) for a in present])
+        if present
+        else np.zeros(0, dtype=dtype)
+    )
+    mask = None
+    if len(present) != len(arrays):
+        mask = pa.array([a is None for a in arrays], pa.bool_())
+    return pa.ListArray.from_arrays(
+        pa.array(offsets.astype(np.int32)), pa.array(values, value_type), mask=mask
+    )
+
+
+def _single_chunk(column: pa.ChunkedArray | pa.Array) -> pa.Array:
+    if isinstance(column, pa.ChunkedArray):
+        return column.chunk(0) if column.num_chunks == 1 else column.combine_chunks()
+    return column
+
+
+def _list_row(column: pa.ChunkedArray, row: int) -> np.ndarray | None:
+    values = column[row].values
+    return None if values is None else values.to_numpy(zero_copy_only=True)
+
+
+def _list_rows(column: pa.ChunkedArray) -> list[np.ndarray | None]:
+    array = _single_chunk(column)
+    # offsets index the whole values buffer, also for a sliced array
+    offsets = array.offsets.to_numpy()
+    values = array.values.to_numpy(zero_copy_only=True)
+    nulls = array.is_null().to_numpy(zero_copy_only=False)
+    return [None if nulls[i] else values[offsets[i] : offsets[i + 1]] for i in range(len(array))]
+
+
+def frame_tables(frames: Sequence[Frame]) -> dict[str, pa.Table]:
+    """Every per-frame component and "boxes" of `frames`, keyed by component name.
+
+    Frames of several logs may be mixed; rows keep the order of `frames`. Every frame must
+    have the same LiDAR and camera sensors. "boxes" is included when any frame has boxes
+    (a frame whose boxes are None contributes none). Calibration is not included: build it
+    with `calibration_table` once per log.
+    """
+    if not frames:
+        raise ValueError("frame_tables: no frames")
+    lidar_names, camera_names = sorted(frames[0].lidar), sorted(frames[0].camera)
+    for f in frames:
+        if sorted(f.lidar) != lidar_names or sorted(f.camera) != camera_names:
+            raise ValueError(
+                f"frame_tables: frame ({f.log_id!r}, {f.frame_id}) has lidar {sorted(f.lidar)} "
+                f"and camera {sorted(f.camera)}; expected {lidar_names} and {camera_names} as "
+                "in the first frame"
+            )
+    # consecutive runs of one log, so each builder gets a single log_id
+    runs: list[list[Frame]] = []
+    for f in frames:
+        if runs and runs[-1][0].log_id == f.log_id:
+            runs[-1].append(f)
+        else:
+            runs.append([f])
+
+    def per_run(build: Callable[[str, list[int], list[Frame]], pa.Table]) -> pa.Table:
+        return pa.concat_tables(
+            [build(run[0].log_id, [f.frame_id for f in run], run) for run in runs]
+        )
+
+    tables = {
+        "frames": per_run(
+            lambda log, ids, run: frames_table(
+                log,
+                ids,
+                [f.timestamp_ns for f in run],
+                [f.split for f in run],
+                np.array([f.world_from_ego for f in run]).reshape(len(run), 4, 4),
+            )
+        )
+    }
+    for name in lidar_names:
+        tables[f"lidar/{name}"] = per_run(
+            lambda log, ids, run, name=name: lidar_table(log, ids, [f.lidar[name] for f in run])
+        )
+    for name in camera_names:
+        tables[f"camera/{name}"] = per_run(
+            lambda log, ids, run, name=name: camera_table(log, ids, [f.camera[name] for f in run])
+        )
+    if any(f.boxes is not None for f in frames):
+        tables["boxes"] = per_run(
+            lambda log, ids, run: boxes_table(
+                log, ids, [Boxes.empty() if f.boxes is None else f.boxes for f in run]
+            )
+        )
+    return tables

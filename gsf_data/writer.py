@@ -1,0 +1,458 @@
+"""Writing a dataset: shard by shard, in any number of processes, then one `finalize`.
+
+The writer keeps no state in memory between calls: `write_shard` puts each component file in
+place atomically and then a commit record under `_staging/commits/`, which is what makes the
+shard done; `committed_shard` reads that record so a rerun skips finished shards; `finalize`
+merges the staged calibration, writes `manifest.json` last and removes `_staging/`. A crash at
+any point leaves only complete files under final names and the previous manifest untouched.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import importlib.metadata
+import itertools
+import json
+import os
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from gsf_data import component as comp
+from gsf_data.atomic import atomic_path, atomic_write_bytes
+from gsf_data.calibration import check_unique as check_calibration_unique
+from gsf_data.calibration import merge_staged
+from gsf_data.conform import conform_table
+from gsf_data.dataset import Dataset
+from gsf_data.errors import DatasetError
+from gsf_data.keys import (
+    FrameKeys,
+    check_aligned,
+    check_grouped,
+    check_unique,
+    frame_positions,
+)
+from gsf_data.manifest import FileRecord, Manifest, ShardEntry, file_sha256
+from gsf_data.schema import component_schema
+
+# Four frames per row group keeps one frame a cheap read while row groups stay large enough
+# for columnar compression of the list columns.
+FRAMES_PER_ROW_GROUP = 4
+# Boxes without frames to align to (a boxes-only derived shard) are grouped by this many rows.
+BOX_ROWS_PER_ROW_GROUP = 1024
+STAGING_DIR = "_staging"
+COMPRESSION = "zstd"
+
+
+@dataclass(frozen=True)
+class ShardRecord:
+    """What a committed shard holds.
+
+    rows: frames in the shard (None for a shard of boxes only); log_ids: its logs in order;
+    files: component -> its final file; calibration: the staged calibration rows, if any.
+    """
+
+    name: str
+    rows: int | None
+    log_ids: tuple[str, ...]
+    files: dict[str, FileRecord]
+    calibration: FileRecord | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "rows": self.rows,
+            "log_ids": list(self.log_ids),
+            "files": {name: f.to_json() for name, f in self.files.items()},
+            "calibration": None if self.calibration is None else self.calibration.to_json(),
+        }
+
+    @staticmethod
+    def from_json(data: Any, where: str) -> ShardRecord:
+        if not isinstance(data, dict):
+            raise DatasetError(f"{where}: expected a JSON object")
+        try:
+            rows = data["rows"]
+            files = {
+                name: FileRecord.from_json(f, f"{where}: files.{name}")
+                for name, f in data["files"].items()
+            }
+            calibration = data["calibration"]
+            return ShardRecord(
+                name=str(data["name"]),
+                rows=None if rows is None else int(rows),
+                log_ids=tuple(str(x) for x in data["log_ids"]),
+                files=files,
+                calibration=(
+                    None
+                    if calibration is None
+                    else FileRecord.from_json(calibration, f"{where}: calibration")
+                ),
+            )
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise DatasetError(f"{where}: malformed commit record ({e!r})") from None
+
+
+def shard_name(index: int) -> str:
+    """The conventional name of shard `index`: "part-00000", "part-00001", ..."""
+    if index < 0:
+        raise ValueError(f"shard index must be >= 0, got {index}")
+    return f"part-{index:05d}"
+
+
+def commit_path(root: Path, shard: str) -> Path:
+    return Path(root) / STAGING_DIR / "commits" / f"{shard}.json"
+
+
+def staged_calibration_path(shard: str) -> str:
+    """Path, relative to the root, where a shard's calibration rows wait for `finalize`."""
+    return f"{STAGING_DIR}/calibration/{shard}.parquet"
+
+
+def write_shard(
+    root: Path | str, shard_name: str, components: Mapping[str, pa.Table]
+) -> ShardRecord:
+    """Write one shard of each given component, then commit it.
+
+    components: {"frames" | "boxes" | "lidar/<s>" | "camera/<s>" | "calibration": table}.
+    Tables are cast to the component schemas (DatasetError naming the component and column if
+    that fails). Per-frame tables must hold the frames table's (log_id, frame_id) in its order
+    (or, without frames, each other's); boxes may hold any subset of those frames and are
+    stored grouped by frame in frame order. "calibration" holds the rows of this shard's logs.
+    Each file goes to a temporary name, is fsynced and renamed into `<component>/<shard>.parquet`;
+    the commit record is written last.
+    """
+    root = Path(root)
+    comp.check_name(shard_name, "shard")
+    if not components:
+        raise DatasetError(f"shard {shard_name!r}: no components given")
+    tables: dict[str, pa.Table] = {}
+    for name, table in components.items():
+        comp.check_component(name)
+        tables[name] = conform_table(
+            table, component_schema(name), f"component {name!r} of shard {shard_name!r}"
+        )
+
+    def where(name: str) -> str:
+        return f"component {name!r} of shard {shard_name!r}"
+
+    per_frame = [n for n in tables if comp.is_per_frame(n)]
+    reference = comp.FRAMES if comp.FRAMES in tables else (sorted(per_frame) or [None])[0]
+    frame_keys: FrameKeys | None = None
+    if reference is not None:
+        frame_keys = FrameKeys.of(tables[reference])
+        check_unique(frame_keys, where(reference))
+        for name in per_frame:
+            if name != reference:
+                check_aligned(frame_keys, FrameKeys.of(tables[name]), where(name), where(reference))
+
+    box_groups: np.ndarray | None = None
+    if comp.BOXES in tables:
+        tables[comp.BOXES], box_groups = _grouped_boxes(
+            tables[comp.BOXES], frame_keys, where(comp.BOXES), where(reference or "")
+        )
+    calibration = tables.pop(comp.CALIBRATION, None)
+    if calibration is not None:
+        check_calibration_unique(calibration, where(comp.CALIBRATION))
+
+    # _staging/ marks a write in progress (Manifest.load says so) until finalize removes it.
+    (root / STAGING_DIR).mkdir(parents=True, exist_ok=True)
+    # A stale record must not vouch for files that are about to be replaced.
+    commit = commit_path(root, shard_name)
+    with contextlib.suppress(FileNotFoundError):
+        commit.unlink()
+
+    files: dict[str, FileRecord] = {}
+    for name, table in tables.items():
+        if comp.is_per_frame(name):
+            groups = np.arange(table.num_rows) // FRAMES_PER_ROW_GROUP
+        else:
+            assert box_groups is not None
+            groups = box_groups
+        files[name] = write_parquet(root, comp.shard_file(name, shard_name), table, groups)
+    staged = (
+        None
+        if calibration is None
+        else write_parquet(root, staged_calibration_path(shard_name), calibration, None)
+    )
+
+    if frame_keys is not None:
+        log_ids = frame_keys.log_ids()
+    elif comp.BOXES in tables:
+        log_ids = FrameKeys.of(tables[comp.BOXES]).log_ids()
+    else:
+        log_ids = ()
+    record = ShardRecord(
+        name=shard_name,
+        rows=None if frame_keys is None else len(frame_keys),
+        log_ids=log_ids,
+        files=files,
+        calibration=staged,
+    )
+    atomic_write_bytes(commit, (json.dumps(record.to_json(), indent=2) + "\n").encode())
+    return record
+
+
+def committed_shard(root: Path | str, shard_name: str) -> ShardRecord | None:
+    """The shard's commit record if it is complete and its files are still as recorded.
+
+    Returns None for a shard never written, interrupted, or whose files were since removed or
+    changed size: such a shard must be (re)written.
+    """
+    root = Path(root)
+    path = commit_path(root, shard_name)
+    try:
+        record = ShardRecord.from_json(json.loads(path.read_text()), str(path))
+    except (OSError, ValueError):
+        return None
+    recorded = [*record.files.values()]
+    if record.calibration is not None:
+        recorded.append(record.calibration)
+    for f in recorded:
+        try:
+            if (root / f.path).stat().st_size != f.bytes:
+                return None
+        except OSError:
+            return None
+    return record
+
+
+def finalize(
+    root: Path | str,
+    shard_names: Sequence[str],
+    *,
+    sensors: Mapping[str, Mapping[str, Mapping[str, Any]]],
+    provenance: Mapping[str, Any],
+    parent: Path | str | None = None,
+) -> Manifest:
+    """Turn committed shards into a dataset: calibration.parquet, then manifest.json, last.
+
+    shard_names: every shard, in dataset order; each must be committed (DatasetError naming
+    the first that is not). sensors: {"lidar": {name: info}, "camera": {name: info}}; for a
+    derived dataset it is laid over the parent's, and sensors of written components that it
+    omits are added with empty info. provenance: free-form JSON; "gsf_version" and
+    "created_at" are filled in when absent. parent: the parent dataset of a derived dataset,
+    whose shard names and frame keys this one must match.
+    """
+    root = Path(root)
+    if len(set(shard_names)) != len(shard_names) or not shard_names:
+        raise DatasetError(f"{root}: finalize needs distinct shard names, got {list(shard_names)}")
+    records = []
+    for name in shard_names:
+        comp.check_name(name, "shard")
+        record = committed_shard(root, name)
+        if record is None:
+            raise DatasetError(
+                f"{commit_path(root, name)}: shard {name!r} is not committed (never written, "
+                "interrupted, or its files changed); expected write_shard to have completed"
+            )
+        records.append(record)
+
+    names = set(records[0].files)
+    for record in records[1:]:
+        if set(record.files) != names:
+            raise DatasetError(
+                f"{root}: shard {record.name!r} has components {sorted(record.files)} but "
+                f"shard {records[0].name!r} has {sorted(names)}; expected every shard to hold "
+                "the same components"
+            )
+
+    parent_ds = None if parent is None else Dataset.open(parent)
+    if parent_ds is None:
+        if comp.FRAMES not in names:
+            raise DatasetError(
+                f"{root}: no 'frames' component and no parent; expected every shard of a "
+                "dataset without a parent to hold frames"
+            )
+    elif parent_ds.shard_names != tuple(shard_names):
+        raise DatasetError(
+            f"{root}: shards {list(shard_names)} differ from those of the parent "
+            f"{parent_ds.root} {list(parent_ds.shard_names)}; expected a derived dataset to "
+            "have the parent's shards"
+        )
+
+    if comp.FRAMES in names:
+        shards, splits = _frames_summary(root, records)
+    else:
+        assert parent_ds is not None
+        shards, splits = parent_ds.manifest.shards, dict(parent_ds.manifest.splits)
+    if parent_ds is not None:
+        _check_against_parent(root, records, parent_ds)
+
+    components: dict[str, tuple[FileRecord, ...]] = {}
+    staged = [pq.read_table(root / r.calibration.path) for r in records if r.calibration]
+    if staged:
+        table = merge_staged(staged, f"{root / STAGING_DIR / 'calibration'}")
+        components[comp.CALIBRATION] = (write_parquet(root, comp.CALIBRATION_FILE, table, None),)
+    for name in _component_order(names):
+        components[name] = tuple(r.files[name] for r in records)
+
+    parent_path = (
+        None if parent_ds is None else Path(os.path.relpath(parent_ds.root, root.absolute()))
+    )
+    manifest = Manifest(
+        parent=None if parent_path is None else parent_path.as_posix(),
+        sensors=_merged_sensors(root, sensors, names, parent_ds),
+        splits=splits,
+        num_frames=sum(splits.values()),
+        shards=tuple(shards),
+        components=components,
+        provenance=_provenance(provenance),
+    )
+    manifest.save(root)
+    shutil.rmtree(root / STAGING_DIR, ignore_errors=True)
+    return manifest
+
+
+def write_parquet(
+    root: Path, relative: str, table: pa.Table, groups: np.ndarray | None
+) -> FileRecord:
+    """Write `table` as zstd Parquet at `root/relative`, atomically; return its record.
+
+    groups: (R,) non-decreasing row-group id of each row (a new row group starts where it
+    changes), or None for a single row group.
+    """
+    path = root / relative
+    with atomic_path(path) as tmp:
+        with pq.ParquetWriter(tmp, table.schema, compression=COMPRESSION) as out:
+            for start, stop in _group_bounds(table.num_rows, groups):
+                out.write_table(table.slice(start, stop - start), row_group_size=stop - start)
+        record = FileRecord(
+            path=relative, rows=table.num_rows, bytes=tmp.stat().st_size, sha256=file_sha256(tmp)
+        )
+    return record
+
+
+def _group_bounds(num_rows: int, groups: np.ndarray | None) -> list[tuple[int, int]]:
+    if num_rows == 0:
+        return []
+    if groups is None:
+        return [(0, num_rows)]
+    starts = np.flatnonzero(np.diff(groups) != 0) + 1
+    edges = [0, *starts.tolist(), num_rows]
+    return list(itertools.pairwise(edges))
+
+
+def _grouped_boxes(
+    table: pa.Table, frame_keys: FrameKeys | None, where: str, against: str
+) -> tuple[pa.Table, np.ndarray]:
+    """Boxes sorted stably into frame order, and each row's row-group id."""
+    keys = FrameKeys.of(table)
+    if frame_keys is not None:
+        positions = frame_positions(frame_keys, keys, where, against)
+        if np.any(np.diff(positions) < 0):
+            order = np.argsort(positions, kind="stable")
+            table = table.take(pa.array(order))
+            positions = positions[order]
+        return table, positions // FRAMES_PER_ROW_GROUP
+    # Without frames the frame order is the parent's, checked in finalize; here the rows must
+    # at least come grouped by frame.
+    if len(keys) == 0:
+        return table, np.zeros(0, dtype=np.int64)
+    index = keys.index()
+    changes = np.ones(len(keys), dtype=bool)
+    changes[1:] = (keys.log_id[1:] != keys.log_id[:-1]) | (keys.frame_id[1:] != keys.frame_id[:-1])
+    if int(changes.sum()) != index.nunique():
+        raise DatasetError(
+            f"{where}: rows of one frame are not contiguous; expected boxes grouped by frame"
+        )
+    return table, np.arange(len(keys)) // BOX_ROWS_PER_ROW_GROUP
+
+
+def _frames_summary(
+    root: Path, records: Sequence[ShardRecord]
+) -> tuple[list[ShardEntry], dict[str, int]]:
+    shards = []
+    splits: dict[str, int] = {}
+    all_keys = []
+    for record in records:
+        path = root / record.files[comp.FRAMES].path
+        table = pq.read_table(path, columns=["log_id", "frame_id", "split"])
+        keys = FrameKeys.of(table)
+        all_keys.append(keys)
+        shards.append(ShardEntry(name=record.name, rows=table.num_rows, log_ids=keys.log_ids()))
+        for split, count in zip(
+            *np.unique(table.column("split").to_numpy(zero_copy_only=False), return_counts=True),
+            strict=True,
+        ):
+            splits[str(split)] = splits.get(str(split), 0) + int(count)
+    merged = FrameKeys(
+        log_id=np.concatenate([k.log_id for k in all_keys]),
+        frame_id=np.concatenate([k.frame_id for k in all_keys]),
+    )
+    check_unique(merged, f"{root}: frames of shards {[r.name for r in records]}")
+    return shards, dict(sorted(splits.items()))
+
+
+def _check_against_parent(root: Path, records: Sequence[ShardRecord], parent: Dataset) -> None:
+    for i, record in enumerate(records):
+        reference = parent.shard_frame_keys(i)
+        against = f"the parent's frames shard {record.name!r} ({parent.root})"
+        for name, f in record.files.items():
+            path = root / f.path
+            keys = FrameKeys.of(pq.read_table(path, columns=["log_id", "frame_id"]))
+            if comp.is_per_frame(name):
+                check_aligned(reference, keys, str(path), against)
+            else:
+                check_grouped(frame_positions(reference, keys, str(path), against), keys, str(path))
+
+
+def _component_order(names: set[str]) -> list[str]:
+    fixed = [n for n in (comp.FRAMES, comp.BOXES) if n in names]
+    return fixed + sorted(n for n in names if comp.sensor_kind(n) is not None)
+
+
+def _merged_sensors(
+    root: Path,
+    sensors: Mapping[str, Mapping[str, Mapping[str, Any]]],
+    names: set[str],
+    parent: Dataset | None,
+) -> dict[str, dict[str, dict[str, Any]]]:
+    unknown = set(sensors) - set(comp.SENSOR_KINDS)
+    if unknown:
+        raise DatasetError(f"{root}: sensors has kinds {sorted(unknown)}; expected lidar, camera")
+    merged: dict[str, dict[str, dict[str, Any]]] = {
+        kind: dict(parent.manifest.sensors.get(kind, {})) if parent is not None else {}
+        for kind in comp.SENSOR_KINDS
+    }
+    for kind, entries in sensors.items():
+        for name, info in entries.items():
+            comp.check_name(name, f"{kind} sensor")
+            merged[kind][name] = dict(info)
+    available = set(names) | (set(parent.components) if parent is not None else set())
+    for kind in comp.SENSOR_KINDS:
+        for name in merged[kind]:
+            if f"{kind}/{name}" not in available:
+                raise DatasetError(
+                    f"{root}: sensor {kind}/{name} is declared but no shard (nor the parent) "
+                    f"holds component '{kind}/{name}'"
+                )
+    for name in names:
+        kind = comp.sensor_kind(name)
+        if kind is not None:
+            merged[kind].setdefault(comp.sensor_name(name), {})
+    return {kind: dict(sorted(entries.items())) for kind, entries in merged.items()}
+
+
+def _provenance(provenance: Mapping[str, Any]) -> dict[str, Any]:
+    result = dict(provenance)
+    if "gsf_version" not in result:
+        try:
+            result["gsf_version"] = importlib.metadata.version("gsf")
+        except importlib.metadata.PackageNotFoundError:
+            result["gsf_version"] = "unknown"
+    result.setdefault(
+        "created_at", datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    )
+    try:
+        json.dumps(result)
+    except (TypeError, ValueError) as e:
+        raise DatasetError(f"provenance must be JSON-serialisable ({e})") from None
+    return result
