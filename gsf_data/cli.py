@@ -31,7 +31,6 @@ def validate_command(dataset: Path) -> None:
         f"OK {dataset}: {report.num_frames} frames, {report.num_files} files, "
         f"{report.num_bytes} bytes checked"
     )
-    _echo_summary(dataset, as_json=False)
 
 
 @main.command("info")

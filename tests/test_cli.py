@@ -14,8 +14,7 @@ from gsf_data.cli import main
 def test_validate_ok(dataset_path: Path) -> None:
     result = CliRunner().invoke(main, ["validate", str(dataset_path)])
     assert result.exit_code == 0, result.output
-    assert result.stdout.startswith(f"OK {dataset_path}")
-    assert "lidar     lidar_top: 10 scans" in result.output
+    assert result.stdout.startswith(f"OK {dataset_path}: 10 frames")
 
 
 def test_validate_error_without_traceback(dataset_path: Path) -> None:
