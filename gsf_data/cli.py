@@ -153,3 +153,153 @@ def synth_command(
         f"wrote {out}: {manifest.num_frames} frames "
         + ", ".join(f"{k}: {v}" for k, v in sorted(manifest.splits.items()))
     )
+
+
+def _int_list(value: str | None, option: str) -> tuple[int, ...] | None:
+    if value is None:
+        return None
+    try:
+        return tuple(int(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise click.BadParameter(
+            f"expected comma-separated integers, got {value!r}", param_hint=option
+        ) from None
+
+
+@main.command("simulate-lidar")
+@click.argument("src", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    "dst",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Directory of the derived (LD) dataset; its parent is SRC.",
+)
+@click.option(
+    "--beams",
+    default=13,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Keep this many beams spread evenly over the vertical field of view.",
+)
+@click.option(
+    "--keep-beams",
+    default=None,
+    metavar="R,R,...",
+    help="Keep exactly these source rings instead of --beams.",
+)
+@click.option(
+    "--elevations",
+    default=None,
+    metavar="DEG,DEG,...",
+    help="Keep the source ring nearest each elevation (degrees) instead of --beams.",
+)
+@click.option(
+    "--azimuth-subsample",
+    default=10,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Keep every k-th azimuth column.",
+)
+@click.option(
+    "--azimuth-phase",
+    default=0,
+    show_default=True,
+    type=click.IntRange(min=0),
+    help="Keep the columns with azimuth_idx % k == phase.",
+)
+@click.option(
+    "--pd-map",
+    default="builtin:ld",
+    show_default=True,
+    help="Probability-of-detection map: builtin:ld, none, or a .json/.csv table.",
+)
+@click.option("--sensor", default=None, help="The LiDAR to simulate (default: the only one).")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the random drops.")
+@click.option(
+    "--workers",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Processes simulating shards in parallel; the output does not depend on it.",
+)
+def simulate_lidar_command(
+    src: Path,
+    dst: Path,
+    beams: int,
+    keep_beams: str | None,
+    elevations: str | None,
+    azimuth_subsample: int,
+    azimuth_phase: int,
+    pd_map: str,
+    sensor: str | None,
+    seed: int,
+    workers: int,
+) -> None:
+    """Simulate a low-density LiDAR from SRC's high-density one (beams, columns, detection map)."""
+    from gsf_data.lidar.ld_dataset import simulate_lidar
+    from gsf_data.lidar.ld_simulation import LdSpec
+
+    keep = _int_list(keep_beams, "--keep-beams")
+    try:
+        targets = (
+            None
+            if elevations is None
+            else tuple(float(v) for v in elevations.split(",") if v.strip())
+        )
+    except ValueError:
+        raise click.BadParameter(
+            f"expected comma-separated degrees, got {elevations!r}", param_hint="--elevations"
+        ) from None
+    try:
+        spec = LdSpec(
+            beams=None if keep or targets else beams,
+            keep_beams=keep,
+            target_elevations_deg=targets,
+            azimuth_subsample=azimuth_subsample,
+            azimuth_phase=azimuth_phase,
+            pd_map=pd_map,
+            seed=seed,
+            sensor=sensor,
+        )
+        manifest = simulate_lidar(src, dst, spec, workers=workers)
+    except (DatasetError, ValueError) as e:
+        click.echo(f"error: {e}", err=True)
+        raise SystemExit(1) from None
+    rings = manifest.provenance.get("ring_sources", {})
+    click.echo(
+        f"wrote {dst}: {manifest.num_frames} frames, parent {src}; rings from "
+        + (", ".join(f"{k}: {v} scans" for k, v in rings.items()) or "earlier runs")
+    )
+
+
+@main.command("lidar-stats")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--sensor", default=None, help="One LiDAR (default: every LiDAR).")
+@click.option(
+    "--category",
+    "categories",
+    multiple=True,
+    help="Count points per object only for these categories (repeatable).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+def lidar_stats_command(
+    dataset: Path, sensor: str | None, categories: tuple[str, ...], as_json: bool
+) -> None:
+    """The paper's LiDAR table: angular step, beams, max points/scan, points per object."""
+    from gsf_data.dataset import Dataset
+    from gsf_data.lidar.stats import format_table, lidar_stats
+
+    try:
+        ds = Dataset.open(dataset)
+        sensors = ds.lidar_sensors if sensor is None else (sensor,)
+        for name in sensors:
+            if name not in ds.lidar_sensors:
+                raise DatasetError(
+                    f"{dataset}: no LiDAR {name!r}; available: {list(ds.lidar_sensors)}"
+                )
+        rows = [lidar_stats(ds, name, categories or None) for name in sensors]
+    except DatasetError as e:
+        click.echo(f"error: {e}", err=True)
+        raise SystemExit(1) from None
+    click.echo(json.dumps([r.to_json() for r in rows], indent=2) if as_json else format_table(rows))

@@ -8,16 +8,13 @@ from the logs already committed.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Iterator
 from dataclasses import dataclass
-from multiprocessing import get_context
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
-from tqdm import tqdm
 
 from gsf_data.counter_rng import stream_key
 from gsf_data.errors import DatasetError
@@ -25,6 +22,7 @@ from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibrati
 from gsf_data.manifest import Manifest
 from gsf_data.points_in_boxes import count_points_in_boxes
 from gsf_data.se3 import inverse, transform_points, yaw_of
+from gsf_data.shard_jobs import run_shard_jobs
 from gsf_data.sim.camera import CameraModel, camera_rig, render
 from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, LIDAR_PRESETS, LidarModel, simulate_scan
 from gsf_data.sim.scene import Scene, SurfaceSet, generate_scene
@@ -210,29 +208,12 @@ class SyntheticLog:
             yield self.frame(frame_id)
 
 
-def _write_log(
-    root: Path, spec: SynthSpec, index: int, progress: Callable[[], None] | None
-) -> ShardRecord:
-    """Generate log `index` and commit it as shard `index` of the dataset at `root`."""
+def write_log(root: Path, spec: SynthSpec, index: int) -> ShardRecord:
+    """Generate log `index` of `spec` and commit it as shard `index` of the dataset at `root`."""
     log = SyntheticLog(spec, index)
-    frames = []
-    for frame in log.frames():
-        frames.append(frame)
-        if progress is not None:
-            progress()
-    components = frame_tables(frames)
+    components = frame_tables(list(log.frames()))
     components["calibration"] = calibration_table(log.log_id, log.calibration())
     return write_shard(root, shard_name(index), components)
-
-
-def _write_log_in_worker(root: Path, spec: SynthSpec, index: int) -> int:
-    _write_log(root, spec, index, None)
-    return index
-
-
-def _worker_init() -> None:
-    # workers already run in parallel; nested numba/open3d threads would only contend
-    numba.set_num_threads(1)
 
 
 def sensor_info(spec: SynthSpec) -> dict[str, dict[str, dict[str, Any]]]:
@@ -279,20 +260,9 @@ def synthesize(
             f"({existing.provenance.get('spec')}); expected an empty or matching --out"
         )
     todo = [i for i in range(spec.logs) if committed_shard(root, shard_name(i)) is None]
-    bar = tqdm(total=len(todo) * spec.frames, unit="frame", desc="synth", disable=not progress)
-    with bar:
-        if workers <= 1:
-            for index in todo:
-                _write_log(root, spec, index, lambda: bar.update(1))
-        else:
-            context = get_context("spawn")  # open3d and numba state must not be forked
-            with ProcessPoolExecutor(
-                min(workers, len(todo) or 1), mp_context=context, initializer=_worker_init
-            ) as pool:
-                futures = [pool.submit(_write_log_in_worker, root, spec, i) for i in todo]
-                for future in as_completed(futures):
-                    future.result()
-                    bar.update(spec.frames)
+    run_shard_jobs(
+        partial(write_log, root, spec), todo, workers=workers, desc="synth logs", progress=progress
+    )
     return finalize(
         root,
         [shard_name(i) for i in range(spec.logs)],

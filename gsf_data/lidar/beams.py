@@ -1,0 +1,70 @@
+"""Choosing which beams (rings) of a LiDAR a simulated sensor keeps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def select_beams(
+    beam_elevations: np.ndarray,
+    *,
+    num_beams: int | None = None,
+    keep_beams: list[int] | None = None,
+    target_elevations_deg: list[float] | None = None,
+    sensor: str = "lidar",
+) -> np.ndarray:
+    """(K,) int ascending ring indices of the source to keep; exactly one selector must be given.
+
+    beam_elevations: (B,) radians, ring 0 lowest. num_beams: that many rings spread evenly over
+    the vertical field of view (the ring nearest each of K evenly spaced elevations from the
+    lowest to the highest beam). keep_beams: explicit ring indices. target_elevations_deg: the
+    ring nearest each target elevation (degrees), which must lie within the field of view.
+    """
+    given = [v is not None for v in (num_beams, keep_beams, target_elevations_deg)]
+    if sum(given) != 1:
+        raise ValueError("give exactly one of --beams, --keep-beams or target elevations")
+    elevations = np.asarray(beam_elevations, np.float64)
+    total = len(elevations)
+    if keep_beams is not None:
+        rings = np.asarray(sorted(set(keep_beams)), dtype=np.int64)
+        bad = rings[(rings < 0) | (rings >= total)]
+        if len(bad):
+            raise ValueError(
+                f"--keep-beams {bad.tolist()} do not exist: {sensor} has rings 0..{total - 1}"
+            )
+        return rings
+    if num_beams is not None:
+        if not 1 <= num_beams <= total:
+            raise ValueError(
+                f"asked for {num_beams} beams but {sensor} has {total}; expected 1..{total}"
+            )
+        targets = (
+            np.array([elevations.mean()])
+            if num_beams == 1
+            else np.linspace(elevations.min(), elevations.max(), num_beams)
+        )
+    else:
+        targets = np.deg2rad(np.asarray(target_elevations_deg, np.float64))
+        # half a beam spacing of slack at either end of the field of view
+        slack = 0.5 * (np.median(np.diff(np.sort(elevations))) if total > 1 else 0.0)
+        low, high = elevations.min() - slack, elevations.max() + slack
+        outside = targets[(targets < low) | (targets > high)]
+        if len(outside):
+            raise ValueError(
+                f"target elevations {np.rad2deg(outside).round(3).tolist()} deg are outside "
+                f"{sensor}'s field of view [{np.rad2deg(elevations.min()):.3f}, "
+                f"{np.rad2deg(elevations.max()):.3f}] deg"
+            )
+    return _nearest_distinct(elevations, targets, sensor)
+
+
+def _nearest_distinct(elevations: np.ndarray, targets: np.ndarray, sensor: str) -> np.ndarray:
+    """For each target the nearest ring not already taken (targets in ascending order)."""
+    taken: list[int] = []
+    for target in np.sort(targets):
+        order = np.argsort(np.abs(elevations - target), kind="stable")
+        free = [int(r) for r in order if int(r) not in taken]
+        if not free:
+            raise ValueError(f"more target elevations than {sensor} has beams")
+        taken.append(free[0])
+    return np.asarray(sorted(taken), dtype=np.int64)

@@ -1,0 +1,179 @@
+"""`gsf-data simulate-lidar`: a derived dataset whose LiDAR is the LD simulation of its parent's.
+
+Only what the simulation changes is written: the simulated sensor's component (same sensor
+name, so model configs work on both datasets), its calibration rows (kept beams, wider
+azimuth step) and the boxes, whose num_lidar_points are recounted in the new cloud. Frames,
+cameras and other sensors resolve from the parent. Shards are committed one by one, so an
+interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from gsf_data.dataset import Dataset
+from gsf_data.errors import DatasetError
+from gsf_data.frame import Boxes, LidarScan, SensorCalibration
+from gsf_data.lidar.ld_simulation import LdScanSimulator, LdSpec, scan_key
+from gsf_data.lidar.pd_map import load_pd_map
+from gsf_data.manifest import Manifest
+from gsf_data.points_in_boxes import count_points_in_boxes
+from gsf_data.se3 import transform_points
+from gsf_data.shard_jobs import run_shard_jobs
+from gsf_data.tables import boxes_table, calibration_table, lidar_table
+from gsf_data.writer import committed_shard, finalize, write_shard
+
+
+def resolve_sensor(ds: Dataset, sensor: str | None) -> str:
+    """The LiDAR to simulate: `sensor`, or the dataset's only LiDAR."""
+    if sensor is None:
+        if len(ds.lidar_sensors) != 1:
+            raise DatasetError(
+                f"{ds.root}: has LiDARs {list(ds.lidar_sensors)}; choose one with --sensor"
+            )
+        return ds.lidar_sensors[0]
+    if sensor not in ds.lidar_sensors:
+        raise DatasetError(f"{ds.root}: no LiDAR {sensor!r}; available: {list(ds.lidar_sensors)}")
+    return sensor
+
+
+def simulate_shard(src: Path, dst: Path, spec: LdSpec, sensor: str, shard: int) -> dict[str, int]:
+    """Simulate every scan of shard `shard` and commit the child's shard; returns how many scans
+    took their rings from each source (the ring field or a recovery method)."""
+    ds = Dataset.open(src)
+    pd_map = load_pd_map(spec.pd_map)
+    start = int(sum(s.rows for s in ds.manifest.shards[:shard]))
+    stop = start + int(ds.manifest.shards[shard].rows)
+    has_boxes = "boxes" in ds.components
+    wanted = [f"lidar/{sensor}", *(["boxes"] if has_boxes else [])]
+    per_log: dict[str, dict[str, list]] = {}
+    simulators: dict[str, LdScanSimulator] = {}
+    ring_sources: Counter[str] = Counter()
+    for index in range(start, stop):
+        frame = ds.frame(index, wanted)
+        calibration = frame.calibration[sensor]
+        if frame.log_id not in simulators:
+            simulators[frame.log_id] = LdScanSimulator(spec, calibration, pd_map)
+        result = simulators[frame.log_id](
+            frame.lidar[sensor], scan_key(spec.seed, frame.log_id, frame.frame_id, sensor)
+        )
+        ring_sources[result.ring_source] += 1
+        log = per_log.setdefault(frame.log_id, {"ids": [], "scans": [], "boxes": [], "beams": []})
+        log["ids"].append(frame.frame_id)
+        log["scans"].append(result.scan)
+        log["beams"].append(result.kept_elevations)
+        if has_boxes:
+            log["boxes"].append(_recount(frame.boxes, result.scan, calibration, sensor))
+    components: dict[str, pa.Table] = {
+        f"lidar/{sensor}": pa.concat_tables(
+            [lidar_table(log_id, v["ids"], v["scans"]) for log_id, v in per_log.items()]
+        ),
+        "calibration": pa.concat_tables(
+            [
+                calibration_table(log_id, [_ld_calibration(simulators[log_id], v)])
+                for log_id, v in per_log.items()
+            ]
+        ),
+    }
+    if has_boxes:
+        components["boxes"] = pa.concat_tables(
+            [boxes_table(log_id, v["ids"], v["boxes"]) for log_id, v in per_log.items()]
+        )
+    write_shard(dst, ds.shard_names[shard], components)
+    return dict(ring_sources)
+
+
+def _recount(boxes: Boxes, scan: LidarScan, calibration: SensorCalibration, sensor: str) -> Boxes:
+    """The boxes with `sensor`'s point count taken from the LD scan."""
+    points = transform_points(calibration.ego_from_sensor, scan.xyz.astype(np.float64))
+    counts = count_points_in_boxes(points, boxes.centers, boxes.dims, boxes.yaw)
+    by_sensor = {**boxes.num_lidar_points_by_sensor, sensor: counts}
+    return Boxes.create(
+        boxes.track_id,
+        boxes.category,
+        boxes.centers,
+        boxes.dims,
+        boxes.yaw,
+        num_lidar_points_by_sensor=by_sensor,
+        visibility=boxes.visibility,
+        valid=boxes.valid,
+    )
+
+
+def _ld_calibration(simulator: LdScanSimulator, log: dict[str, list]) -> SensorCalibration:
+    """The simulated sensor's calibration: kept beams, k times wider azimuth columns."""
+    source = simulator.calibration
+    k = simulator.spec.azimuth_subsample
+    step = source.azimuth_step
+    if step is None:
+        step = simulator.azimuth_step(log["scans"][0]) if log["scans"] else None
+    return dataclasses.replace(
+        source,
+        model=f"ld-sim({source.model or 'unknown'})",
+        beam_elevations=np.sort(log["beams"][0]),
+        azimuth_step=None if step is None else step * k,
+    )
+
+
+def simulate_lidar(
+    src: Path | str, dst: Path | str, spec: LdSpec, *, workers: int = 1, progress: bool = True
+) -> Manifest:
+    """Write the LD simulation of `src` as a derived dataset at `dst` (resumable)."""
+    src, dst = Path(src), Path(dst)
+    ds = Dataset.open(src)
+    sensor = resolve_sensor(ds, spec.sensor)
+    spec = dataclasses.replace(spec, sensor=sensor)
+    load_pd_map(spec.pd_map)  # a bad map fails here, before any work
+    # a bad beam choice fails here too, on the first log's calibration
+    LdScanSimulator(spec, ds.calibration(ds.log_ids[0])[sensor], None)
+    spec_json = dataclasses.asdict(spec)
+    if (dst / "manifest.json").exists():
+        existing = Manifest.load(dst)
+        if existing.provenance.get("spec") == spec_json:
+            return existing
+        raise DatasetError(
+            f"{dst}: already holds a dataset made with other settings "
+            f"({existing.provenance.get('spec')}); expected an empty or "
+            "matching --out"
+        )
+    todo = [i for i, name in enumerate(ds.shard_names) if committed_shard(dst, name) is None]
+    results = run_shard_jobs(
+        partial(simulate_shard, src, dst, spec, sensor),
+        todo,
+        workers=workers,
+        desc="simulate-lidar",
+        progress=progress,
+    )
+    ring_sources: Counter[str] = Counter()
+    for counts in results.values():
+        ring_sources.update(counts)
+    source_info = dict(ds.manifest.sensors.get("lidar", {}).get(sensor, {}))
+    info: dict[str, Any] = {
+        **source_info,
+        "model": f"ld-sim({source_info.get('model', '?')})",
+        "simulated_from": sensor,
+    }
+    if spec.keep_beams is None and spec.target_elevations_deg is None:
+        info["beams"] = spec.beams
+    if "azimuth_step_deg" in source_info:
+        info["azimuth_step_deg"] = source_info["azimuth_step_deg"] * spec.azimuth_subsample
+    return finalize(
+        dst,
+        list(ds.shard_names),
+        sensors={"lidar": {sensor: info}},
+        parent=src,
+        provenance={
+            "command": "gsf-data simulate-lidar",
+            "spec": spec_json,
+            "seed": spec.seed,
+            # scans per ring source ("field" or a recovery method), of this run's shards
+            "ring_sources": dict(sorted(ring_sources.items())),
+        },
+    )

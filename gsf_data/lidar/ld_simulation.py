@@ -1,0 +1,234 @@
+"""Simulating a low-density (LD) LiDAR from a high-density (HD) scan.
+
+Three steps, as in the paper: keep a subset of the beams (rings), keep every k-th azimuth
+column, then drop returns at random with a probability-of-detection map. Kept rings and
+columns are renumbered (ring r of the LD scan is the r-th kept beam from the bottom; column
+j is source column k * j + phase), so the LD scan's calibration describes it exactly. Random
+drops use the counter-based generator keyed by (seed, log, frame, sensor) and indexed by the
+source point, so the result is the same whatever the worker count or order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from gsf_data.counter_rng import stream_key, uniform
+from gsf_data.frame import LidarScan, SensorCalibration
+from gsf_data.lidar.beams import select_beams
+from gsf_data.lidar.geometry import azimuth_columns, estimate_azimuth_step
+from gsf_data.lidar.pd_map import DetectionProbabilityMap
+from gsf_data.lidar.ring_recovery import RingRecovery, recover_rings
+
+
+@dataclass(frozen=True)
+class LdSpec:
+    """What to simulate (recorded in the derived dataset's manifest).
+
+    Exactly one of beams / keep_beams / target_elevations_deg selects the rings.
+    azimuth_subsample: keep columns with azimuth_idx % k == azimuth_phase. pd_map: "none",
+    "builtin:ld" or a map file. sensor: the LiDAR to simulate (None: the only one).
+    """
+
+    beams: int | None = 13
+    keep_beams: tuple[int, ...] | None = None
+    target_elevations_deg: tuple[float, ...] | None = None
+    azimuth_subsample: int = 10
+    azimuth_phase: int = 0
+    pd_map: str = "builtin:ld"
+    seed: int = 0
+    sensor: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.azimuth_subsample < 1:
+            raise ValueError(f"--azimuth-subsample must be >= 1, got {self.azimuth_subsample}")
+        if not 0 <= self.azimuth_phase < self.azimuth_subsample:
+            raise ValueError(
+                f"--azimuth-phase must be in [0, {self.azimuth_subsample}), got "
+                f"{self.azimuth_phase}"
+            )
+
+
+@dataclass(frozen=True)
+class SimulatedScan:
+    """scan: the LD scan; rings: how the source's rings were known ("field" or a ring
+    recovery method) and its confidence; kept_elevations: (K,) radians of the LD beams."""
+
+    scan: LidarScan
+    ring_source: str
+    ring_confidence: float
+    kept_elevations: np.ndarray
+
+
+class LdScanSimulator:
+    """The LD simulation of one sensor of one log (its calibration fixes beams and columns)."""
+
+    def __init__(
+        self, spec: LdSpec, calibration: SensorCalibration, pd_map: DetectionProbabilityMap | None
+    ) -> None:
+        self.spec = spec
+        self.calibration = calibration
+        self.pd_map = pd_map
+        self.table = calibration.beam_elevations
+        self.kept = None if self.table is None else self._select(self.table)
+
+    def _select(self, elevations: np.ndarray) -> np.ndarray:
+        s = self.spec
+        return select_beams(
+            elevations,
+            num_beams=s.beams if s.keep_beams is None and s.target_elevations_deg is None else None,
+            keep_beams=None if s.keep_beams is None else list(s.keep_beams),
+            target_elevations_deg=None
+            if s.target_elevations_deg is None
+            else list(s.target_elevations_deg),
+            sensor=self.calibration.sensor,
+        )
+
+    def azimuth_step(self, scan: LidarScan) -> float:
+        """The source's column width (radians): from calibration, else estimated from the scan."""
+        if self.calibration.azimuth_step is not None:
+            return self.calibration.azimuth_step
+        return estimate_azimuth_step(scan.x, scan.y, scan.ring)
+
+    def __call__(self, scan: LidarScan, key: np.uint64) -> SimulatedScan:
+        finite = (
+            np.isfinite(scan.x)
+            & np.isfinite(scan.y)
+            & np.isfinite(scan.z)
+            & np.isfinite(scan.intensity)
+        )
+        invalid = int(len(finite) - finite.sum())
+        if invalid:
+            scan = LidarScan(
+                scan.x[finite],
+                scan.y[finite],
+                scan.z[finite],
+                scan.intensity[finite],
+                None if scan.ring is None else scan.ring[finite],
+                None if scan.azimuth_idx is None else scan.azimuth_idx[finite],
+                scan.timestamp_ns,
+                scan.num_invalid_dropped,
+            )
+        if scan.ring is not None:
+            ring, source, confidence = scan.ring, "field", 1.0
+            table, kept = self.table, self.kept
+            if table is None:
+                table = _ring_elevations(scan, int(ring.max()) + 1 if len(ring) else 0)
+                kept = self._select(table)
+        else:
+            recovered: RingRecovery = recover_rings(scan.x, scan.y, scan.z, self.table)
+            ring, source, confidence = recovered.ring, recovered.method, recovered.confidence
+            table = recovered.elevations
+            kept = self.kept if self.table is not None else self._select(table)
+        columns = scan.azimuth_idx
+        if columns is None:
+            columns = azimuth_columns(scan.x, scan.y, self.azimuth_step(scan))
+        new_ring_of = np.full(
+            max(len(table), int(ring.max()) + 1 if len(ring) else 0), -1, np.int64
+        )
+        new_ring_of[kept] = np.arange(len(kept))
+        k, phase = self.spec.azimuth_subsample, self.spec.azimuth_phase
+        index = _subsample(ring, columns, new_ring_of, k, phase)
+        if self.pd_map is not None and len(index):
+            distance = np.sqrt(
+                scan.x[index].astype(np.float64) ** 2 + scan.y[index] ** 2 + scan.z[index] ** 2
+            )
+            incidence = None
+            if self.pd_map.uses_incidence:
+                incidence = _incidence_deg(scan, ring, columns)[index]
+            probability = self.pd_map(distance, scan.intensity[index], incidence)
+            index = index[_survivors(index, probability, key)]
+        out = LidarScan(
+            x=scan.x[index],
+            y=scan.y[index],
+            z=scan.z[index],
+            intensity=scan.intensity[index],
+            ring=new_ring_of[ring[index]].astype(np.int16),
+            azimuth_idx=(columns[index] // k).astype(np.int32),
+            timestamp_ns=scan.timestamp_ns,
+            num_invalid_dropped=scan.num_invalid_dropped + invalid,
+        )
+        return SimulatedScan(out, source, confidence, np.asarray(table)[kept])
+
+
+def scan_key(seed: int, log_id: str, frame_id: int, sensor: str) -> np.uint64:
+    """The random stream of one LD scan."""
+    return stream_key(seed, "ld-pd", log_id, frame_id, sensor)
+
+
+@numba.njit(cache=True)
+def _subsample(
+    ring: np.ndarray, columns: np.ndarray, new_ring_of: np.ndarray, k: int, phase: int
+) -> np.ndarray:
+    """(K,) int64 indices of points on a kept ring and a kept column, in scan order."""
+    n = ring.shape[0]
+    keep = np.empty(n, np.int64)
+    count = 0
+    for i in range(n):
+        if columns[i] % k == phase and new_ring_of[ring[i]] >= 0:
+            keep[count] = i
+            count += 1
+    return keep[:count]
+
+
+@numba.njit(cache=True)
+def _survivors(index: np.ndarray, probability: np.ndarray, key: np.uint64) -> np.ndarray:
+    """(K,) bool: point index[i] survives with probability[i]; draws indexed by source point."""
+    keep = np.empty(index.shape[0], np.bool_)
+    for i in range(index.shape[0]):
+        keep[i] = uniform(key, np.uint64(index[i])) < probability[i]
+    return keep
+
+
+def _ring_elevations(scan: LidarScan, rings: int) -> np.ndarray:
+    """(R,) median elevation (radians) of each ring of a scan that has a ring field."""
+    from gsf_data.lidar.geometry import elevation
+
+    elev = elevation(scan.x, scan.y, scan.z)
+    return np.array(
+        [
+            np.median(elev[scan.ring == r]) if np.any(scan.ring == r) else np.nan
+            for r in range(rings)
+        ]
+    )
+
+
+def _incidence_deg(scan: LidarScan, ring: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """(N,) angle (degrees) between each beam and the surface normal, from the range image."""
+    return _incidence_kernel(
+        scan.x,
+        scan.y,
+        scan.z,
+        ring.astype(np.int64),
+        columns.astype(np.int64),
+        int(ring.max()) + 1,
+        int(columns.max()) + 1,
+    )
+
+
+@numba.njit(cache=True)
+def _incidence_kernel(x, y, z, ring, column, rings, columns):
+    """Normals from the cross product of the horizontal and vertical neighbours in the range
+    image; 0 degrees (head-on) where a neighbour is missing."""
+    image = np.full((rings, columns), -1, np.int64)
+    for i in range(x.shape[0]):
+        image[ring[i], column[i]] = i
+    out = np.zeros(x.shape[0])
+    for i in range(x.shape[0]):
+        r, c = ring[i], column[i]
+        right = image[r, (c + 1) % columns]
+        up = image[r + 1, c] if r + 1 < rings else -1
+        if right < 0 or up < 0:
+            continue
+        ax, ay, az = x[right] - x[i], y[right] - y[i], z[right] - z[i]
+        bx, by, bz = x[up] - x[i], y[up] - y[i], z[up] - z[i]
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        norm_n = np.sqrt(nx * nx + ny * ny + nz * nz)
+        norm_d = np.sqrt(x[i] * x[i] + y[i] * y[i] + z[i] * z[i])
+        if norm_n == 0 or norm_d == 0:
+            continue
+        cos = abs(nx * x[i] + ny * y[i] + nz * z[i]) / (norm_n * norm_d)
+        out[i] = np.degrees(np.arccos(min(cos, 1.0)))
+    return out

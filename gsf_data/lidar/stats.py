@@ -1,0 +1,103 @@
+"""`gsf-data lidar-stats`: the paper's LiDAR table for each LiDAR of a dataset.
+
+Angular step and beams come from calibration (the azimuth step is estimated from the first
+scan where calibration lacks it, and beams counted from the ring field); points per scan from
+the scans themselves; points per object from the boxes' `num_lidar_points_by_sensor`, over
+valid boxes of the chosen categories.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pyarrow.compute as pc
+
+from gsf_data.dataset import Dataset
+from gsf_data.lidar.geometry import estimate_azimuth_step
+from gsf_data.tables import boxes_from_table
+
+
+@dataclass(frozen=True)
+class LidarStats:
+    """One LiDAR's row of the table; points per object over `num_objects` boxes."""
+
+    sensor: str
+    angular_step_deg: float
+    beams: int
+    scans: int
+    max_points_per_scan: int
+    mean_points_per_scan: float
+    num_objects: int
+    median_points_per_object: float
+    mean_points_per_object: float
+    p10_points_per_object: float
+    p90_points_per_object: float
+    share_objects_without_points: float
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def lidar_stats(ds: Dataset, sensor: str, categories: tuple[str, ...] | None = None) -> LidarStats:
+    """Statistics of LiDAR `sensor` over the whole dataset."""
+    component = f"lidar/{sensor}"
+    lengths = pc.list_value_length(ds.read_component(component, columns=["x"]).column("x"))
+    points = np.asarray(lengths.to_numpy(zero_copy_only=False), dtype=np.int64)
+    calibration = ds.calibration(ds.log_ids[0])[sensor]
+    step = calibration.azimuth_step
+    first = None
+    if step is None or calibration.beam_elevations is None:
+        first = ds.frame(0, [component]).lidar[sensor]
+    if step is None:
+        step = estimate_azimuth_step(first.x, first.y, first.ring)
+    if calibration.beam_elevations is not None:
+        beams = len(calibration.beam_elevations)
+    elif first.ring is not None:
+        beams = len(np.unique(first.ring))
+    else:
+        beams = 0
+    per_object = np.zeros(0)
+    if "boxes" in ds.components:
+        boxes = boxes_from_table(ds.read_component("boxes"))
+        keep = boxes.valid.copy()
+        if categories:
+            keep &= np.isin(boxes.category, list(categories))
+        counts = boxes.num_lidar_points_by_sensor.get(sensor)
+        if counts is not None:
+            per_object = counts[keep].astype(np.float64)
+
+    def stat(fn, default: float = float("nan")) -> float:
+        return float(fn(per_object)) if len(per_object) else default
+
+    return LidarStats(
+        sensor=sensor,
+        angular_step_deg=round(float(np.rad2deg(step)), 6),
+        beams=beams,
+        scans=len(points),
+        max_points_per_scan=int(points.max()) if len(points) else 0,
+        mean_points_per_scan=float(points.mean()) if len(points) else 0.0,
+        num_objects=len(per_object),
+        median_points_per_object=stat(np.median),
+        mean_points_per_object=stat(np.mean),
+        p10_points_per_object=stat(lambda a: np.percentile(a, 10)),
+        p90_points_per_object=stat(lambda a: np.percentile(a, 90)),
+        share_objects_without_points=stat(lambda a: np.mean(a == 0)),
+    )
+
+
+def format_table(rows: list[LidarStats]) -> str:
+    """The paper's table (plus mean, p10/p90 and the share of objects without points)."""
+    header = (
+        "| LiDAR | angular step | beams | max points/scan | median points/object | "
+        "mean | p10 | p90 | objects with 0 points |"
+    )
+    lines = [header, "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r.sensor} | {r.angular_step_deg:g} deg | {r.beams} | {r.max_points_per_scan:,} | "
+            f"{r.median_points_per_object:g} | {r.mean_points_per_object:.1f} | "
+            f"{r.p10_points_per_object:g} | {r.p90_points_per_object:g} | "
+            f"{100 * r.share_objects_without_points:.1f} % |"
+        )
+    return "\n".join(lines)
