@@ -93,24 +93,27 @@ class LdScanSimulator:
         return estimate_azimuth_step(scan.x, scan.y, scan.ring)
 
     def __call__(self, scan: LidarScan, key: np.uint64) -> SimulatedScan:
-        finite = (
-            np.isfinite(scan.x)
-            & np.isfinite(scan.y)
-            & np.isfinite(scan.z)
-            & np.isfinite(scan.intensity)
-        )
-        invalid = int(len(finite) - finite.sum())
-        if invalid:
-            scan = LidarScan(
-                scan.x[finite],
-                scan.y[finite],
-                scan.z[finite],
-                scan.intensity[finite],
-                None if scan.ring is None else scan.ring[finite],
-                None if scan.azimuth_idx is None else scan.azimuth_idx[finite],
-                scan.timestamp_ns,
-                scan.num_invalid_dropped,
+        invalid = 0
+        if scan.ring is None or scan.azimuth_idx is None:
+            # ring recovery and column estimation need finite points up front
+            finite = (
+                np.isfinite(scan.x)
+                & np.isfinite(scan.y)
+                & np.isfinite(scan.z)
+                & np.isfinite(scan.intensity)
             )
+            invalid = int(len(finite) - finite.sum())
+            if invalid:
+                scan = LidarScan(
+                    scan.x[finite],
+                    scan.y[finite],
+                    scan.z[finite],
+                    scan.intensity[finite],
+                    None if scan.ring is None else scan.ring[finite],
+                    None if scan.azimuth_idx is None else scan.azimuth_idx[finite],
+                    scan.timestamp_ns,
+                    scan.num_invalid_dropped,
+                )
         if scan.ring is not None:
             ring, source, confidence = scan.ring, "field", 1.0
             table, kept = self.table, self.kept
@@ -130,7 +133,10 @@ class LdScanSimulator:
         )
         new_ring_of[kept] = np.arange(len(kept))
         k, phase = self.spec.azimuth_subsample, self.spec.azimuth_phase
-        index = _subsample(ring, columns, new_ring_of, k, phase)
+        index, skipped = _subsample(
+            scan.x, scan.y, scan.z, scan.intensity, ring, columns, new_ring_of, k, phase
+        )
+        invalid += skipped
         if self.pd_map is not None and len(index):
             distance = np.sqrt(
                 scan.x[index].astype(np.float64) ** 2 + scan.y[index] ** 2 + scan.z[index] ** 2
@@ -160,17 +166,35 @@ def scan_key(seed: int, log_id: str, frame_id: int, sensor: str) -> np.uint64:
 
 @numba.njit(cache=True)
 def _subsample(
-    ring: np.ndarray, columns: np.ndarray, new_ring_of: np.ndarray, k: int, phase: int
-) -> np.ndarray:
-    """(K,) int64 indices of points on a kept ring and a kept column, in scan order."""
+    x: np.ndarray,
+    y: np.ndarray,
+    z: np.ndarray,
+    intensity: np.ndarray,
+    ring: np.ndarray,
+    columns: np.ndarray,
+    new_ring_of: np.ndarray,
+    k: int,
+    phase: int,
+) -> tuple[np.ndarray, int]:
+    """(K,) int64 indices, in scan order, of the finite points on a kept ring and a kept column,
+    and how many non-finite points were skipped; one pass over the scan."""
     n = ring.shape[0]
+    # lookup tables instead of a modulo per point
+    width = columns.max() + 1 if n else 1
+    column_kept = np.zeros(width, np.bool_)
+    column_kept[phase::k] = True
+    ring_kept = new_ring_of >= 0
     keep = np.empty(n, np.int64)
     count = 0
+    invalid = 0
     for i in range(n):
-        if columns[i] % k == phase and new_ring_of[ring[i]] >= 0:
+        # x - x is 0 for finite x and NaN otherwise: one test covers NaN and inf
+        if (x[i] - x[i]) + (y[i] - y[i]) + (z[i] - z[i]) + (intensity[i] - intensity[i]) != 0:
+            invalid += 1
+        elif ring_kept[ring[i]] and column_kept[columns[i]]:
             keep[count] = i
             count += 1
-    return keep[:count]
+    return keep[:count], invalid
 
 
 @numba.njit(cache=True)

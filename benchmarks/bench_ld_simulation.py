@@ -1,0 +1,74 @@
+"""LD simulation of one HD scan: ours vs a memory-bound floor and a plain numpy version.
+
+The floor reads and copies the same columns (x, y, z, intensity, ring, azimuth_idx) once,
+which any implementation must at least do. The plain numpy version computes the same result
+with whole-array operations (beam mask, column mask, detection map, drops). Target: ours
+within 3x of the floor. Run: .venv/bin/python benchmarks/bench_ld_simulation.py
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from gsf_data.counter_rng import uniform_array
+from gsf_data.lidar.ld_simulation import LdScanSimulator, LdSpec, scan_key
+from gsf_data.lidar.pd_map import builtin_ld
+from gsf_data.sim.synthesize import SyntheticLog, SynthSpec
+
+
+def best_ms(fn: Callable[[], object], repeats: int = 50) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times))
+
+
+def main() -> None:
+    log = SyntheticLog(SynthSpec(logs=1, frames=1, rig="none", seed=0), 0)
+    scan = log.frame(0).lidar["lidar_top"]
+    calibration = log.calibration()[0]
+    pd_map = builtin_ld()
+    spec = LdSpec(beams=13, azimuth_subsample=10)
+    simulator = LdScanSimulator(spec, calibration, pd_map)
+    key = scan_key(0, "bench", 0, "lidar_top")
+
+    def floor() -> None:
+        for column in (scan.x, scan.y, scan.z, scan.intensity, scan.ring, scan.azimuth_idx):
+            column.copy()
+
+    kept = simulator.kept
+
+    def plain_numpy():
+        mask = np.isin(scan.ring, kept) & (scan.azimuth_idx % 10 == 0)
+        r = np.sqrt(scan.x[mask].astype(np.float64) ** 2 + scan.y[mask] ** 2 + scan.z[mask] ** 2)
+        p = pd_map(r, scan.intensity[mask])
+        u = uniform_array(key, len(scan))[mask]
+        keep = np.flatnonzero(mask)[u < p]
+        return scan.x[keep], scan.y[keep], scan.z[keep], scan.intensity[keep]
+
+    ours = best_ms(lambda: simulator(scan, key))
+    base = best_ms(floor)
+    numpy_ms = best_ms(plain_numpy)
+    out = simulator(scan, key).scan
+    assert np.array_equal(out.x, plain_numpy()[0]), "the two implementations disagree"
+    print(
+        f"HD scan: {len(scan):,} points -> LD {len(out):,} points (13 beams, 1/10 columns, "
+        "builtin:ld)"
+    )
+    print(f"{'':<28}{'ms':>8}{'ratio to ours':>15}")
+    print(f"{'ours (gsf LdScanSimulator)':<28}{ours:>8.3f}{1.0:>15.2f}")
+    print(f"{'floor: read+copy columns':<28}{base:>8.3f}{base / ours:>15.2f}")
+    print(f"{'plain numpy':<28}{numpy_ms:>8.3f}{numpy_ms / ours:>15.2f}")
+    print(f"ours / floor = {ours / base:.2f} (target <= 3); numpy / ours = {numpy_ms / ours:.1f}x")
+    print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()
