@@ -202,8 +202,10 @@ def test_nuscenes_rings_recovered_with_the_ring_field_hidden() -> None:
     true_ring = points[:, 4].astype(np.int64)
     recovered = recover_rings(points[:, 0], points[:, 1], points[:, 2])
     assert recovered.method == "scan_order" and recovered.num_rings == 32
-    # near returns off the ego body wobble in elevation; most points still get their true beam
-    assert np.mean(recovered.ring == true_ring) > 0.85
+    assert np.mean(recovered.ring == true_ring) > 0.93
+    # the misses are stray near returns (off the ego's own body); beyond 2 m nearly all agree
+    beyond = np.hypot(points[:, 0], points[:, 1]) > 2.0
+    assert np.mean(recovered.ring[beyond] == true_ring[beyond]) > 0.99
 
 
 def test_points_in_boxes_reproduce_nuscenes_annotations() -> None:

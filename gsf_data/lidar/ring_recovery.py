@@ -160,7 +160,7 @@ def from_firing_order(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> RingRecove
         return None
     index = bounds[complete][:, None] + np.arange(beams)[None, :]
     table = np.median(signed[index], axis=0)  # ascending along the column
-    ring_in_order = _monotone_rings(signed, bounds, table)
+    ring_in_order = _firing_rings(signed, table)
     if direction > 0:
         ring, ring_elevations = ring_in_order, table
     else:  # columns fire from the top beam down: ring 0 is the last in each column
@@ -174,40 +174,51 @@ def from_firing_order(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> RingRecove
 
 
 @numba.njit(cache=True)
-def _monotone_rings(signed: np.ndarray, bounds: np.ndarray, table: np.ndarray) -> np.ndarray:
-    """Within each column, the ring of each point: its position in a complete column;
-    otherwise the strictly increasing assignment of rings to the column's points that
-    minimises the total elevation error (dynamic programming), so that a stray return cannot
-    push the rest of its column off their beams."""
-    beams = table.shape[0]
-    ring = np.empty(signed.shape[0], np.int64)
-    for c in range(bounds.shape[0] - 1):
-        start, stop = bounds[c], bounds[c + 1]
-        k = stop - start
-        if k == beams:  # a complete column: every beam fired once, in order
-            for i in range(k):
-                ring[start + i] = i
-            continue
-        if k > beams:  # more returns than beams (stray echoes): nearest beam each
-            for i in range(start, stop):
-                ring[i] = np.argmin(np.abs(table - signed[i]))
-            continue
-        # best[i, r]: least error of points 0..i with point i on ring r
-        best = np.full((k, beams), np.inf)
-        came = np.zeros((k, beams), np.int64)
+def _firing_rings(signed: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """The most likely ring of every point of a firing-order scan (Viterbi).
+
+    A point either continues its column on a higher ring (skipped rings cost SKIP each: those
+    beams saw nothing) or, where its elevation falls below the previous point's, starts a new
+    column (NEW_COLUMN, plus SKIP per missing lowest ring);
+    each point costs its elevation error in ring spacings, capped so that a stray return (off
+    the ego's own body, say) costs no more than a skipped ring and cannot derail its column.
+    """
+    n, beams = signed.shape[0], table.shape[0]
+    spacing = (table[-1] - table[0]) / max(beams - 1, 1)
+    skip, new_column, cap = 0.3, 1.0, 2.0
+    cost = np.empty(beams)
+    for r in range(beams):
+        cost[r] = min(abs(signed[0] - table[r]) / spacing, cap) + skip * r
+    came = np.empty((n, beams), np.int16)  # previous ring, or -1 - previous for a new column
+    nxt = np.empty(beams)
+    for i in range(1, n):
+        falls = signed[i] < signed[i - 1]  # a column only ever starts where elevation falls back
+        best_all, arg_all = np.inf, 0
         for r in range(beams):
-            best[0, r] = abs(signed[start] - table[r])
-        for i in range(1, k):
-            running, arg = np.inf, -1
-            for r in range(1, beams):
-                if best[i - 1, r - 1] < running:
-                    running, arg = best[i - 1, r - 1], r - 1
-                best[i, r] = running + abs(signed[start + i] - table[r])
-                came[i, r] = arg
-        r = int(np.argmin(best[k - 1]))
-        for i in range(k - 1, -1, -1):
-            ring[start + i] = r
-            r = came[i, r]
+            if cost[r] < best_all:
+                best_all, arg_all = cost[r], r
+        running, arg = np.inf, -1
+        for r in range(beams):
+            emit = min(abs(signed[i] - table[r]) / spacing, cap)
+            # continue the column from any lower ring r0: cost[r0] + skip * (r - r0 - 1)
+            if r > 0 and cost[r - 1] + skip * (-(r - 1)) < running:
+                running, arg = cost[r - 1] - skip * (r - 1), r - 1
+            stay = running + skip * (r - 1) if arg >= 0 else np.inf
+            start = best_all + new_column + skip * r if falls else np.inf
+            if stay <= start:
+                nxt[r], came[i, r] = stay + emit, arg
+            elif start < np.inf:
+                nxt[r], came[i, r] = start + emit, -1 - arg_all
+            else:  # unreachable: ring r cannot follow anything here
+                nxt[r], came[i, r] = np.inf, 0
+        cost[:] = nxt
+    ring = np.empty(n, np.int64)
+    r = int(np.argmin(cost))
+    for i in range(n - 1, -1, -1):
+        ring[i] = r
+        if i > 0:
+            prev = came[i, r]
+            r = prev if prev >= 0 else -1 - prev
     return ring
 
 
