@@ -1,0 +1,370 @@
+"""Evaluation speed: `gsf-eval report` end to end at the paper's test-set scale vs shapely.
+
+Generates (seeded) 9,000 frames of ~17 ground-truth cars each, about 8% of them ignored, and
+~17 detections per frame (noisy copies of most cars, growing noise and misses with range,
+duplicates and false positives, scores on a 1e-3 grid so ties occur) as a gsf dataset and a
+run directory. Times the whole `report` (read both, match, AP overall and in every 5 m ring,
+depth error, metrics.json, report.md, both plots), then ours against a baseline computing the
+same definitions with shapely polygons (vectorised intersections of candidate pairs, greedy
+matching and AP in plain Python/numpy), on the same loaded arrays, and checks they agree.
+Also times `report --gt boxes.parquet`, the same ground truth as one bare Parquet file: the
+dataset's boxes sit in row groups of 4 frames (cheap single-frame reads), so reading the
+whole component pays a per-row-group cost that the bare file does not.
+Run: .venv/bin/python benchmarks/bench_eval.py [--frames N] [--repeats N] [--workdir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import tempfile
+import time
+import tracemalloc
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import shapely
+
+from gsf_data.schema import BOXES
+from gsf_data.tables import frames_table
+from gsf_data.writer import finalize, shard_name, write_shard
+from gsf_eval.evaluate import evaluate
+from gsf_eval.ground_truth import GroundTruth, load_ground_truth
+from gsf_eval.predictions import Predictions, load_predictions
+from gsf_eval.report import report_run, write_report
+from gsf_eval.settings import EvalSettings
+
+FRAMES_PER_LOG = 100
+LOGS_PER_SHARD = 10
+HALF_RANGE = 51.2  # metres, the paper's LiDAR encoder range in x and y
+
+
+# ------------------------------------------------------------------------------------ data
+
+
+def make_test_set(root: Path, frames: int, seed: int) -> Path:
+    """Write DATASET and RUN_DIR under `root`; return the run directory."""
+    rng = np.random.default_rng(seed)
+    dataset = root / "dataset"
+    run_dir = root / "run"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    num_logs = -(-frames // FRAMES_PER_LOG)
+    log_of_frame = np.arange(frames) // FRAMES_PER_LOG
+    frame_id = np.arange(frames) % FRAMES_PER_LOG
+    log_names = np.array([f"log-{i:04d}" for i in range(num_logs)], dtype=object)
+
+    count = rng.poisson(17, frames)
+    frame = np.repeat(np.arange(frames), count)
+    n = len(frame)
+    gt = {
+        "x": rng.uniform(-HALF_RANGE, HALF_RANGE, n),
+        "y": rng.uniform(-HALF_RANGE, HALF_RANGE, n),
+        "z": rng.normal(0.8, 0.1, n),
+        "length": rng.normal(4.6, 0.25, n),
+        "width": rng.normal(1.9, 0.08, n),
+        "height": rng.normal(1.6, 0.1, n),
+        "yaw": rng.uniform(-np.pi, np.pi, n),
+    }
+    valid = rng.random(n) >= 0.08
+    distance = np.hypot(gt["x"], gt["y"])
+
+    detected = rng.random(n) < 0.97 - 0.004 * distance
+    duplicate = detected & (rng.random(n) < 0.03)
+    source = np.concatenate([np.flatnonzero(detected), np.flatnonzero(duplicate)])
+    sigma = 0.05 + 0.006 * distance[source]
+    det = {
+        "x": gt["x"][source] + rng.normal(0, 1, len(source)) * sigma,
+        "y": gt["y"][source] + rng.normal(0, 1, len(source)) * sigma,
+        "z": gt["z"][source] + rng.normal(0, 0.1, len(source)),
+        "length": gt["length"][source] * (1 + rng.normal(0, 0.04, len(source))),
+        "width": gt["width"][source] * (1 + rng.normal(0, 0.04, len(source))),
+        "height": gt["height"][source],
+        "yaw": gt["yaw"][source] + rng.normal(0, 0.05, len(source)),
+    }
+    score = np.clip(0.95 - 0.006 * distance[source] + rng.normal(0, 0.08, len(source)), 0, 1)
+    score[len(np.flatnonzero(detected)) :] *= 0.6  # duplicates score lower
+    det_frame = frame[source]
+    false_count = rng.poisson(2.8, frames)
+    false_frame = np.repeat(np.arange(frames), false_count)
+    m = len(false_frame)
+    false = {
+        "x": rng.uniform(-HALF_RANGE, HALF_RANGE, m),
+        "y": rng.uniform(-HALF_RANGE, HALF_RANGE, m),
+        "z": rng.normal(0.8, 0.1, m),
+        "length": rng.normal(4.6, 0.3, m),
+        "width": rng.normal(1.9, 0.1, m),
+        "height": rng.normal(1.6, 0.1, m),
+        "yaw": rng.uniform(-np.pi, np.pi, m),
+    }
+    det = {k: np.concatenate([det[k], false[k]]) for k in det}
+    det["yaw"] = (det["yaw"] + np.pi) % (2 * np.pi) - np.pi
+    score = np.round(np.concatenate([score, rng.beta(2, 5, m)]), 3)
+    det_frame = np.concatenate([det_frame, false_frame])
+
+    predictions = pa.table(
+        {
+            "log_id": pa.array(log_names[log_of_frame[det_frame]], pa.string()),
+            "frame_id": pa.array(frame_id[det_frame]),
+            "category": pa.array(np.full(len(det_frame), "car", dtype=object), pa.string()),
+            **{k: pa.array(v) for k, v in det.items()},
+            "score": pa.array(score),
+        }
+    )
+    pq.write_table(predictions, run_dir / "predictions.parquet", compression="zstd")
+    (run_dir / "run.json").write_text(
+        json.dumps({"name": "bench", "dataset": str(dataset), "split": "val"}) + "\n"
+    )
+
+    # ground truth: one shard of LOGS_PER_SHARD logs, frames then boxes grouped by frame
+    shards = []
+    for s, first_log in enumerate(range(0, num_logs, LOGS_PER_SHARD)):
+        logs = range(first_log, min(first_log + LOGS_PER_SHARD, num_logs))
+        in_shard = np.isin(log_of_frame, list(logs))
+        frame_tables = [
+            frames_table(
+                str(log_names[log]),
+                frame_id[log_of_frame == log],
+                1_000_000 * np.arange(int((log_of_frame == log).sum())),
+                "val",
+                np.tile(np.eye(4), (int((log_of_frame == log).sum()), 1, 1)),
+            )
+            for log in logs
+        ]
+        rows = np.flatnonzero(in_shard[frame])
+        k = len(rows)
+        sensor_map = pa.MapArray.from_arrays(
+            pa.array(np.zeros(k + 1, dtype=np.int32)),
+            pa.array([], pa.string()),
+            pa.array([], pa.int32()),
+        )
+        boxes = pa.Table.from_arrays(
+            [
+                pa.array(log_names[log_of_frame[frame[rows]]], pa.string()),
+                pa.array(frame_id[frame[rows]]),
+                pa.array([f"t{i}" for i in rows], pa.string()),
+                pa.array(np.full(k, "car", dtype=object), pa.string()),
+                *(pa.array(gt[name][rows]) for name in gt),
+                pa.array(np.zeros(k, dtype=np.int32)),
+                sensor_map.cast(BOXES.field("num_lidar_points_by_sensor").type),
+                pa.nulls(k, pa.float32()),
+                pa.array(valid[rows]),
+            ],
+            schema=BOXES,
+        )
+        name = shard_name(s)
+        write_shard(dataset, name, {"frames": pa.concat_tables(frame_tables), "boxes": boxes})
+        shards.append(name)
+    finalize(dataset, shards, sensors={}, provenance={"command": "bench_eval", "seed": seed})
+    # the same ground truth as one bare boxes Parquet in large row groups (`--gt` input)
+    boxes = pq.read_table(dataset / "boxes")
+    pq.write_table(boxes, root / "boxes.parquet", compression="zstd", row_group_size=1 << 20)
+    return run_dir
+
+
+# -------------------------------------------------------------------------------- baseline
+
+
+def _polygons(x: np.ndarray, y: np.ndarray, length: np.ndarray, width: np.ndarray, yaw):
+    c, s = np.cos(yaw), np.sin(yaw)
+    corners = np.array([(1, 1), (-1, 1), (-1, -1), (1, -1)], dtype=float) * 0.5
+    dx = corners[None, :, 0] * length[:, None]
+    dy = corners[None, :, 1] * width[:, None]
+    px = x[:, None] + c[:, None] * dx - s[:, None] * dy
+    py = y[:, None] + s[:, None] * dx + c[:, None] * dy
+    return shapely.polygons(np.stack([px, py], axis=2))
+
+
+def _baseline_ap(score: np.ndarray, is_tp: np.ndarray, num_gt: int) -> float | None:
+    """VOC all-points AP written independently: one PR point per distinct score."""
+    if num_gt == 0:
+        return None
+    if len(score) == 0:
+        return 0.0
+    order = np.argsort(-score, kind="mergesort")
+    tp = np.cumsum(is_tp[order])
+    fp = np.cumsum(~is_tp[order])
+    s = score[order]
+    keep = np.r_[s[1:] != s[:-1], True]
+    recall = np.r_[0.0, tp[keep] / num_gt, 1.0]
+    precision = np.r_[0.0, tp[keep] / (tp[keep] + fp[keep]), 0.0]
+    for i in range(len(precision) - 2, -1, -1):
+        precision[i] = max(precision[i], precision[i + 1])
+    changes = np.flatnonzero(recall[1:] != recall[:-1])
+    return float(np.sum((recall[changes + 1] - recall[changes]) * precision[changes + 1]))
+
+
+def baseline_evaluate(
+    gt: GroundTruth, pred: Predictions, iou_threshold: float, bucket_width: float
+) -> dict[str, Any]:
+    """The same definitions with shapely: AP, AP per ring, mean depth error (car only)."""
+    g, p = gt.boxes, pred.boxes
+    g_poly = _polygons(g.x, g.y, g.length, g.width, g.yaw)
+    p_poly = _polygons(p.x, p.y, p.length, p.width, p.yaw)
+    g_area = shapely.area(g_poly)
+    p_area = shapely.area(p_poly)
+    # candidate pairs of a frame whose circumscribed circles overlap
+    g_order = np.argsort(g.frame, kind="stable")
+    g_start = np.searchsorted(g.frame[g_order], np.arange(len(gt.frames) + 1))
+    pairs_p, pairs_g = [], []
+    p_order = np.argsort(p.frame, kind="stable")
+    p_start = np.searchsorted(p.frame[p_order], np.arange(len(gt.frames) + 1))
+    for f in range(len(gt.frames)):
+        dets = p_order[p_start[f] : p_start[f + 1]]
+        boxes = g_order[g_start[f] : g_start[f + 1]]
+        if len(dets) == 0 or len(boxes) == 0:
+            continue
+        dd, bb = np.meshgrid(dets, boxes, indexing="ij")
+        pairs_p.append(dd.ravel())
+        pairs_g.append(bb.ravel())
+    pp = np.concatenate(pairs_p)
+    gg = np.concatenate(pairs_g)
+    reach = 0.5 * (np.hypot(p.length[pp], p.width[pp]) + np.hypot(g.length[gg], g.width[gg]))
+    near = np.hypot(p.x[pp] - g.x[gg], p.y[pp] - g.y[gg]) < reach
+    pp, gg = pp[near], gg[near]
+    inter = shapely.area(shapely.intersection(p_poly[pp], g_poly[gg]))
+    iou = inter / (p_area[pp] + g_area[gg] - inter)
+    overlaps: dict[int, list[tuple[int, float]]] = {}
+    for d, b, v in zip(pp.tolist(), gg.tolist(), iou.tolist(), strict=True):
+        overlaps.setdefault(d, []).append((b, v))
+
+    # greedy matching per frame: descending score, file order on ties
+    taken = np.zeros(len(g.x), dtype=bool)
+    status = np.zeros(len(p.x), dtype=np.int8)
+    matched = np.full(len(p.x), -1)
+    order = np.lexsort((np.arange(len(p.x)), -pred.score, p.frame))
+    for d in order.tolist():
+        best, best_iou, ignored = -1, -1.0, False
+        for b, v in overlaps.get(d, ()):
+            if v < iou_threshold:
+                continue
+            if gt.valid[b]:
+                if not taken[b] and v > best_iou:
+                    best, best_iou = b, v
+            else:
+                ignored = True
+        if best >= 0:
+            taken[best] = True
+            status[d], matched[d] = 1, best
+        elif ignored:
+            status[d] = -1
+    scored = status >= 0
+    is_tp = status == 1
+    g_range = np.hypot(g.x, g.y)
+    p_range = np.hypot(p.x, p.y)
+    depth = float(np.mean(np.abs(g_range[matched[is_tp]] - p_range[is_tp])))
+    rings = int(np.floor(g_range[gt.valid].max() / bucket_width)) + 1
+    g_ring = np.floor(g_range / bucket_width).astype(int)
+    p_ring = np.where(is_tp, g_ring[np.maximum(matched, 0)], np.floor(p_range / bucket_width))
+    by_ring = []
+    for r in range(rings):
+        sel = scored & (p_ring == r)
+        by_ring.append(
+            _baseline_ap(pred.score[sel], is_tp[sel], int((gt.valid & (g_ring == r)).sum()))
+        )
+    return {
+        "ap": _baseline_ap(pred.score[scored], is_tp[scored], int(gt.valid.sum())),
+        "ap_by_distance": by_ring,
+        "mean_depth_error_m": depth,
+    }
+
+
+# ------------------------------------------------------------------------------- measuring
+
+
+def timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
+    """(median seconds, peak traced MiB of one call, last result)."""
+    result = None
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - start)
+    tracemalloc.start()
+    fn()
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return float(np.median(times)), peak / 2**20, result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=9000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workdir", type=Path, help="Keep the generated set here (reused).")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.workdir or Path(tmp)
+        run_dir = root / "run"
+        if not (run_dir / "run.json").exists():
+            start = time.perf_counter()
+            make_test_set(root, args.frames, args.seed)
+            print(f"generated {args.frames} frames in {time.perf_counter() - start:.1f} s")
+        settings = EvalSettings()
+        report_run(run_dir, settings)  # warm-up: numba loads (or compiles) its kernels
+
+        report_s, report_mib, _ = timed(lambda: report_run(run_dir, settings), args.repeats)
+        bare = root / "boxes.parquet"
+        bare_s, _, _ = timed(
+            lambda: report_run(run_dir, settings, gt=bare, out=root / "eval_bare"), args.repeats
+        )
+        dataset = root / "dataset"
+        gt_s, _, gt = timed(
+            lambda: load_ground_truth(dataset, "val", with_camera_columns=False), args.repeats
+        )
+        pred_s, _, pred = timed(
+            lambda: load_predictions(run_dir / "predictions.parquet", gt.frames, gt.source),
+            args.repeats,
+        )
+        ours_s, ours_mib, ours = timed(lambda: evaluate(gt, pred, settings), args.repeats)
+        write_s, _, _ = timed(
+            lambda: write_report(ours, root / "eval", title="bench"), args.repeats
+        )
+        base_s, base_mib, base = timed(
+            lambda: baseline_evaluate(gt, pred, settings.iou_threshold, settings.bucket_width),
+            1,
+        )
+
+    head = ours.headline
+    rings = [r.ap for r in head.ap_by_distance]
+    agree = (
+        abs(head.ap - base["ap"]) < 1e-9
+        and abs(head.mean_depth_error_m - base["mean_depth_error_m"]) < 1e-9
+        and len(rings) == len(base["ap_by_distance"])
+        and all(
+            (a is None and b is None) or (a is not None and b is not None and abs(a - b) < 1e-9)
+            for a, b in zip(rings, base["ap_by_distance"], strict=True)
+        )
+    )
+    print(
+        f"{len(gt.frames)} frames, {head.num_gt + head.num_gt_ignored} ground-truth cars "
+        f"({head.num_gt_ignored} ignored), {len(pred)} detections; AP {100 * head.ap:.2f}%, "
+        f"mean depth error {100 * head.mean_depth_error_m:.1f} cm, {len(rings)} rings"
+    )
+    print(f"{'step (median of ' + str(args.repeats) + ')':<46}{'seconds':>9}{'peak MiB':>10}")
+    print(f"{'report end to end (ours)':<46}{report_s:>9.3f}{report_mib:>10.1f}")
+    print(f"{'  load ground truth (dataset reader)':<46}{gt_s:>9.3f}")
+    print(f"{'  load predictions':<46}{pred_s:>9.3f}")
+    print(f"{'  evaluate: match, AP, all rings, depth':<46}{ours_s:>9.3f}{ours_mib:>10.1f}")
+    print(f"{'  write metrics.json, report.md, 2 plots':<46}{write_s:>9.3f}")
+    print(f"{'report end to end, --gt boxes.parquet':<46}{bare_s:>9.3f}")
+    print(f"{'evaluate, shapely baseline (same arrays)':<46}{base_s:>9.3f}{base_mib:>10.1f}")
+    print(f"ratio baseline / ours, evaluate: {base_s / ours_s:.1f}x")
+    end_to_end = (base_s + report_s - ours_s) / report_s
+    print(f"ratio baseline / ours, report end to end (same reading and plots): {end_to_end:.1f}x")
+    print(f"results agree with the baseline (AP, every ring, depth error, 1e-9): {agree}")
+    print(f"process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    print(f"Arrow memory pool peak: {pa.default_memory_pool().max_memory() / 2**20:.0f} MiB")
+    print("(peak MiB: tracemalloc, numpy and Python allocations of one call)")
+    if not agree:
+        raise SystemExit("ours and the baseline disagree")
+
+
+if __name__ == "__main__":
+    main()

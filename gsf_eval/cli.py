@@ -1,0 +1,179 @@
+"""`gsf-eval`: score a run directory, or compare several. Commands stay thin; see report.py."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from gsf_data.errors import DatasetError
+from gsf_eval.average_precision import AP_STYLES
+from gsf_eval.errors import EvaluationError
+from gsf_eval.settings import EvalSettings
+
+
+@click.group()
+def main() -> None:
+    """Score detections: BEV AP by distance, mean depth error, reports and comparisons."""
+
+
+def _evaluation_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """The options every command shares: where ground truth comes from and what is measured."""
+    options = [
+        click.option(
+            "--gt",
+            type=click.Path(path_type=Path),
+            help="Ground truth: a dataset, or a boxes Parquet (boxes columns, `valid` "
+            "optional); default: the dataset named in run.json.",
+        ),
+        click.option("--split", help="Split to evaluate (default: run.json's, else all frames)."),
+        click.option(
+            "--class",
+            "category",
+            default="car",
+            show_default=True,
+            help="Headline class; per-class results cover every class present.",
+        ),
+        click.option(
+            "--iou",
+            "iou_threshold",
+            default=0.5,
+            show_default=True,
+            type=float,
+            help="BEV IoU a match needs.",
+        ),
+        click.option(
+            "--ap-style",
+            default="all-points",
+            show_default=True,
+            type=click.Choice(AP_STYLES),
+            help="all-points: area under the precision envelope (VOC 2010+); r40: KITTI's "
+            "40 recall points; coco101: COCO's 101.",
+        ),
+        click.option(
+            "--bucket-width",
+            default=5.0,
+            show_default=True,
+            type=float,
+            help="Width of the radial distance rings, metres.",
+        ),
+        click.option(
+            "--max-range",
+            type=float,
+            help="Evaluate only within this ground range, metres (ground truth beyond is "
+            "ignored, detections beyond dropped).",
+        ),
+        click.option(
+            "--visible-in",
+            metavar="CAM[,CAM...]",
+            help="Evaluate only objects visible in every named camera (visibility component) "
+            "and detections centred in every camera's view.",
+        ),
+        click.option(
+            "--min-visible",
+            default=0.0,
+            show_default=True,
+            type=float,
+            help="With --visible-in: a box is visible in a camera when its fraction > this.",
+        ),
+        click.option(
+            "--visibility",
+            type=click.Path(path_type=Path),
+            help="Visibility table (Parquet) to use instead of the dataset's component.",
+        ),
+        click.option(
+            "--depth-axis",
+            metavar="CAMERA",
+            help="Measure depth along this camera's optical axis (default: ground range).",
+        ),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def _settings(options: dict[str, Any]) -> EvalSettings:
+    visible = options.pop("visible_in")
+    return EvalSettings(
+        category=options.pop("category"),
+        iou_threshold=options.pop("iou_threshold"),
+        ap_style=options.pop("ap_style"),
+        bucket_width=options.pop("bucket_width"),
+        max_range=options.pop("max_range"),
+        visible_in=tuple(c.strip() for c in visible.split(",")) if visible else (),
+        min_visible=options.pop("min_visible"),
+        depth_axis=options.pop("depth_axis"),
+    )
+
+
+def _clear_errors(command: Callable[..., None]) -> Callable[..., None]:
+    """Bad input is one line on stderr and exit status 1, never a traceback."""
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> None:
+        try:
+            command(*args, **kwargs)
+        except (EvaluationError, DatasetError) as e:
+            click.echo(f"error: {e}", err=True)
+            raise SystemExit(1) from None
+        except OSError as e:
+            click.echo(f"error: {e.filename or ''}: {e.strerror or e}", err=True)
+            raise SystemExit(1) from None
+
+    return wrapper
+
+
+@main.command("report")
+@click.argument("run_dir", type=click.Path(path_type=Path))
+@_evaluation_options
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    help="Directory for the report (default: RUN_DIR/eval).",
+)
+@_clear_errors
+def report_command(run_dir: Path, out: Path | None, **options: Any) -> None:
+    """Evaluate RUN_DIR/predictions.parquet and write RUN_DIR/eval/.
+
+    Writes metrics.json, report.md, ap_vs_distance.png and pr_curve.png, and prints a short
+    table.
+    """
+    from gsf_eval.report import report_run, summary_table
+
+    gt, split, visibility = options.pop("gt"), options.pop("split"), options.pop("visibility")
+    evaluation, _, out_dir = report_run(
+        run_dir, _settings(options), gt=gt, split=split, visibility=visibility, out=out
+    )
+    for warning in evaluation.warnings:
+        click.echo(f"warning: {warning}", err=True)
+    click.echo(summary_table(evaluation))
+    click.echo(f"wrote {out_dir}")
+
+
+@main.command("compare")
+@click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Directory for comparison.md, comparison.csv and ap_vs_distance.png.",
+)
+@_evaluation_options
+@_clear_errors
+def compare_command(run_dirs: tuple[Path, ...], out: Path, **options: Any) -> None:
+    """Evaluate every RUN_DIR the same way; one table (markdown, CSV) and one plot."""
+    from gsf_eval.compare import compare_runs, comparison_markdown, write_comparison
+
+    gt, split, visibility = options.pop("gt"), options.pop("split"), options.pop("visibility")
+    runs = compare_runs(
+        list(run_dirs), _settings(options), gt=gt, split=split, visibility=visibility
+    )
+    for run in runs:
+        for warning in run.evaluation.warnings:
+            click.echo(f"warning: {run.label}: {warning}", err=True)
+    write_comparison(runs, out)
+    click.echo(comparison_markdown(runs), nl=False)
+    click.echo(f"wrote {out}")

@@ -1,0 +1,174 @@
+"""`gsf-eval compare`: several runs, measured the same way, in one table and one plot.
+
+Every run is evaluated afresh with the same settings (so a table never mixes definitions);
+runs on the same ground truth share one load of it. The table follows the paper's: AP@IoU
+(%), mean depth error and inference latency where run.json records it.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from gsf_data.atomic import atomic_write_bytes
+from gsf_eval.errors import EvaluationError
+from gsf_eval.evaluate import evaluate_run
+from gsf_eval.ground_truth import GroundTruth, load_ground_truth
+from gsf_eval.metrics import Evaluation
+from gsf_eval.plots import plot_ap_vs_distance
+from gsf_eval.report import centimetres, describe_settings, percent
+from gsf_eval.run_dir import RunInfo, read_run
+from gsf_eval.settings import EvalSettings
+
+TABLE_MD = "comparison.md"
+TABLE_CSV = "comparison.csv"
+PLOT = "ap_vs_distance.png"
+
+
+@dataclass(frozen=True)
+class ComparedRun:
+    """One row of a comparison: the run and its evaluation; label unique among the runs."""
+
+    label: str
+    run: RunInfo
+    evaluation: Evaluation
+
+
+def compare_runs(
+    run_dirs: Sequence[Path | str],
+    settings: EvalSettings | None = None,
+    *,
+    gt: Path | str | None = None,
+    split: str | None = None,
+    visibility: Path | str | None = None,
+) -> list[ComparedRun]:
+    """Evaluate each run with the same settings; see evaluate_run for gt, split, visibility."""
+    if not run_dirs:
+        raise EvaluationError("compare: no run directories given; expected at least one")
+    settings = settings or EvalSettings()
+    loaded: dict[tuple[str, str | None], GroundTruth] = {}
+    results = []
+    for run_dir in run_dirs:
+        run = read_run(run_dir)
+        source = gt if gt is not None else run.dataset
+        truth: Path | str | GroundTruth | None = None
+        if source is not None:
+            use_split = split if split is not None else run.split
+            key = (str(Path(source).resolve()), use_split)
+            if key not in loaded:
+                loaded[key] = load_ground_truth(
+                    source,
+                    use_split,
+                    with_camera_columns=settings.uses_cameras,
+                )
+            truth = loaded[key]
+        evaluation, run = evaluate_run(
+            run_dir, settings, gt=truth, split=split, visibility=visibility
+        )
+        results.append((run, evaluation))
+    labels = _unique_labels([run for run, _ in results])
+    return [
+        ComparedRun(label=label, run=run, evaluation=evaluation)
+        for label, (run, evaluation) in zip(labels, results, strict=True)
+    ]
+
+
+def write_comparison(runs: Sequence[ComparedRun], out_dir: Path) -> list[Path]:
+    """comparison.md, comparison.csv and ap_vs_distance.png (a line per run) in `out_dir`."""
+    if not runs:
+        raise EvaluationError("compare: nothing to write; expected at least one run")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    settings = runs[0].evaluation.settings
+    markdown = out_dir / TABLE_MD
+    atomic_write_bytes(markdown, comparison_markdown(runs).encode())
+    table = out_dir / TABLE_CSV
+    atomic_write_bytes(table, comparison_csv(runs).encode())
+    plot = plot_ap_vs_distance(
+        [(r.label, r.evaluation.headline.ap_by_distance) for r in runs],
+        out_dir / PLOT,
+        title=f"{settings.category}: BEV AP by distance ({describe_settings(settings)})",
+        iou_threshold=settings.iou_threshold,
+        show_counts=False,
+    )
+    return [markdown, table, plot]
+
+
+def comparison_markdown(runs: Sequence[ComparedRun]) -> str:
+    settings = runs[0].evaluation.settings
+    iou = f"{settings.iou_threshold:g}"
+    devices = sorted({r.run.device for r in runs if r.run.device})
+    lines = [
+        f"{settings.category}: BEV AP ({describe_settings(settings)}); depth error over matched "
+        "objects; latency: mean inference ms per frame"
+        + (f" on {', '.join(devices)}" if devices else ""),
+        "",
+        f"| run | AP@{iou} (%) | mean depth error (cm) | latency (ms) |",
+        "|---|---:|---:|---:|",
+    ]
+    for r in runs:
+        head = r.evaluation.headline
+        latency = "n/a" if r.run.latency_ms_mean is None else f"{r.run.latency_ms_mean:.1f}"
+        lines.append(
+            f"| {r.label} | {percent(head.ap)} | {centimetres(head.mean_depth_error_m)} | "
+            f"{latency} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def comparison_csv(runs: Sequence[ComparedRun]) -> str:
+    """One row per run; AP as a fraction in [0, 1], depth error in metres, latency in ms."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(
+        [
+            "run",
+            "path",
+            "category",
+            "iou_threshold",
+            "ap_style",
+            "ap",
+            "mean_depth_error_m",
+            "latency_ms_mean",
+            "latency_ms_p95",
+            "device",
+            "num_gt",
+            "num_pred",
+            "num_tp",
+            "num_frames",
+        ]
+    )
+    for r in runs:
+        head = r.evaluation.headline
+        settings = r.evaluation.settings
+        writer.writerow(
+            [
+                r.label,
+                str(r.run.path),
+                head.category,
+                settings.iou_threshold,
+                settings.ap_style,
+                _blank(head.ap),
+                _blank(head.mean_depth_error_m),
+                _blank(r.run.latency_ms_mean),
+                _blank(r.run.latency_ms_p95),
+                r.run.device or "",
+                head.num_gt,
+                head.num_pred,
+                head.num_tp,
+                r.evaluation.num_frames,
+            ]
+        )
+    return buffer.getvalue()
+
+
+def _blank(value: float | None) -> str:
+    return "" if value is None else repr(float(value))
+
+
+def _unique_labels(runs: Sequence[RunInfo]) -> list[str]:
+    """Run names, made unique by their paths where two runs share a name."""
+    names = [run.name for run in runs]
+    return [f"{run.name} ({run.path})" if names.count(run.name) > 1 else run.name for run in runs]

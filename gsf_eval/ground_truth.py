@@ -1,0 +1,158 @@
+"""Ground truth: the boxes of the evaluated frames, from a gsf dataset or a bare boxes Parquet.
+
+A dataset gives every frame of the asked-for split (frames without boxes included, so a
+detection there is a false positive, not an error) and the camera calibration and visibility
+that region filters and camera depth need. A bare Parquet has the boxes component's columns
+(docs/format.md), `valid` optional (all valid without it); its frames are those it has rows
+for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from gsf_data.dataset import Dataset
+from gsf_eval.box_table import (
+    BEV_COLUMNS,
+    GEOMETRY_COLUMNS,
+    BoxArrays,
+    boxes_from_table,
+    checked_table,
+    locate_frames,
+)
+from gsf_eval.errors import EvaluationError
+from gsf_eval.frame_index import FrameIndex
+
+REQUIRED_COLUMNS = {
+    "log_id": "string",
+    "frame_id": "integer",
+    "category": "string",
+    **{name: "number" for name in GEOMETRY_COLUMNS},
+}
+OPTIONAL_COLUMNS = {"valid": "bool", "track_id": "string"}
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruth:
+    """Ground-truth boxes of the evaluated frames.
+
+    frames: every evaluated frame; boxes: (N,) boxes, ego frame; valid: (N,) bool, False for
+    an ignored box (never a false negative; a detection matching it is dropped); track_id:
+    (N,) object str, or None where the source has none; source: where it came from, for
+    messages; dataset: the dataset it was read from (calibration, visibility), None for a
+    bare table.
+    """
+
+    frames: FrameIndex
+    boxes: BoxArrays
+    valid: np.ndarray
+    track_id: np.ndarray | None
+    source: str
+    dataset: Dataset | None = None
+
+    def __len__(self) -> int:
+        return len(self.boxes)
+
+
+def load_ground_truth(
+    path: Path | str, split: str | None = None, *, with_camera_columns: bool = True
+) -> GroundTruth:
+    """Ground truth from a dataset directory (frames of `split`, all for None) or a Parquet file.
+
+    A bare Parquet file has no splits; `split` is then ignored. with_camera_columns=False
+    skips a dataset's z and track_id columns, which only camera filters and camera depth
+    need (reading a column of a large dataset costs about as much as matching it).
+    """
+    path = Path(path)
+    if path.is_dir():
+        return _from_dataset(Dataset.open(path), split, with_camera_columns)
+    if not path.exists():
+        raise EvaluationError(
+            f"{path}: not found; expected a gsf dataset directory or a boxes Parquet file"
+        )
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as e:
+        raise EvaluationError(
+            f"{path}: cannot read Parquet ({e}); expected a boxes Parquet file (or a dataset)"
+        ) from None
+    return ground_truth_from_table(table, str(path))
+
+
+def ground_truth_from_table(table: pa.Table, where: str) -> GroundTruth:
+    """Ground truth from a bare boxes table: its frames are the ones it has rows for."""
+    table = checked_table(table, where, REQUIRED_COLUMNS)
+    table = _checked_optional(table, where)
+    frames = _distinct_frames(table, where)
+    positions = locate_frames(table, frames, where, where, strict=True)
+    return _with_boxes(table, frames, positions, where, source=where, dataset=None)
+
+
+def _from_dataset(ds: Dataset, split: str | None, with_camera_columns: bool) -> GroundTruth:
+    # the reader's cached frame keys: the frames shards are read once, for its checks and ours
+    keys = [ds.shard_frame_keys(shard) for shard in range(len(ds.shard_names))]
+    log_id = pa.array(np.concatenate([k.log_id for k in keys]).tolist(), pa.string())
+    frame_id = np.concatenate([k.frame_id for k in keys])
+    frames = FrameIndex.of(log_id, frame_id, f"{ds.root}/frames")
+    columns = ["log_id", "frame_id", "category", *BEV_COLUMNS, "valid"]
+    if with_camera_columns:
+        columns += ["z", "track_id"]
+    table = ds.read_component("boxes", columns=columns)
+    positions = locate_frames(table, frames, f"{ds.root}/boxes", str(ds.root), strict=True)
+    source = str(ds.root)
+    if split is not None:
+        # ds.frame_indices raises, naming the splits there are, for an unknown split
+        evaluated = np.zeros(len(frames), dtype=bool)
+        evaluated[ds.frame_indices(split)] = True
+        renumber = np.cumsum(evaluated) - 1
+        keep = evaluated[positions]
+        table = table.filter(pa.array(keep))
+        positions = renumber[positions[keep]]
+        frames = frames.take(np.flatnonzero(evaluated))
+        source = f"{ds.root} (split {split!r})"
+    return _with_boxes(table, frames, positions, f"{ds.root}/boxes", source=source, dataset=ds)
+
+
+def _with_boxes(
+    table: pa.Table,
+    frames: FrameIndex,
+    positions: np.ndarray,
+    where: str,
+    *,
+    source: str,
+    dataset: Dataset | None,
+) -> GroundTruth:
+    boxes = boxes_from_table(table, positions, where)
+    valid = (
+        table.column("valid").to_numpy(zero_copy_only=False).astype(bool)
+        if "valid" in table.column_names
+        else np.ones(len(boxes), dtype=bool)
+    )
+    track_id = (
+        np.asarray(table.column("track_id").to_numpy(zero_copy_only=False), dtype=object)
+        if "track_id" in table.column_names
+        else None
+    )
+    return GroundTruth(
+        frames=frames,
+        boxes=boxes,
+        valid=valid,
+        track_id=track_id,
+        source=source,
+        dataset=dataset,
+    )
+
+
+def _checked_optional(table: pa.Table, where: str) -> pa.Table:
+    present = {k: v for k, v in OPTIONAL_COLUMNS.items() if k in table.column_names}
+    return checked_table(table, where, present) if present else table
+
+
+def _distinct_frames(table: pa.Table, where: str) -> FrameIndex:
+    keys = table.select(["log_id", "frame_id"]).group_by(["log_id", "frame_id"]).aggregate([])
+    return FrameIndex.of(keys.column("log_id"), keys.column("frame_id").to_numpy(), where)

@@ -1,0 +1,136 @@
+"""The results of an evaluation, and their JSON form (`metrics.json`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from gsf_eval.average_precision import PrecisionRecall
+from gsf_eval.settings import EvalSettings
+
+
+@dataclass(frozen=True)
+class BucketMetrics:
+    """One distance ring [min_m, max_m) of one class.
+
+    ap: in [0, 1], None without counted ground truth in the ring; num_gt: counted ground truth
+    in the ring; num_tp: true positives whose ground truth is in it; num_fp: false positives
+    centred in it; mean_depth_error_m: over those true positives (None without any).
+    """
+
+    min_m: float
+    max_m: float
+    ap: float | None
+    num_gt: int
+    num_tp: int
+    num_fp: int
+    mean_depth_error_m: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "min_m": self.min_m,
+            "max_m": self.max_m,
+            "ap": self.ap,
+            "num_gt": self.num_gt,
+            "num_tp": self.num_tp,
+            "num_fp": self.num_fp,
+            "mean_depth_error_m": self.mean_depth_error_m,
+        }
+
+
+@dataclass(frozen=True)
+class ClassMetrics:
+    """Every figure of one class.
+
+    ap: in [0, 1], None without counted ground truth. num_gt: counted ground truth;
+    num_gt_ignored: invalid or outside the region. num_pred: detections of the class;
+    num_tp + num_fp + num_pred_ignored + num_pred_outside = num_pred, where ignored ones
+    matched ignored ground truth and outside ones were centred outside the region.
+    curve: the precision-recall curve behind ap.
+    """
+
+    category: str
+    ap: float | None
+    mean_depth_error_m: float | None
+    num_gt: int
+    num_gt_ignored: int
+    num_pred: int
+    num_tp: int
+    num_fp: int
+    num_pred_ignored: int
+    num_pred_outside: int
+    ap_by_distance: tuple[BucketMetrics, ...]
+    curve: PrecisionRecall = field(compare=False, repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "category": self.category,
+            "ap": self.ap,
+            "mean_depth_error_m": self.mean_depth_error_m,
+            "num_gt": self.num_gt,
+            "num_gt_ignored": self.num_gt_ignored,
+            "num_pred": self.num_pred,
+            "num_tp": self.num_tp,
+            "num_fp": self.num_fp,
+            "num_pred_ignored": self.num_pred_ignored,
+            "num_pred_outside": self.num_pred_outside,
+            "ap_by_distance": [b.to_json() for b in self.ap_by_distance],
+        }
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """An evaluation: the headline class's metrics, every class's, and what was measured.
+
+    per_class: every class present in the ground truth or the detections, by name order.
+    ground_truth, predictions: where they came from; num_frames: frames evaluated.
+    warnings: things a reader must know (no detections, no ground truth of the class ...).
+    """
+
+    settings: EvalSettings
+    headline: ClassMetrics
+    per_class: tuple[ClassMetrics, ...]
+    num_frames: int
+    ground_truth: str
+    predictions: str
+    warnings: tuple[str, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        """The metrics.json object; AP and depth error null where undefined."""
+        head = self.headline.to_json()
+        data: dict[str, Any] = {
+            "ap": head.pop("ap"),
+            "mean_depth_error_m": head.pop("mean_depth_error_m"),
+            "num_gt": head.pop("num_gt"),
+            "num_pred": head.pop("num_pred"),
+            "num_tp": head.pop("num_tp"),
+            "iou_threshold": self.settings.iou_threshold,
+            "ap_style": self.settings.ap_style,
+            "ap_by_distance": head.pop("ap_by_distance"),
+            **head,
+            "per_class": {m.category: _class_json(m) for m in self.per_class},
+            "num_frames": self.num_frames,
+            "settings": self.settings.to_json(),
+            "ground_truth": self.ground_truth,
+            "predictions": self.predictions,
+            "warnings": list(self.warnings),
+        }
+        return _finite(data)
+
+
+def _class_json(metrics: ClassMetrics) -> dict[str, Any]:
+    data = metrics.to_json()
+    del data["category"]
+    return data
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no NaN: any non-finite float becomes null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value

@@ -1,0 +1,135 @@
+"""The report's figures: AP against distance and precision against recall (PNG).
+
+Figures are drawn on matplotlib's Agg canvas directly (no pyplot), so plotting needs no
+display, keeps no global state between calls and is safe in worker processes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from gsf_data.atomic import atomic_path
+from gsf_eval.average_precision import PrecisionRecall
+from gsf_eval.metrics import BucketMetrics
+
+_DPI = 110
+
+
+def plot_ap_vs_distance(
+    series: Sequence[tuple[str, Sequence[BucketMetrics]]],
+    path: Path,
+    *,
+    title: str,
+    iou_threshold: float,
+    show_counts: bool = True,
+) -> Path:
+    """AP (%) per distance ring, one line per (label, rings); below, ground truth per ring.
+
+    Rings without counted ground truth have no AP and leave a gap in their line. The counts
+    panel shows the first series' ground truth (show_counts=False leaves it out).
+    """
+    figure = Figure(figsize=(8.0, 5.2 if show_counts else 4.2), dpi=_DPI)
+    FigureCanvasAgg(figure)
+    if show_counts:
+        top, bottom = figure.subplots(
+            2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1], "hspace": 0.08}
+        )
+    else:
+        top, bottom = figure.subplots(1, 1), None
+    edges: list[float] = []
+    for label, rings in series:
+        if not rings:
+            continue
+        edges = [rings[0].min_m, *(r.max_m for r in rings)]
+        middle = np.array([(r.min_m + r.max_m) / 2 for r in rings])
+        ap = np.array([np.nan if r.ap is None else 100.0 * r.ap for r in rings])
+        top.plot(middle, ap, marker="o", linewidth=1.8, label=label)
+    top.set_ylabel(f"BEV AP@{iou_threshold:g} (%)")
+    top.set_ylim(0, 102)
+    top.grid(True, alpha=0.3)
+    top.set_title(title)
+    top.legend(loc="lower left", fontsize="small")
+    axis = top
+    if bottom is not None and series and series[0][1]:
+        rings = series[0][1]
+        bottom.bar(
+            [(r.min_m + r.max_m) / 2 for r in rings],
+            [r.num_gt for r in rings],
+            width=[0.85 * (r.max_m - r.min_m) for r in rings],
+            color="0.6",
+        )
+        bottom.set_ylabel("ground truth\n(boxes)")
+        bottom.grid(True, axis="y", alpha=0.3)
+        axis = bottom
+    if edges:
+        axis.set_xlim(edges[0], edges[-1])
+        if len(edges) <= 25:
+            axis.set_xticks(edges)
+    axis.set_xlabel("distance from the ego vehicle, ground plane (m)")
+    _save(figure, path)
+    return path
+
+
+def plot_precision_recall(
+    curves: Sequence[tuple[str, PrecisionRecall, float | None]],
+    path: Path,
+    *,
+    title: str,
+) -> Path:
+    """Precision against recall, one line per (label, curve, AP) with its AP in the legend.
+
+    The solid line is the precision envelope (what all-points AP integrates); the faint one
+    the raw precision at each score threshold.
+    """
+    figure = Figure(figsize=(6.0, 5.0), dpi=_DPI)
+    FigureCanvasAgg(figure)
+    axis = figure.subplots(1, 1)
+    for label, curve, ap in curves:
+        if curve.num_gt == 0 or len(curve.tp) == 0:
+            continue
+        shown = _thinned(curve.recall)
+        recall = np.concatenate([[0.0], curve.recall[shown]])
+        envelope = curve.envelope()[shown]
+        envelope = np.concatenate([[envelope[0]], envelope])
+        text = "n/a" if ap is None else f"{100 * ap:.1f}%"
+        (line,) = axis.step(recall, envelope, where="pre", label=f"{label} (AP {text})")
+        axis.plot(
+            curve.recall[shown],
+            curve.precision[shown],
+            color=line.get_color(),
+            alpha=0.3,
+            linewidth=0.8,
+        )
+    axis.set_xlabel("recall (share of ground-truth boxes found)")
+    axis.set_ylabel("precision (share of detections correct)")
+    axis.set_xlim(0, 1.0)
+    axis.set_ylim(0, 1.02)
+    axis.grid(True, alpha=0.3)
+    axis.set_title(title)
+    if axis.get_legend_handles_labels()[0]:
+        axis.legend(loc="lower left", fontsize="small")
+    else:
+        axis.text(0.5, 0.5, "no detections or no ground truth", ha="center", va="center")
+    _save(figure, path)
+    return path
+
+
+def _thinned(recall: np.ndarray, points: int = 2000) -> np.ndarray:
+    """Indices of at most ~2 * points curve points: the last at each of `points` recall steps
+    and the first and last overall. A detector with float scores has one point per detection,
+    which no figure can show and which makes drawing slow."""
+    if len(recall) <= 2 * points:
+        return np.arange(len(recall))
+    steps = np.searchsorted(recall, np.linspace(0.0, recall[-1], points), side="right") - 1
+    return np.unique(np.concatenate([[0], np.clip(steps, 0, None), [len(recall) - 1]]))
+
+
+def _save(figure: Figure, path: Path) -> None:
+    # a temporary name and a rename: a half-drawn PNG never sits under the final name
+    with atomic_path(Path(path)) as tmp:
+        figure.savefig(tmp, format="png", bbox_inches="tight")

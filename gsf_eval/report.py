@@ -1,0 +1,179 @@
+"""`gsf-eval report`: RUN_DIR/eval/ with metrics.json, report.md and the two plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from gsf_data.atomic import atomic_write_bytes
+from gsf_eval.evaluate import evaluate_run
+from gsf_eval.ground_truth import GroundTruth
+from gsf_eval.metrics import ClassMetrics, Evaluation
+from gsf_eval.plots import plot_ap_vs_distance, plot_precision_recall
+from gsf_eval.run_dir import RunInfo
+from gsf_eval.settings import EvalSettings
+
+METRICS = "metrics.json"
+REPORT = "report.md"
+AP_VS_DISTANCE = "ap_vs_distance.png"
+PR_CURVE = "pr_curve.png"
+
+
+def report_run(
+    run_dir: Path | str,
+    settings: EvalSettings | None = None,
+    *,
+    gt: Path | str | GroundTruth | None = None,
+    split: str | None = None,
+    visibility: Path | str | None = None,
+    out: Path | str | None = None,
+) -> tuple[Evaluation, RunInfo, Path]:
+    """Evaluate a run and write its report to `out` (default RUN_DIR/eval); see evaluate_run."""
+    evaluation, run = evaluate_run(run_dir, settings, gt=gt, split=split, visibility=visibility)
+    out_dir = Path(out) if out is not None else run.eval_dir
+    write_report(evaluation, out_dir, title=run.name)
+    return evaluation, run, out_dir
+
+
+def write_report(evaluation: Evaluation, out_dir: Path, *, title: str) -> list[Path]:
+    """metrics.json, report.md, ap_vs_distance.png and pr_curve.png in `out_dir`."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    settings = evaluation.settings
+    head = evaluation.headline
+    metrics = out_dir / METRICS
+    atomic_write_bytes(metrics, (json.dumps(evaluation.to_json(), indent=2) + "\n").encode())
+    report = out_dir / REPORT
+    atomic_write_bytes(report, markdown_report(evaluation, title).encode())
+    plots = [
+        plot_ap_vs_distance(
+            [(f"{title}: {head.category}", head.ap_by_distance)],
+            out_dir / AP_VS_DISTANCE,
+            title=f"{head.category}: BEV AP by distance ({describe_settings(settings)})",
+            iou_threshold=settings.iou_threshold,
+        ),
+        plot_precision_recall(
+            [(m.category, m.curve, m.ap) for m in _with_truth(evaluation)],
+            out_dir / PR_CURVE,
+            title=f"{title}: precision-recall, BEV IoU >= {settings.iou_threshold:g}",
+        ),
+    ]
+    return [metrics, report, *plots]
+
+
+def describe_settings(settings: EvalSettings) -> str:
+    """One line saying what was measured, e.g. "IoU 0.5, all-points AP, < 50 m"."""
+    parts = [f"IoU {settings.iou_threshold:g}", f"{settings.ap_style} AP"]
+    if settings.max_range is not None:
+        parts.append(f"< {settings.max_range:g} m")
+    if settings.visible_in:
+        parts.append(f"visible in {' and '.join(settings.visible_in)}")
+    return ", ".join(parts)
+
+
+def summary_table(evaluation: Evaluation) -> str:
+    """The short plain-text table the command prints."""
+    settings = evaluation.settings
+    lines = [
+        f"{evaluation.num_frames} frames; {describe_settings(settings)}; depth: "
+        f"{_depth_axis(settings)}",
+        f"{'class':<14}{'AP (%)':>8}{'depth err (cm)':>16}{'GT':>9}{'TP':>9}{'FP':>9}",
+    ]
+    for m in _ordered(evaluation):
+        lines.append(
+            f"{m.category:<14}{percent(m.ap):>8}{centimetres(m.mean_depth_error_m):>16}"
+            f"{m.num_gt:>9}{m.num_tp:>9}{m.num_fp:>9}"
+        )
+    head = evaluation.headline
+    rings = " ".join(
+        f"{r.min_m:g}-{r.max_m:g}:{percent(r.ap)}" for r in head.ap_by_distance if r.num_gt
+    )
+    lines.append(f"{head.category} AP (%) by distance (m): {rings or 'no ground truth'}")
+    return "\n".join(lines)
+
+
+def markdown_report(evaluation: Evaluation, title: str) -> str:
+    settings = evaluation.settings
+    head = evaluation.headline
+    out = [
+        f"# Evaluation: {title}",
+        "",
+        f"- ground truth: `{evaluation.ground_truth}` ({evaluation.num_frames} frames)",
+        f"- predictions: `{evaluation.predictions}`",
+        f"- headline class: {head.category}; BEV IoU >= {settings.iou_threshold:g}; "
+        f"AP style {settings.ap_style}",
+        f"- region: {_region(settings)}",
+        f"- depth: {_depth_axis(settings)}",
+        "",
+    ]
+    if evaluation.warnings:
+        out += ["**Warnings**", "", *(f"- {w}" for w in evaluation.warnings), ""]
+    out += [
+        "## Summary",
+        "",
+        "| class | AP (%) | mean depth error (cm) | GT | GT ignored | detections | TP | FP "
+        "| dropped (ignored GT) | dropped (outside) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for m in _ordered(evaluation):
+        out.append(
+            f"| {m.category} | {percent(m.ap)} | {centimetres(m.mean_depth_error_m)} | "
+            f"{m.num_gt} | {m.num_gt_ignored} | {m.num_pred} | {m.num_tp} | {m.num_fp} | "
+            f"{m.num_pred_ignored} | {m.num_pred_outside} |"
+        )
+    out += [
+        "",
+        f"## {head.category}: AP by distance",
+        "",
+        "A true positive counts in its ground truth's ring, a false positive in its own.",
+        "",
+        "| distance (m) | AP (%) | GT | TP | FP | mean depth error (cm) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in head.ap_by_distance:
+        out.append(
+            f"| {r.min_m:g}-{r.max_m:g} | {percent(r.ap)} | {r.num_gt} | {r.num_tp} | "
+            f"{r.num_fp} | {centimetres(r.mean_depth_error_m)} |"
+        )
+    out += [
+        "",
+        f"![AP by distance]({AP_VS_DISTANCE})",
+        "",
+        f"![precision-recall]({PR_CURVE})",
+        "",
+    ]
+    return "\n".join(out)
+
+
+def percent(ap: float | None) -> str:
+    return "n/a" if ap is None else f"{100.0 * ap:.1f}"
+
+
+def centimetres(metres: float | None) -> str:
+    return "n/a" if metres is None else f"{100.0 * metres:.1f}"
+
+
+def _ordered(evaluation: Evaluation) -> list[ClassMetrics]:
+    """The headline class first, then the others by name."""
+    head = evaluation.headline
+    return [head, *(m for m in evaluation.per_class if m.category != head.category)]
+
+
+def _with_truth(evaluation: Evaluation) -> list[ClassMetrics]:
+    return [m for m in _ordered(evaluation) if m.num_gt > 0]
+
+
+def _region(settings: EvalSettings) -> str:
+    parts = []
+    if settings.max_range is not None:
+        parts.append(f"ground range < {settings.max_range:g} m")
+    if settings.visible_in:
+        parts.append(
+            f"visible in {', '.join(settings.visible_in)} (fraction > {settings.min_visible:g})"
+        )
+    return "; ".join(parts) if parts else "everything"
+
+
+def _depth_axis(settings: EvalSettings) -> str:
+    if settings.depth_axis is None:
+        return "ground-plane range from the ego origin"
+    return f"along the optical axis of camera {settings.depth_axis}"

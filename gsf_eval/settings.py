@@ -1,0 +1,64 @@
+"""What an evaluation measures: class, IoU threshold, AP style, buckets, region, depth axis."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from gsf_eval.average_precision import AP_STYLES
+from gsf_eval.errors import EvaluationError
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """One evaluation's definitions (docs/evaluation.md).
+
+    category: the headline class (per-class results cover every class present anyway).
+    iou_threshold: BEV IoU a match needs, in (0, 1]. ap_style: one of AP_STYLES.
+    bucket_width: metres per distance ring. max_range: metres; ground truth at or beyond it
+    is ignored and detections centred there are dropped; None: no limit, rings up to the
+    farthest counted ground truth. visible_in: cameras a box must be visible in (fraction >
+    min_visible in each) and a detection's centre must project into. depth_axis: camera whose
+    optical axis measures depth; None: ground-plane range from the ego origin.
+    """
+
+    category: str = "car"
+    iou_threshold: float = 0.5
+    ap_style: str = "all-points"
+    bucket_width: float = 5.0
+    max_range: float | None = None
+    visible_in: tuple[str, ...] = ()
+    min_visible: float = 0.0
+    depth_axis: str | None = None
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.iou_threshold <= 1.0:
+            raise EvaluationError(f"--iou: expected a value in (0, 1], got {self.iou_threshold}")
+        if self.ap_style not in AP_STYLES:
+            raise EvaluationError(f"--ap-style: expected one of {AP_STYLES}, got {self.ap_style}")
+        if not (math.isfinite(self.bucket_width) and self.bucket_width > 0):
+            raise EvaluationError(f"--bucket-width: expected metres > 0, got {self.bucket_width}")
+        if self.max_range is not None and not (
+            math.isfinite(self.max_range) and self.max_range > 0
+        ):
+            raise EvaluationError(f"--max-range: expected metres > 0, got {self.max_range}")
+        if not 0.0 <= self.min_visible < 1.0:
+            raise EvaluationError(
+                f"--min-visible: expected a value in [0, 1), got {self.min_visible}"
+            )
+        object.__setattr__(self, "visible_in", tuple(self.visible_in))
+        if len(set(self.visible_in)) != len(self.visible_in) or not all(self.visible_in):
+            raise EvaluationError(
+                f"--visible-in: expected distinct camera names, got {list(self.visible_in)}"
+            )
+
+    @property
+    def uses_cameras(self) -> bool:
+        """Whether camera calibration (and the boxes' z and track ids) is needed."""
+        return bool(self.visible_in) or self.depth_axis is not None
+
+    def to_json(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["visible_in"] = list(self.visible_in)
+        return data
