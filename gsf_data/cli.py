@@ -303,3 +303,8 @@ def lidar_stats_command(
         click.echo(f"error: {e}", err=True)
         raise SystemExit(1) from None
     click.echo(json.dumps([r.to_json() for r in rows], indent=2) if as_json else format_table(rows))
+
+
+from gsf_data.lidar.visibility_cli import visibility_command  # noqa: E402
+
+main.add_command(visibility_command)

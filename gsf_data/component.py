@@ -1,9 +1,10 @@
 """Component names and where each component's files live under a dataset root.
 
-Components are named as in the manifest: "frames", "calibration", "boxes", "lidar/<sensor>" and
-"camera/<sensor>". Per-frame components (frames, lidar/*, camera/*) hold one row per frame and
-are aligned shard by shard; boxes hold one row per box; calibration is one file, one row per
-(log_id, sensor).
+Components are named as in the manifest: "frames", "calibration", "boxes", "visibility",
+"lidar/<sensor>" and "camera/<sensor>". Per-frame components (frames, lidar/*, camera/*) hold one
+row per frame and are aligned shard by shard; per-object components (boxes: one row per box;
+visibility: one row per (box, sensor)) hold rows for a subset of their shard's frames, grouped
+by frame in frame order; calibration is one file, one row per (log_id, sensor).
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ from gsf_data.errors import DatasetError
 CALIBRATION = "calibration"
 FRAMES = "frames"
 BOXES = "boxes"
+VISIBILITY = "visibility"
+# Components with any number of rows per frame, stored grouped by frame in frame order.
+PER_OBJECT = (BOXES, VISIBILITY)
 SENSOR_KINDS = ("lidar", "camera")
 CALIBRATION_FILE = "calibration.parquet"
 
@@ -35,21 +39,26 @@ def check_name(name: str, what: str) -> str:
 
 def check_component(name: str) -> str:
     """Return `name` if it is a valid component name, else raise DatasetError."""
-    if name in (FRAMES, CALIBRATION, BOXES):
+    if name in (FRAMES, CALIBRATION, *PER_OBJECT):
         return name
     kind, _, sensor = name.partition("/")
     if kind in SENSOR_KINDS and sensor:
         check_name(sensor, f"{kind} sensor")
         return name
     raise DatasetError(
-        f"unknown component {name!r}: expected frames, calibration, boxes, lidar/<sensor> "
-        "or camera/<sensor>"
+        f"unknown component {name!r}: expected frames, calibration, boxes, visibility, "
+        "lidar/<sensor> or camera/<sensor>"
     )
 
 
 def is_per_frame(name: str) -> bool:
     """Whether a component holds exactly one row per frame (frames, lidar/*, camera/*)."""
     return name == FRAMES or name.partition("/")[0] in SENSOR_KINDS
+
+
+def is_per_object(name: str) -> bool:
+    """Whether a component holds rows per object, grouped by frame (boxes, visibility)."""
+    return name in PER_OBJECT
 
 
 def is_sharded(name: str) -> bool:

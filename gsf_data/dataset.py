@@ -24,7 +24,7 @@ from gsf_data import calibration as calib
 from gsf_data import component as comp
 from gsf_data.conform import check_schema
 from gsf_data.errors import DatasetError
-from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
+from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration, Visibility
 from gsf_data.keys import (
     FrameKeys,
     check_aligned,
@@ -40,6 +40,7 @@ from gsf_data.tables import (
     camera_image_from_row,
     lidar_scan_from_row,
     poses,
+    visibility_from_table,
 )
 
 # Two row groups per component cover a frame range straddling a row-group edge (boxes) while
@@ -138,7 +139,7 @@ class Dataset:
         names = set(self.manifest.components)
         if self.parent is not None:
             names |= set(self.parent.components)
-        fixed = [n for n in (comp.FRAMES, comp.CALIBRATION, comp.BOXES) if n in names]
+        fixed = [n for n in (comp.FRAMES, comp.CALIBRATION, *comp.PER_OBJECT) if n in names]
         return (*fixed, *sorted(n for n in names if comp.sensor_kind(n) is not None))
 
     @property
@@ -171,9 +172,9 @@ class Dataset:
     def frame(self, index: int, components: Iterable[str] | None = None) -> Frame:
         """Frame `index` (0 <= index < len, or negative from the end).
 
-        components: names as in the manifest ("lidar/lidar_top", "camera/front", "boxes");
-        None reads all. Frames and calibration are always included; only the row groups holding
-        this frame are read.
+        components: names as in the manifest ("lidar/lidar_top", "camera/front", "boxes",
+        "visibility"); None reads all. Frames and calibration are always included; only the row
+        groups holding this frame are read. Frame.boxes / Frame.visibility are None unless read.
         """
         wanted = self._wanted(components)
         n = len(self)
@@ -188,6 +189,7 @@ class Dataset:
         lidar: dict[str, LidarScan] = {}
         camera: dict[str, CameraImage] = {}
         boxes: Boxes | None = None
+        visibility: Visibility | None = None
         for name in wanted:
             kind = comp.sensor_kind(name)
             if kind == "lidar":
@@ -198,11 +200,13 @@ class Dataset:
                 camera[comp.sensor_name(name)] = camera_image_from_row(
                     self._rows(name, shard, row, row + 1), 0
                 )
-            elif name == comp.BOXES:
-                ranges = self._layout(comp.BOXES, shard)
-                boxes = boxes_from_table(
-                    self._rows(comp.BOXES, shard, int(ranges[row]), int(ranges[row + 1]))
-                )
+            elif comp.is_per_object(name):
+                ranges = self._layout(name, shard)
+                rows = self._rows(name, shard, int(ranges[row]), int(ranges[row + 1]))
+                if name == comp.BOXES:
+                    boxes = boxes_from_table(rows)
+                else:
+                    visibility = visibility_from_table(rows)
         return Frame(
             log_id=log_id,
             frame_id=frames.column("frame_id")[0].as_py(),
@@ -213,6 +217,7 @@ class Dataset:
             camera=camera,
             boxes=boxes,
             calibration=dict(self._calibrations().get(log_id, {})),
+            visibility=visibility,
         )
 
     def __getitem__(self, index: int) -> Frame:

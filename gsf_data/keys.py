@@ -1,8 +1,8 @@
 """Frame keys (log_id, frame_id) and the alignment rules between components' shards.
 
-Per-frame components hold the frames shard's keys in the same order; boxes hold a subset of
-them, grouped by frame in frame order. These checks run in the writer, the reader and
-`validate`, so all three agree on what aligned means.
+Per-frame components hold the frames shard's keys in the same order; per-object components
+(boxes, visibility) hold a subset of them, grouped by frame in frame order. These checks run in
+the writer, the reader and `validate`, so all three agree on what aligned means.
 """
 
 from __future__ import annotations
@@ -96,19 +96,19 @@ def frame_positions(reference: FrameKeys, keys: FrameKeys, where: str, against: 
         row = int(np.flatnonzero(missing)[0])
         raise DatasetError(
             f"{where}: row {row} refers to frame {keys.key(row)}, which is not in {against}; "
-            "expected boxes only for frames of their shard"
+            "expected per-object rows (boxes, visibility) only for frames of their shard"
         )
     return positions.astype(np.int64)
 
 
 def check_grouped(positions: np.ndarray, keys: FrameKeys, where: str) -> None:
-    """Raise DatasetError unless box rows come grouped by frame, in frame order."""
+    """Raise DatasetError unless per-object rows come grouped by frame, in frame order."""
     back = np.flatnonzero(np.diff(positions) < 0)
     if len(back):
         row = int(back[0]) + 1
         raise DatasetError(
             f"{where}: row {row} (frame {keys.key(row)}) comes after a later frame; expected "
-            "boxes grouped by frame in the order of the frames shard"
+            "rows grouped by frame in the order of the frames shard"
         )
 
 

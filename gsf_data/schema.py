@@ -98,6 +98,21 @@ BOXES = pa.schema(
     ]
 )
 
+# One row per (box, sensor): how much of the box each camera and the LiDAR can see, grouped by
+# frame like boxes. `visible_fraction` is NaN (not null) where the fraction is undefined, so the
+# column reads back as one float array without a validity mask.
+VISIBILITY = pa.schema(
+    [
+        pa.field("log_id", pa.string(), nullable=False),
+        pa.field("frame_id", pa.int64(), nullable=False),
+        pa.field("track_id", pa.string(), nullable=False),
+        pa.field("sensor", pa.string(), nullable=False),
+        pa.field("kind", pa.string(), nullable=False),  # "camera" | "lidar"
+        pa.field("visible_fraction", pa.float32(), nullable=False),
+        pa.field("num_samples", pa.int32(), nullable=False),
+    ]
+)
+
 
 def component_schema(component: str) -> pa.Schema:
     """The schema of a component named as in the manifest: "frames", "lidar/<sensor>", ..."""
@@ -109,9 +124,10 @@ def component_schema(component: str) -> pa.Schema:
             "lidar": LIDAR,
             "camera": CAMERA,
             "boxes": BOXES,
+            "visibility": VISIBILITY,
         }[head]
     except KeyError:
         raise ValueError(
             f"unknown component {component!r}: expected frames, calibration, boxes, "
-            "lidar/<sensor> or camera/<sensor>"
+            "visibility, lidar/<sensor> or camera/<sensor>"
         ) from None

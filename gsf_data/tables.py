@@ -1,10 +1,10 @@
 """Arrow tables of each component from the data model, and back: the one way to build them.
 
-Builders (`frames_table`, `lidar_table`, `camera_table`, `boxes_table`, `calibration_table`)
-return tables with exactly the schemas of `gsf_data.schema`, ready for `writer.write_shard`;
-several logs' tables of one component concatenate with `pyarrow.concat_tables`. Readers turn
-rows back into `gsf_data.frame` objects; list columns become numpy views on the Arrow buffers
-through their offsets (no per-point Python work).
+Builders (`frames_table`, `lidar_table`, `camera_table`, `boxes_table`, `visibility_table`,
+`calibration_table`) return tables with exactly the schemas of `gsf_data.schema`, ready for
+`writer.write_shard`; several logs' tables of one component concatenate with
+`pyarrow.concat_tables`. Readers turn rows back into `gsf_data.frame` objects; list columns
+become numpy views on the Arrow buffers through their offsets (no per-point Python work).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 
 from gsf_data import schema
-from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
+from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration, Visibility
 
 # ---------------------------------------------------------------------------------------------
 # building tables
@@ -160,6 +160,31 @@ def boxes_table(
     )
 
 
+def visibility_table(
+    log_id: str, frame_ids: Sequence[int] | np.ndarray, visibilities: Sequence[Visibility]
+) -> pa.Table:
+    """The "visibility" rows of one log: `visibilities[i]` are the rows of frame `frame_ids[i]`.
+
+    Rows come grouped by frame in the given order, as the format requires.
+    """
+    frame_ids = _int64(frame_ids, "visibility_table frame_ids")
+    _check_lengths("visibility_table", frame_ids=len(frame_ids), visibilities=len(visibilities))
+    counts = np.array([len(v) for v in visibilities], dtype=np.int64)
+    rows = Visibility.concatenate(list(visibilities))
+    return pa.Table.from_arrays(
+        [
+            pa.array([log_id] * len(rows), pa.string()),
+            pa.array(np.repeat(frame_ids, counts)),
+            pa.array(rows.track_id, pa.string()),
+            pa.array(rows.sensor, pa.string()),
+            pa.array(rows.kind, pa.string()),
+            pa.array(rows.visible_fraction),
+            pa.array(rows.num_samples),
+        ],
+        schema=schema.VISIBILITY,
+    )
+
+
 def calibration_table(log_id: str, calibrations: Iterable[SensorCalibration]) -> pa.Table:
     """The "calibration" rows of one log, one per sensor."""
     cals = list(calibrations)
@@ -297,6 +322,21 @@ def boxes_from_table(table: pa.Table) -> Boxes:
     )
 
 
+def visibility_from_table(table: pa.Table) -> Visibility:
+    """All rows of a "visibility" table as one Visibility (the key columns are not kept)."""
+
+    def strings(name: str) -> np.ndarray:
+        return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=object)
+
+    return Visibility(
+        track_id=strings("track_id"),
+        sensor=strings("sensor"),
+        kind=strings("kind"),
+        visible_fraction=table.column("visible_fraction").to_numpy().astype(np.float32, copy=False),
+        num_samples=table.column("num_samples").to_numpy().astype(np.int32, copy=False),
+    )
+
+
 def calibrations_from_table(table: pa.Table) -> dict[str, dict[str, SensorCalibration]]:
     """Calibration rows by log_id, then sensor name."""
     rows = table.to_pylist()
@@ -391,12 +431,12 @@ def _list_rows(column: pa.ChunkedArray) -> list[np.ndarray | None]:
 
 
 def frame_tables(frames: Sequence[Frame]) -> dict[str, pa.Table]:
-    """Every per-frame component and "boxes" of `frames`, keyed by component name.
+    """Every per-frame component, "boxes" and "visibility" of `frames`, keyed by component name.
 
     Frames of several logs may be mixed; rows keep the order of `frames`. Every frame must
-    have the same LiDAR and camera sensors. "boxes" is included when any frame has boxes
-    (a frame whose boxes are None contributes none). Calibration is not included: build it
-    with `calibration_table` once per log.
+    have the same LiDAR and camera sensors. "boxes" ("visibility") is included when any frame
+    has boxes (visibility); a frame whose boxes (visibility) are None contributes none.
+    Calibration is not included: build it with `calibration_table` once per log.
     """
     if not frames:
         raise ValueError("frame_tables: no frames")
@@ -444,6 +484,14 @@ def frame_tables(frames: Sequence[Frame]) -> dict[str, pa.Table]:
         tables["boxes"] = per_run(
             lambda log, ids, run: boxes_table(
                 log, ids, [Boxes.empty() if f.boxes is None else f.boxes for f in run]
+            )
+        )
+    if any(f.visibility is not None for f in frames):
+        tables["visibility"] = per_run(
+            lambda log, ids, run: visibility_table(
+                log,
+                ids,
+                [Visibility.empty() if f.visibility is None else f.visibility for f in run],
             )
         )
     return tables

@@ -45,7 +45,8 @@ from gsf_data.schema import component_schema
 # Four frames per row group keeps one frame a cheap read while row groups stay large enough
 # for columnar compression of the list columns.
 FRAMES_PER_ROW_GROUP = 4
-# Boxes without frames to align to (a boxes-only derived shard) are grouped by this many rows.
+# Per-object rows without frames to align to (a derived shard of boxes or visibility only) are
+# grouped by this many rows.
 BOX_ROWS_PER_ROW_GROUP = 1024
 STAGING_DIR = "_staging"
 COMPRESSION = "zstd"
@@ -55,8 +56,9 @@ COMPRESSION = "zstd"
 class ShardRecord:
     """What a committed shard holds.
 
-    rows: frames in the shard (None for a shard of boxes only); log_ids: its logs in order;
-    files: component -> its final file; calibration: the staged calibration rows, if any.
+    rows: frames in the shard (None for a shard of per-object components only); log_ids: its
+    logs in order; files: component -> its final file; calibration: the staged calibration
+    rows, if any.
     """
 
     name: str
@@ -121,11 +123,12 @@ def write_shard(
 ) -> ShardRecord:
     """Write one shard of each given component, then commit it.
 
-    components: {"frames" | "boxes" | "lidar/<s>" | "camera/<s>" | "calibration": table}.
-    Tables are cast to the component schemas (DatasetError naming the component and column if
-    that fails). Per-frame tables must hold the frames table's (log_id, frame_id) in its order
-    (or, without frames, each other's); boxes may hold any subset of those frames and are
-    stored grouped by frame in frame order. "calibration" holds the rows of this shard's logs.
+    components: {"frames" | "boxes" | "visibility" | "lidar/<s>" | "camera/<s>" |
+    "calibration": table}. Tables are cast to the component schemas (DatasetError naming the
+    component and column if that fails). Per-frame tables must hold the frames table's
+    (log_id, frame_id) in its order (or, without frames, each other's); per-object tables
+    (boxes, visibility) may hold any subset of those frames and are stored grouped by frame in
+    frame order (sorted stably if need be). "calibration" holds the rows of this shard's logs.
     Each file goes to a temporary name, is fsynced and renamed into `<component>/<shard>.parquet`;
     the commit record is written last.
     """
@@ -153,10 +156,10 @@ def write_shard(
             if name != reference:
                 check_aligned(frame_keys, FrameKeys.of(tables[name]), where(name), where(reference))
 
-    box_groups: np.ndarray | None = None
-    if comp.BOXES in tables:
-        tables[comp.BOXES], box_groups = _grouped_boxes(
-            tables[comp.BOXES], frame_keys, where(comp.BOXES), where(reference or "")
+    object_groups: dict[str, np.ndarray] = {}
+    for name in [n for n in tables if comp.is_per_object(n)]:
+        tables[name], object_groups[name] = _grouped_objects(
+            tables[name], frame_keys, where(name), where(reference or "")
         )
     calibration = tables.pop(comp.CALIBRATION, None)
     if calibration is not None:
@@ -174,8 +177,7 @@ def write_shard(
         if comp.is_per_frame(name):
             groups = np.arange(table.num_rows) // FRAMES_PER_ROW_GROUP
         else:
-            assert box_groups is not None
-            groups = box_groups
+            groups = object_groups[name]
         files[name] = write_parquet(root, comp.shard_file(name, shard_name), table, groups)
     staged = (
         None
@@ -185,10 +187,10 @@ def write_shard(
 
     if frame_keys is not None:
         log_ids = frame_keys.log_ids()
-    elif comp.BOXES in tables:
-        log_ids = FrameKeys.of(tables[comp.BOXES]).log_ids()
     else:
-        log_ids = ()
+        log_ids = tuple(
+            dict.fromkeys(log for t in tables.values() for log in FrameKeys.of(t).log_ids())
+        )
     record = ShardRecord(
         name=shard_name,
         rows=None if frame_keys is None else len(frame_keys),
@@ -340,10 +342,10 @@ def _group_bounds(num_rows: int, groups: np.ndarray | None) -> list[tuple[int, i
     return list(itertools.pairwise(edges))
 
 
-def _grouped_boxes(
+def _grouped_objects(
     table: pa.Table, frame_keys: FrameKeys | None, where: str, against: str
 ) -> tuple[pa.Table, np.ndarray]:
-    """Boxes sorted stably into frame order, and each row's row-group id."""
+    """Per-object rows sorted stably into frame order, and each row's row-group id."""
     keys = FrameKeys.of(table)
     if frame_keys is not None:
         positions = frame_positions(frame_keys, keys, where, against)
@@ -361,7 +363,7 @@ def _grouped_boxes(
     changes[1:] = (keys.log_id[1:] != keys.log_id[:-1]) | (keys.frame_id[1:] != keys.frame_id[:-1])
     if int(changes.sum()) != index.nunique():
         raise DatasetError(
-            f"{where}: rows of one frame are not contiguous; expected boxes grouped by frame"
+            f"{where}: rows of one frame are not contiguous; expected rows grouped by frame"
         )
     return table, np.arange(len(keys)) // BOX_ROWS_PER_ROW_GROUP
 
@@ -405,7 +407,7 @@ def _check_against_parent(root: Path, records: Sequence[ShardRecord], parent: Da
 
 
 def _component_order(names: set[str]) -> list[str]:
-    fixed = [n for n in (comp.FRAMES, comp.BOXES) if n in names]
+    fixed = [n for n in (comp.FRAMES, *comp.PER_OBJECT) if n in names]
     return fixed + sorted(n for n in names if comp.sensor_kind(n) is not None)
 
 

@@ -1,0 +1,57 @@
+"""`gsf-data visibility DATASET`: the command line of the visibility job (registered in cli.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import pyarrow.compute as pc
+
+from gsf_data.dataset import Dataset
+from gsf_data.errors import DatasetError
+from gsf_data.lidar.visibility_defaults import DEFAULT_SUFFIX, DEFAULT_THRESHOLD
+
+
+@click.command("visibility")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option(
+    "--lidar",
+    default=None,
+    metavar="NAME",
+    help="LiDAR whose returns judge visibility (default: the dataset's only LiDAR).",
+)
+@click.option(
+    "--threshold",
+    default=DEFAULT_THRESHOLD,
+    show_default=True,
+    type=click.FloatRange(0.0, 1.0),
+    help="A box is valid when some camera (the LiDAR, without cameras) sees at least this "
+    "fraction of it.",
+)
+@click.option(
+    "--out",
+    default=None,
+    type=click.Path(path_type=Path),
+    help=f"Directory of the derived dataset (default: DATASET{DEFAULT_SUFFIX}); resumed if "
+    "interrupted.",
+)
+def visibility_command(
+    dataset: Path, lidar: str | None, threshold: float, out: Path | None
+) -> None:
+    """Per-camera and LiDAR visible fraction of every box, and boxes.valid, as a derived
+    dataset of DATASET."""
+    # numba and the kernels load only when the command runs, not with every gsf-data call
+    from gsf_data.lidar.visibility_job import default_output, run_visibility
+
+    root = out if out is not None else default_output(dataset)
+    try:
+        manifest = run_visibility(dataset, root, lidar=lidar, threshold=threshold)
+        boxes = Dataset.open(root).read_component("boxes", columns=["valid"])
+    except DatasetError as e:
+        click.echo(f"error: {e}", err=True)
+        raise SystemExit(1) from None
+    valid = int(pc.sum(boxes.column("valid")).as_py() or 0)
+    click.echo(
+        f"wrote {root}: {boxes.num_rows} boxes, {valid} valid "
+        f"(visible fraction >= {threshold:g}), lidar {manifest.provenance['spec']['lidar']}"
+    )

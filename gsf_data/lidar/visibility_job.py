@@ -1,0 +1,273 @@
+"""`gsf-data visibility`: each box's visibility in a dataset, written as a derived dataset.
+
+The output's parent is the input (itself possibly derived, e.g. an LD child); it holds only
+"visibility" (one row per (box, sensor): the chosen LiDAR and every camera) and "boxes" (the
+input's boxes with `visibility` and `valid` set; every other column as it was). A box's
+`visibility` is its largest camera fraction (the camera that sees the most of it; fractions
+of cameras with overlapping views are not added, since they see the same surface), or its
+LiDAR fraction in a dataset without cameras; `valid` = visibility >= threshold, replacing
+the input's flag so a rerun with another threshold can both raise and lower it.
+
+Shards are written one by one and committed; a rerun skips committed shards, so an
+interrupted job resumes. The settings are recorded in `_staging/` while the job runs and in
+the manifest's provenance afterwards: rerunning with other settings into the same output is
+an error rather than a mix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from gsf_data import component as comp
+from gsf_data.atomic import atomic_write_bytes
+from gsf_data.dataset import Dataset
+from gsf_data.errors import DatasetError
+from gsf_data.frame import Boxes, SensorCalibration, Visibility
+from gsf_data.lidar.visibility import VisibilityConfig, box_visibility, frame_visibility
+from gsf_data.lidar.visibility_defaults import DEFAULT_SUFFIX, DEFAULT_THRESHOLD
+from gsf_data.manifest import MANIFEST_FILE, Manifest
+from gsf_data.tables import visibility_table
+from gsf_data.writer import STAGING_DIR, committed_shard, finalize, write_shard
+
+COMMAND = "gsf-data visibility"
+_JOB_FILE = "visibility-job.json"
+
+
+def default_output(dataset: Path | str) -> Path:
+    """Where the job writes without --out: a sibling directory named DATASET + "_vis"."""
+    root = Path(dataset).absolute()
+    return root.parent / f"{root.name}{DEFAULT_SUFFIX}"
+
+
+def choose_lidar(ds: Dataset, name: str | None) -> str:
+    """The LiDAR to judge visibility with: `name`, or the dataset's only LiDAR."""
+    available = list(ds.lidar_sensors)
+    if name is not None:
+        if name not in available:
+            raise DatasetError(
+                f"{ds.root}: no LiDAR {name!r}; available LiDARs: {available or 'none'}"
+            )
+        return name
+    if len(available) == 1:
+        return available[0]
+    if not available:
+        raise DatasetError(f"{ds.root}: no LiDAR component; visibility needs a LiDAR scan")
+    raise DatasetError(f"{ds.root}: several LiDARs {available}; choose one with --lidar")
+
+
+def run_visibility(
+    dataset: Path | str,
+    out: Path | str | None = None,
+    *,
+    lidar: str | None = None,
+    threshold: float = DEFAULT_THRESHOLD,
+    config: VisibilityConfig | None = None,
+    progress: bool = True,
+) -> Manifest:
+    """Compute visibility for every box of `dataset` and write the derived dataset `out`
+    (default `default_output(dataset)`); returns its manifest.
+
+    A finished output with the same settings is left as it is (nothing to do); committed
+    shards of an interrupted run are kept. DatasetError for a dataset without boxes or
+    without the LiDAR, for a log lacking a sensor's calibration, or for an output that holds
+    something else.
+    """
+    if not 0.0 <= threshold <= 1.0:
+        raise DatasetError(f"--threshold must be in [0, 1], got {threshold}")
+    config = config or VisibilityConfig()
+    ds = Dataset.open(dataset)
+    lidar = choose_lidar(ds, lidar)
+    if comp.BOXES not in ds.components:
+        raise DatasetError(f"{ds.root}: no 'boxes' component; there is nothing to judge")
+    root = Path(out).absolute() if out is not None else default_output(ds.root)
+    chain = []
+    level: Dataset | None = ds
+    while level is not None:
+        chain.append(level.root)
+        level = level.parent
+    if any(os.path.normpath(root) == os.path.normpath(r) for r in chain):
+        raise DatasetError(
+            f"{root}: is the input dataset or one of its parents; expected a new --out"
+        )
+    spec = {
+        "lidar": lidar,
+        "threshold": float(threshold),
+        "cameras": list(ds.camera_sensors),
+        "config": dataclasses.asdict(config),
+    }
+    existing = _finished(root, ds, spec)
+    if existing is not None:
+        return existing
+    _claim(root, spec)
+
+    cameras = tuple(ds.camera_sensors)
+    offsets = np.concatenate([[0], np.cumsum([s.rows for s in ds.manifest.shards])])
+    todo = [k for k, name in enumerate(ds.shard_names) if committed_shard(root, name) is None]
+    bar = tqdm(
+        total=int(sum(ds.manifest.shards[k].rows for k in todo)),
+        desc="visibility",
+        unit="frame",
+        disable=not progress,
+    )
+    with bar:
+        for k in todo:
+            tables = _shard_tables(
+                ds,
+                k,
+                range(int(offsets[k]), int(offsets[k + 1])),
+                lidar,
+                cameras,
+                threshold,
+                config,
+                bar,
+            )
+            write_shard(root, ds.shard_names[k], tables)
+    return finalize(
+        root,
+        list(ds.shard_names),
+        sensors={},
+        provenance={"command": COMMAND, "spec": spec, "input": str(ds.root)},
+        parent=ds.root,
+    )
+
+
+def _finished(root: Path, ds: Dataset, spec: dict[str, Any]) -> Manifest | None:
+    """The output's manifest if it is this job's, already done; DatasetError if it holds
+    something else."""
+    if not (root / MANIFEST_FILE).exists():
+        return None
+    manifest = Manifest.load(root)
+    provenance = manifest.provenance
+    parent = None if manifest.parent is None else os.path.normpath(root / manifest.parent)
+    if (
+        provenance.get("command") == COMMAND
+        and provenance.get("spec") == spec
+        and parent == os.path.normpath(ds.root)
+    ):
+        return manifest
+    raise DatasetError(
+        f"{root}: already holds a dataset (command {provenance.get('command')!r}, settings "
+        f"{provenance.get('spec')}, parent {manifest.parent!r}); expected an empty --out or "
+        f"one this job wrote with the same settings {spec} from {ds.root}"
+    )
+
+
+def _claim(root: Path, spec: dict[str, Any]) -> None:
+    """Record the settings of a job starting in `root`, or check those of the one resumed."""
+    path = root / STAGING_DIR / _JOB_FILE
+    if path.exists():
+        try:
+            recorded = json.loads(path.read_text())
+        except (OSError, ValueError):
+            recorded = None
+        if recorded != spec:
+            raise DatasetError(
+                f"{path}: an interrupted visibility job with settings {recorded} is in "
+                f"{root}; expected the same settings {spec} to resume it (or remove {root})"
+            )
+        return
+    if root.exists() and any(p.name != STAGING_DIR for p in root.iterdir()):
+        raise DatasetError(f"{root}: exists and is not empty; expected an empty --out")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, (json.dumps(spec, indent=2) + "\n").encode())
+
+
+def _shard_tables(
+    ds: Dataset,
+    shard: int,
+    frames: range,
+    lidar: str,
+    cameras: Sequence[str],
+    threshold: float,
+    config: VisibilityConfig,
+    bar: tqdm,
+) -> dict[str, pa.Table]:
+    """The shard's "boxes" (visibility and valid set) and "visibility" tables."""
+    components = [f"lidar/{lidar}", comp.BOXES]
+    runs: list[tuple[str, list[int], list[Visibility]]] = []
+    values, flags, track_ids = [], [], []
+    for index in frames:
+        frame = ds.frame(index, components)
+        boxes = frame.boxes if frame.boxes is not None else Boxes.empty()
+        if len(boxes):
+            calibration = _calibrations(ds, frame.log_id, frame.calibration, lidar, cameras)
+            visibility = frame_visibility(
+                frame.lidar[lidar], calibration[0], calibration[1:], boxes, config
+            )
+            value, valid = box_visibility(visibility, boxes, threshold, cameras, lidar)
+        else:
+            visibility = Visibility.empty()
+            value, valid = np.zeros(0, np.float32), np.zeros(0, bool)
+        if not runs or runs[-1][0] != frame.log_id:
+            runs.append((frame.log_id, [], []))
+        runs[-1][1].append(frame.frame_id)
+        runs[-1][2].append(visibility)
+        values.append(value)
+        flags.append(valid)
+        track_ids.append(boxes.track_id)
+        bar.update(1)
+
+    boxes_table = _boxes_file(ds, shard)
+    ordered = np.concatenate(track_ids) if track_ids else np.zeros(0, object)
+    stored = np.asarray(boxes_table.column("track_id").to_numpy(zero_copy_only=False), object)
+    if len(stored) != len(ordered) or not np.array_equal(stored, ordered):
+        raise DatasetError(
+            f"{ds.owner(comp.BOXES).root}: boxes of shard {ds.shard_names[shard]!r} differ "
+            "from those read frame by frame; expected boxes grouped by frame in frame order"
+        )
+    value = np.concatenate(values) if values else np.zeros(0, np.float32)
+    valid = np.concatenate(flags) if flags else np.zeros(0, bool)
+    boxes_table = boxes_table.set_column(
+        boxes_table.schema.get_field_index("visibility"),
+        boxes_table.schema.field("visibility"),
+        pa.array(value, pa.float32(), mask=np.isnan(value)),
+    ).set_column(
+        boxes_table.schema.get_field_index("valid"),
+        boxes_table.schema.field("valid"),
+        pa.array(valid, pa.bool_()),
+    )
+    visibility_rows = pa.concat_tables(
+        [visibility_table(log, ids, parts) for log, ids, parts in runs]
+        or [visibility_table("", [], [])]
+    )
+    return {comp.BOXES: boxes_table, comp.VISIBILITY: visibility_rows}
+
+
+def _calibrations(
+    ds: Dataset,
+    log_id: str,
+    calibration: dict[str, SensorCalibration],
+    lidar: str,
+    cameras: Sequence[str],
+) -> list[SensorCalibration]:
+    """[the LiDAR's, then each camera's] calibration of the log; DatasetError if one is
+    missing."""
+    missing = [name for name in (lidar, *cameras) if name not in calibration]
+    if missing:
+        raise DatasetError(
+            f"{ds.root}: log {log_id!r} has no calibration for {missing}; expected a "
+            "calibration row for every sensor of every log (run gsf-data validate)"
+        )
+    return [calibration[name] for name in (lidar, *cameras)]
+
+
+def _boxes_file(ds: Dataset, shard: int) -> pa.Table:
+    """The boxes of one shard as stored (the dataset, or the parent owning them)."""
+    owner = ds.owner(comp.BOXES)
+    path = owner.root / owner.manifest.components[comp.BOXES][shard].path
+    try:
+        return pq.read_table(path)
+    except (pa.ArrowException, OSError) as e:
+        raise DatasetError(
+            f"{path}: cannot read Parquet ({e}); expected a complete boxes file"
+        ) from None
