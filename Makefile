@@ -11,15 +11,16 @@ $(STAMP): pyproject.toml scripts/setup.sh
 
 setup: $(STAMP)
 
-# The main job on the synthetic default: a small synthetic HD dataset, its simulated LD child,
-# both validated and summarised, and the paper's LiDAR table for both.
+# The main job on the synthetic default: a small synthetic HD dataset; the visibility of every
+# box (which boxes are fair to score); the simulated LD LiDAR; the paper's LiDAR table for both.
 demo: $(STAMP)
 	$(VENV)/bin/gsf-data synth --out $(DEMO_DIR)/synth_hd --logs 4 --frames 20 --rig panoramic --seed 0 --workers 2
 	$(VENV)/bin/gsf-data validate $(DEMO_DIR)/synth_hd
 	$(VENV)/bin/gsf-data info $(DEMO_DIR)/synth_hd
-	$(VENV)/bin/gsf-data simulate-lidar $(DEMO_DIR)/synth_hd --out $(DEMO_DIR)/synth_ld --beams 13 --azimuth-subsample 10 --pd-map builtin:ld --workers 2
+	$(VENV)/bin/gsf-data visibility $(DEMO_DIR)/synth_hd --out $(DEMO_DIR)/synth_hd_vis
+	$(VENV)/bin/gsf-data simulate-lidar $(DEMO_DIR)/synth_hd_vis --out $(DEMO_DIR)/synth_ld --beams 13 --azimuth-subsample 10 --pd-map builtin:ld --workers 2
 	$(VENV)/bin/gsf-data validate $(DEMO_DIR)/synth_ld
-	$(VENV)/bin/gsf-data lidar-stats $(DEMO_DIR)/synth_hd --category car
+	$(VENV)/bin/gsf-data lidar-stats $(DEMO_DIR)/synth_hd_vis --category car
 	$(VENV)/bin/gsf-data lidar-stats $(DEMO_DIR)/synth_ld --category car
 
 test: $(STAMP)
