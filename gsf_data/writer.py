@@ -45,6 +45,9 @@ from gsf_data.schema import component_schema
 # Four frames per row group keeps one frame a cheap read while row groups stay large enough
 # for columnar compression of the list columns.
 FRAMES_PER_ROW_GROUP = 4
+# Per-object rows are small (~100 bytes), so their row groups span more frames: whole-component
+# reads (evaluation over a test set) pay per row group, and a frame's boxes stay one cheap read.
+FRAMES_PER_OBJECT_ROW_GROUP = 64
 # Per-object rows without frames to align to (a derived shard of boxes or visibility only) are
 # grouped by this many rows.
 BOX_ROWS_PER_ROW_GROUP = 1024
@@ -353,7 +356,7 @@ def _grouped_objects(
             order = np.argsort(positions, kind="stable")
             table = table.take(pa.array(order))
             positions = positions[order]
-        return table, positions // FRAMES_PER_ROW_GROUP
+        return table, positions // FRAMES_PER_OBJECT_ROW_GROUP
     # Without frames the frame order is the parent's, checked in finalize; here the rows must
     # at least come grouped by frame.
     if len(keys) == 0:
