@@ -7,8 +7,10 @@ from pathlib import Path
 
 import click
 
+from gsf_data.convert.cli import convert_command, export_mcap_command
 from gsf_data.errors import DatasetError
 from gsf_data.info import format_summary, summarize
+from gsf_data.lidar.visibility_cli import visibility_command
 from gsf_data.validate import validate
 
 
@@ -305,6 +307,7 @@ def lidar_stats_command(
     click.echo(json.dumps([r.to_json() for r in rows], indent=2) if as_json else format_table(rows))
 
 
-from gsf_data.lidar.visibility_cli import visibility_command  # noqa: E402
-
+# commands whose options live beside their work
 main.add_command(visibility_command)
+main.add_command(convert_command)
+main.add_command(export_mcap_command)

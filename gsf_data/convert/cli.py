@@ -1,0 +1,143 @@
+"""`gsf-data convert` and `gsf-data export-mcap`: thin click commands over convert/export."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from gsf_data.convert.errors import ConversionError
+from gsf_data.errors import DatasetError
+
+
+@click.command("convert")
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    "out",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Dataset directory (resumed if interrupted).",
+)
+@click.option(
+    "--map",
+    "map_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Topic map TOML (default: derived from the message types and printed).",
+)
+@click.option(
+    "--from",
+    "from_kind",
+    type=click.Choice(["mcap", "ros1", "ros2", "kitti", "nuscenes"]),
+    default=None,
+    help="Input kind (default: recognised from content).",
+)
+@click.option(
+    "--workers",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Inputs converted in parallel.",
+)
+@click.option("--strict", is_flag=True, help="Publish nothing if any input is corrupt.")
+@click.option(
+    "--frames-per-shard",
+    default=200,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Frames per shard (bounds memory).",
+)
+def convert_command(
+    inputs: tuple[Path, ...],
+    out: Path,
+    map_path: Path | None,
+    from_kind: str | None,
+    workers: int,
+    strict: bool,
+    frames_per_shard: int,
+) -> None:
+    """Convert MCAP files, ROS 1/2 bags, a KITTI root or nuScenes/Lyft tables into a dataset."""
+    from gsf_data.convert.convert import convert, plan_inputs
+    from gsf_data.convert.topic_map import load_topic_map
+
+    try:
+        topic_map = None if map_path is None else load_topic_map(map_path)
+        plans = plan_inputs(list(inputs), from_kind, topic_map)
+        shown: set[str] = set()
+        for plan in plans:
+            if plan.derived_map and plan.topic_map is not None:
+                text = plan.topic_map.to_toml()
+                if text not in shown:
+                    shown.add(text)
+                    click.echo(
+                        f"# topic map derived for {plan.path} (save, edit, pass with --map):"
+                    )
+                    click.echo(text)
+        report = convert(
+            plans, out, workers=workers, strict=strict, frames_per_shard=frames_per_shard
+        )
+    except (ConversionError, DatasetError, OSError) as e:
+        click.echo(f"error: {e}", err=True)
+        raise SystemExit(1) from None
+    if report.up_to_date:
+        click.echo(f"{out}: already converted from these inputs; nothing to do")
+        return
+    for r in report.results:
+        line = f"{r.path}: {r.frames} frames (log {r.log_id})"
+        if r.misses:
+            line += "; sweeps without a match within tolerance: " + ", ".join(
+                f"{k} {v}" for k, v in sorted(r.misses.items())
+            )
+        if r.invalid_points:
+            line += f"; {r.invalid_points} NaN/inf points dropped"
+        if r.identity_poses:
+            line += "; no pose source (tf above the ego frame or odometry): identity poses"
+        click.echo(line)
+        if r.skipped:
+            click.echo("  skipped topics: " + ", ".join(f"{t} ({k})" for t, k in r.skipped))
+        if r.missing_files:
+            click.echo(
+                f"  files named by the tables but absent ({len(r.missing_files)}): "
+                + ", ".join(r.missing_files)
+            )
+    assert report.manifest is not None
+    click.echo(f"wrote {out}: {report.manifest.num_frames} frames")
+    if report.errors:
+        for error in report.errors:
+            click.echo(f"error: {error}", err=True)
+        raise SystemExit(1)
+
+
+@click.command("export-mcap")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option(
+    "--out", "out", required=True, type=click.Path(path_type=Path), help="MCAP file to write."
+)
+@click.option(
+    "--frames", "frames", default=None, help="Frame ids to export, START:STOP (default: all)."
+)
+@click.option(
+    "--log", "log_id", default=None, help="The log to export (needed when the dataset has several)."
+)
+@click.option(
+    "--predictions",
+    "run_dir",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Run dir whose predictions.parquet to add as MarkerArray.",
+)
+def export_mcap_command(
+    dataset: Path, out: Path, frames: str | None, log_id: str | None, run_dir: Path | None
+) -> None:
+    """Write DATASET as a ROS 2 MCAP (PointCloud2, CompressedImage, CameraInfo, tf, boxes)."""
+    from gsf_data.convert.export_mcap import export_mcap, parse_frame_range
+
+    try:
+        count = export_mcap(
+            dataset, out, log_id=log_id, frames=parse_frame_range(frames), predictions=run_dir
+        )
+    except (ConversionError, DatasetError, OSError) as e:
+        click.echo(f"error: {e}", err=True)
+        raise SystemExit(1) from None
+    click.echo(f"wrote {out}: {count} frames")

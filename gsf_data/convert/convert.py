@@ -1,0 +1,381 @@
+"""`gsf-data convert`: logs and benchmark folders into a gsf dataset, one job per input.
+
+Each input is one log (KITTI: one log per frame, as its frames are unrelated) written as
+shards `part-IIIII-CCCC` of at most `frames_per_shard` frames, so memory stays bounded
+whatever the log size. A job records what it wrote in `_staging/convert/` once done; a rerun
+skips inputs whose record and shards are complete, and a finished dataset with the same inputs
+is left as it is. A corrupt file ends its log at the last good message: the frames before it
+are kept and the error reported (with `strict`, nothing is published and the output removed).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+
+from gsf_data.atomic import atomic_write_bytes
+from gsf_data.convert.detect import detect
+from gsf_data.convert.errors import ConversionError, CorruptInputError
+from gsf_data.convert.frames import FrameAssembler
+from gsf_data.convert.messages import TopicInfo
+from gsf_data.convert.topic_map import TopicMap, default_topic_map
+from gsf_data.frame import Frame, SensorCalibration
+from gsf_data.manifest import Manifest
+from gsf_data.shard_jobs import run_shard_jobs
+from gsf_data.tables import calibration_table, frame_tables
+from gsf_data.writer import STAGING_DIR, committed_shard, finalize, write_shard
+
+FRAMES_PER_SHARD = 200
+MAX_SHARD_BYTES = 256 * 2**20  # flush a shard early when its frames hold this much
+_OUR_ENTRIES = {STAGING_DIR, "frames", "lidar", "camera", "boxes", "calibration.parquet"}
+
+
+@dataclass(frozen=True)
+class InputPlan:
+    """One input: its index (shard prefix), path, kind, log id, and for logs the topic map and
+    the topics it skips ((topic, type) pairs)."""
+
+    index: int
+    path: str
+    kind: str
+    log_id: str
+    topic_map: TopicMap | None = None
+    skipped: tuple[tuple[str, str], ...] = ()
+    derived_map: bool = False
+
+
+@dataclass
+class InputResult:
+    """What a job did with one input (also its record under `_staging/convert/`)."""
+
+    index: int
+    path: str
+    log_id: str
+    shards: list[str] = field(default_factory=list)
+    frames: int = 0
+    error: str | None = None
+    misses: dict[str, int] = field(default_factory=dict)
+    skipped: list[list[str]] = field(default_factory=list)
+    invalid_points: int = 0
+    identity_poses: bool = False
+    sensors: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    missing_files: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class ConvertReport:
+    """Results by input, the dataset's manifest (None if nothing was published), whether the
+    run was a no-op on an already finished dataset."""
+
+    results: list[InputResult]
+    manifest: Manifest | None
+    up_to_date: bool = False
+
+    @property
+    def errors(self) -> list[str]:
+        return [r.error for r in self.results if r.error]
+
+
+def _log_id(path: Path, taken: set[str]) -> str:
+    stem = path.name
+    for suffix in (".mcap", ".bag", ".db3"):
+        stem = stem.removesuffix(suffix)
+    base = re.sub(r"[^A-Za-z0-9._-]", "_", stem).strip("._-") or "log"
+    name, i = base, 1
+    while name in taken:
+        i += 1
+        name = f"{base}-{i}"
+    taken.add(name)
+    return name
+
+
+def open_source(path: Path, kind: str) -> Any:
+    """The message source of a log input (mcap, ros1, ros2)."""
+    if kind == "mcap":
+        from gsf_data.convert.sources.mcap_source import McapSource
+
+        return McapSource(path)
+    from gsf_data.convert.sources.rosbag_source import RosbagSource
+
+    return RosbagSource(path)
+
+
+def plan_inputs(
+    paths: Sequence[Path], from_kind: str | None, topic_map: TopicMap | None
+) -> list[InputPlan]:
+    """Detect each input's kind and its topic map (the given one, or one derived per log)."""
+    plans, taken = [], set()
+    for index, path in enumerate(paths):
+        path = Path(path)
+        kind = from_kind or detect(path)
+        if from_kind in ("kitti", "nuscenes") or kind in ("kitti", "nuscenes"):
+            plans.append(InputPlan(index, str(path), kind, _log_id(path, taken)))
+            continue
+        if not path.exists():
+            raise ConversionError(f"{path}: no such file or folder")
+        topics: list[TopicInfo] = open_source(path, kind).topics()
+        chosen = topic_map if topic_map is not None else default_topic_map(topics, str(path))
+        used = chosen.topics()
+        skipped = tuple(
+            (t.topic, t.msgtype)
+            for t in sorted(topics, key=lambda t: t.topic)
+            if t.topic not in used
+        )
+        plans.append(
+            InputPlan(
+                index, str(path), kind, _log_id(path, taken), chosen, skipped, topic_map is None
+            )
+        )
+    return plans
+
+
+def _record_path(root: Path, index: int) -> Path:
+    return root / STAGING_DIR / "convert" / f"input-{index:05d}.json"
+
+
+def shard_of(index: int, chunk: int) -> str:
+    return f"part-{index:05d}-{chunk:04d}"
+
+
+def _frame_bytes(frame: Frame) -> int:
+    return sum(12 * len(s) for s in frame.lidar.values()) + sum(
+        len(c.data) for c in frame.camera.values()
+    )
+
+
+class _ShardWriter:
+    """Collects frames and writes them as the input's numbered shards."""
+
+    def __init__(self, root: Path, index: int, frames_per_shard: int) -> None:
+        self.root, self.index, self.frames_per_shard = root, index, frames_per_shard
+        self.frames: list[Frame] = []
+        self.calibration: dict[str, list[SensorCalibration]] = {}
+        self.shards: list[str] = []
+        self.bytes = 0
+        self.total = 0
+
+    def add(self, frame: Frame, calibration: list[SensorCalibration]) -> None:
+        self.frames.append(frame)
+        self.calibration.setdefault(frame.log_id, calibration)
+        self.bytes += _frame_bytes(frame)
+        self.total += 1
+        if len(self.frames) >= self.frames_per_shard or self.bytes >= MAX_SHARD_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.frames:
+            return
+        name = shard_of(self.index, len(self.shards))
+        if committed_shard(self.root, name) is None:
+            tables = frame_tables(self.frames)
+            tables["calibration"] = pa.concat_tables(
+                [calibration_table(log, calibs) for log, calibs in self.calibration.items()]
+            )
+            write_shard(self.root, name, tables)
+        self.shards.append(name)
+        self.frames, self.bytes = [], 0
+        self.calibration = {}
+
+
+def _log_frames(
+    plan: InputPlan, stats_out: dict[str, Any]
+) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
+    """(frame, its log's calibration) of a message log, in order; raises CorruptInputError
+    after yielding the frames assembled from the messages before the bad record."""
+    assert plan.topic_map is not None
+    source = open_source(Path(plan.path), plan.kind)
+    assembler = FrameAssembler(plan.topic_map, plan.log_id, plan.path)
+    stats_out["assembler"] = assembler
+    wanted = plan.topic_map.topics()
+    try:
+        for message in source.messages(wanted):
+            for frame in assembler.feed(message):
+                assert assembler.calibration is not None
+                yield frame, assembler.calibration
+    except CorruptInputError:
+        for frame in assembler.finish():
+            assert assembler.calibration is not None
+            yield frame, assembler.calibration
+        raise
+    for frame in assembler.finish():
+        assert assembler.calibration is not None
+        yield frame, assembler.calibration
+
+
+def _frames_of(
+    plan: InputPlan, stats: dict[str, Any]
+) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
+    if plan.kind == "kitti":
+        from gsf_data.convert.sources.kitti import kitti_frames
+
+        return kitti_frames(Path(plan.path))
+    if plan.kind == "nuscenes":
+        from gsf_data.convert.sources.devkit import devkit_frames
+
+        return devkit_frames(Path(plan.path), stats)
+    return _log_frames(plan, stats)
+
+
+def _sensor_info(calibration: list[SensorCalibration]) -> dict[str, dict[str, dict[str, Any]]]:
+    info: dict[str, dict[str, dict[str, Any]]] = {"lidar": {}, "camera": {}}
+    for c in calibration:
+        entry: dict[str, Any] = {"source": c.model} if c.model else {}
+        if c.kind == "camera":
+            entry |= {"width": c.width, "height": c.height}
+        info[c.kind][c.sensor] = entry
+    return info
+
+
+def convert_input(root: Path, plan: InputPlan, strict: bool, frames_per_shard: int) -> InputResult:
+    """Convert one input into its shards and record the result; the unit of `--workers`."""
+    writer = _ShardWriter(root, plan.index, frames_per_shard)
+    result = InputResult(
+        plan.index, plan.path, plan.log_id, skipped=[list(s) for s in plan.skipped]
+    )
+    stats: dict[str, Any] = {}
+    calibration: list[SensorCalibration] = []
+    try:
+        for frame, calibration in _frames_of(plan, stats):
+            writer.add(frame, calibration)
+    except CorruptInputError as e:
+        kept = 0 if strict else writer.total
+        kept_text = (
+            "nothing published (--strict)" if strict else f"kept the {kept} frames before it"
+        )
+        result.error = f"{e}; {kept_text}"
+    if result.error is None or not strict:
+        writer.flush()
+    result.shards, result.frames = (
+        writer.shards,
+        writer.total if result.error is None or not strict else 0,
+    )
+    assembler = stats.get("assembler")
+    if assembler is not None:
+        result.misses = dict(assembler.stats.misses)
+        result.invalid_points = assembler.stats.invalid_points
+        result.identity_poses = assembler.stats.identity_poses
+    result.missing_files = list(stats.get("missing_files", []))
+    if calibration:
+        result.sensors = _sensor_info(calibration)
+    (root / STAGING_DIR / "convert").mkdir(parents=True, exist_ok=True)
+    record = json.dumps(asdict(result), indent=2) + "\n"
+    atomic_write_bytes(_record_path(root, plan.index), record.encode())
+    return result
+
+
+def _load_result(root: Path, index: int) -> InputResult | None:
+    try:
+        data = json.loads(_record_path(root, index).read_text())
+    except (OSError, ValueError):
+        return None
+    result = InputResult(**data)
+    if any(committed_shard(root, s) is None for s in result.shards):
+        return None
+    return result
+
+
+def fingerprint(plans: Sequence[InputPlan]) -> list[dict[str, Any]]:
+    """What determines the output: each input's path, size, mtime, kind and topic map."""
+    out = []
+    for p in plans:
+        path = Path(p.path)
+        stat = path.stat()
+        out.append(
+            {
+                "path": str(path.resolve()),
+                "bytes": stat.st_size if path.is_file() else None,
+                "mtime_ns": stat.st_mtime_ns,
+                "kind": p.kind,
+                "topic_map": None if p.topic_map is None else p.topic_map.to_toml(),
+            }
+        )
+    return out
+
+
+def _remove_output(root: Path, existed: bool) -> None:
+    if not root.exists() or (root / "manifest.json").exists():
+        return
+    if not existed or {p.name for p in root.iterdir()} <= _OUR_ENTRIES:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def convert(
+    plans: Sequence[InputPlan],
+    out: Path | str,
+    *,
+    workers: int = 1,
+    strict: bool = False,
+    frames_per_shard: int = FRAMES_PER_SHARD,
+    progress: bool = True,
+) -> ConvertReport:
+    """Convert every planned input into the dataset at `out` (resuming, see module docstring).
+
+    Raises ConversionError for input that cannot be converted at all (missing calibration,
+    no frames, with `strict` any corrupt input) after removing a partial output it created.
+    """
+    root = Path(out)
+    prints = fingerprint(plans)
+    if (root / "manifest.json").exists():
+        existing = Manifest.load(root)
+        if existing.provenance.get("inputs") == prints:
+            return ConvertReport([], existing, up_to_date=True)
+        raise ConversionError(
+            f"{root}: already holds a dataset made from other inputs; expected an empty or "
+            "matching --out"
+        )
+    existed = root.exists()
+    todo = [p for p in plans if _load_result(root, p.index) is None]
+    job: Callable[[int], object] = partial(
+        _run_plan, root, {p.index: p for p in todo}, strict, frames_per_shard
+    )
+    try:
+        run_shard_jobs(
+            job, [p.index for p in todo], workers=workers, desc="convert logs", progress=progress
+        )
+    except BaseException:
+        if strict:
+            _remove_output(root, existed)
+        raise
+    results = [_load_result(root, p.index) for p in plans]
+    missing = [p.path for p, r in zip(plans, results, strict=True) if r is None]
+    if missing:
+        raise ConversionError(f"{root}: no complete conversion record for {missing}")
+    done = [r for r in results if r is not None]
+    errors = [r.error for r in done if r.error]
+    if strict and errors:
+        _remove_output(root, existed)
+        raise ConversionError("; ".join(errors))
+    shards = [s for r in done for s in r.shards]
+    if not shards:
+        _remove_output(root, existed)
+        raise ConversionError("no frames converted" + (f": {'; '.join(errors)}" if errors else ""))
+    sensors: dict[str, dict[str, dict[str, Any]]] = {"lidar": {}, "camera": {}}
+    for r in done:
+        for kind, entries in r.sensors.items():
+            sensors[kind].update(entries)
+    manifest = finalize(
+        root,
+        shards,
+        sensors=sensors,
+        provenance={
+            "command": "gsf-data convert",
+            "inputs": prints,
+            "errors": errors,
+            "frames_per_input": {r.path: r.frames for r in done},
+        },
+    )
+    return ConvertReport(done, manifest)
+
+
+def _run_plan(
+    root: Path, plans: dict[int, InputPlan], strict: bool, frames_per_shard: int, index: int
+) -> InputResult:
+    return convert_input(root, plans[index], strict, frames_per_shard)

@@ -1,0 +1,289 @@
+"""`gsf-data export-mcap`: one log of a dataset as a ROS 2 MCAP that Foxglove and RViz open.
+
+Topics: `/tf_static` (base_link -> every sensor's frame, named after the sensor; cameras in
+the OpenCV optical convention), `/tf` (map -> base_link per frame), `/<lidar>/points`
+(PointCloud2: float32 x, y, z, intensity, and int16 ring / int32 azimuth_idx where known),
+`/<camera>/image/compressed` + `/<camera>/camera_info`, `/boxes` (ground truth) and
+`/predictions` (from a run dir) as MarkerArray cubes. `gsf-data convert` of the file
+reproduces the log: that is what the names and fields are chosen for.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from gsf_data.convert.errors import ConversionError
+from gsf_data.convert.pointcloud2 import encode_points
+from gsf_data.convert.ros2_schemas import definition, schema_name
+from gsf_data.convert.tf_tree import matrix_to_quaternion
+from gsf_data.dataset import Dataset
+from gsf_data.frame import Boxes, Frame, LidarScan, SensorCalibration
+
+EGO_FRAME = "base_link"
+WORLD_FRAME = "map"
+BOXES_TOPIC = "/boxes"
+PREDICTIONS_TOPIC = "/predictions"
+
+
+def parse_frame_range(text: str | None) -> tuple[int, int] | None:
+    """ "START:STOP" (either side optional) -> (start, stop) frame ids; None for all."""
+    if text is None:
+        return None
+    start, sep, stop = text.partition(":")
+    try:
+        if not sep:
+            return int(start), int(start) + 1
+        return (int(start) if start else 0, int(stop) if stop else 2**62)
+    except ValueError:
+        raise ConversionError(
+            f"--frames {text!r}: expected START:STOP frame ids, e.g. 0:10"
+        ) from None
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": int(ns // 1_000_000_000), "nanosec": int(ns % 1_000_000_000)}
+
+
+def _header(ns: int, frame: str) -> dict[str, Any]:
+    return {"stamp": _stamp(ns), "frame_id": frame}
+
+
+def _transform(parent: str, child: str, pose: np.ndarray, ns: int) -> dict[str, Any]:
+    q = matrix_to_quaternion(pose[:3, :3])
+    t = pose[:3, 3]
+    return {
+        "header": _header(ns, parent),
+        "child_frame_id": child,
+        "transform": {
+            "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
+            "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
+        },
+    }
+
+
+def pointcloud2(scan: LidarScan, frame: str) -> dict[str, Any]:
+    """A PointCloud2 message (as a dict) of a scan in its sensor frame."""
+    columns: dict[str, np.ndarray] = {
+        "x": scan.x,
+        "y": scan.y,
+        "z": scan.z,
+        "intensity": scan.intensity,
+    }
+    if scan.ring is not None:
+        columns["ring"] = scan.ring
+    if scan.azimuth_idx is not None:
+        columns["azimuth_idx"] = scan.azimuth_idx
+    fields, step, data = encode_points(columns)
+    return {
+        "header": _header(scan.timestamp_ns, frame),
+        "height": 1,
+        "width": len(scan),
+        "fields": [
+            {"name": f.name, "offset": f.offset, "datatype": f.datatype, "count": 1} for f in fields
+        ],
+        "is_bigendian": False,
+        "point_step": step,
+        "row_step": step * len(scan),
+        "data": data,
+        "is_dense": True,
+    }
+
+
+def camera_info(calib: SensorCalibration, ns: int) -> dict[str, Any]:
+    """A CameraInfo (dict) of a camera calibration: K as recorded, P = [K | 0], R = I."""
+    assert calib.K is not None
+    K = calib.K
+    return {
+        "header": _header(ns, calib.sensor),
+        "height": calib.height,
+        "width": calib.width,
+        "distortion_model": "plumb_bob"
+        if calib.distortion_model in (None, "none")
+        else calib.distortion_model,
+        "d": [float(v) for v in (calib.distortion if calib.distortion is not None else [])],
+        "k": [float(v) for v in K.reshape(-1)],
+        "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        "p": [float(v) for v in np.c_[K, np.zeros(3)].reshape(-1)],
+    }
+
+
+def marker_array(boxes: Boxes, ns: int, scores: np.ndarray | None = None) -> dict[str, Any]:
+    """MarkerArray (dict): a DELETEALL, then one CUBE per box in base_link; ns = category,
+    text = track id, colour alpha = score (1 for ground truth)."""
+    markers: list[dict[str, Any]] = [{"header": _header(ns, EGO_FRAME), "action": 3}]
+    for i in range(len(boxes)):
+        half = float(boxes.yaw[i]) / 2
+        markers.append(
+            {
+                "header": _header(ns, EGO_FRAME),
+                "ns": str(boxes.category[i]),
+                "id": i,
+                "type": 1,
+                "action": 0,
+                "pose": {
+                    "position": {
+                        "x": float(boxes.x[i]),
+                        "y": float(boxes.y[i]),
+                        "z": float(boxes.z[i]),
+                    },
+                    "orientation": {
+                        "x": 0.0,
+                        "y": 0.0,
+                        "z": float(np.sin(half)),
+                        "w": float(np.cos(half)),
+                    },
+                },
+                "scale": {
+                    "x": float(boxes.length[i]),
+                    "y": float(boxes.width[i]),
+                    "z": float(boxes.height[i]),
+                },
+                "color": {
+                    "r": 0.2,
+                    "g": 0.8,
+                    "b": 0.2,
+                    "a": 1.0 if scores is None else float(scores[i]),
+                },
+                "text": str(boxes.track_id[i]),
+            }
+        )
+    return {"markers": markers}
+
+
+def _predictions(run_dir: Path, log_id: str) -> dict[int, tuple[Boxes, np.ndarray]]:
+    import pyarrow.parquet as pq
+
+    path = Path(run_dir) / "predictions.parquet"
+    try:
+        table = pq.read_table(path).to_pandas()
+    except (OSError, ValueError) as e:
+        raise ConversionError(f"{path}: cannot read predictions ({e})") from None
+    table = table[table["log_id"] == log_id]
+    out = {}
+    for frame_id, rows in table.groupby("frame_id"):
+        boxes = Boxes.create(
+            np.array([f"pred-{i}" for i in range(len(rows))], dtype=object),
+            rows["category"].astype(str).to_numpy(dtype=object),
+            rows[["x", "y", "z"]].to_numpy(),
+            rows[["length", "width", "height"]].to_numpy(),
+            rows["yaw"].to_numpy(),
+        )
+        out[int(frame_id)] = (boxes, rows["score"].to_numpy())
+    return out
+
+
+def _log_frames(ds: Dataset, log_id: str, frames: tuple[int, int] | None) -> Iterator[int]:
+    table = ds.read_component("frames", columns=["log_id", "frame_id"])
+    logs = table.column("log_id").to_numpy(zero_copy_only=False)
+    ids = table.column("frame_id").to_numpy()
+    for index in np.flatnonzero(logs == log_id):
+        if frames is None or frames[0] <= ids[index] < frames[1]:
+            yield int(index)
+
+
+def export_mcap(
+    dataset: Path | str,
+    out: Path | str,
+    *,
+    log_id: str | None = None,
+    frames: tuple[int, int] | None = None,
+    predictions: Path | None = None,
+    chunk_size: int = 4 * 2**20,
+    progress: bool = True,
+) -> int:
+    """Write one log of `dataset` to the MCAP file `out` (atomically); return the frame count.
+
+    log_id: required when the dataset holds several logs; frames: (start, stop) frame ids.
+    """
+    from mcap_ros2.writer import Writer
+
+    from gsf_data.atomic import atomic_path
+
+    ds = Dataset.open(dataset)
+    if log_id is None:
+        if len(ds.log_ids) != 1:
+            raise ConversionError(
+                f"{dataset}: holds logs {list(ds.log_ids)}; expected --log naming the one to export"
+            )
+        log_id = ds.log_ids[0]
+    elif log_id not in ds.log_ids:
+        raise ConversionError(f"{dataset}: no log {log_id!r}; logs: {list(ds.log_ids)}")
+    indices = list(_log_frames(ds, log_id, frames))
+    if not indices:
+        raise ConversionError(f"{dataset}: log {log_id!r} has no frames in {frames}")
+    calibration = ds.calibration(log_id)
+    preds = {} if predictions is None else _predictions(predictions, log_id)
+    count = 0
+    with atomic_path(Path(out)) as tmp, open(tmp, "wb") as stream:
+        writer = Writer(stream, chunk_size=chunk_size)
+        schemas = {
+            t: writer.register_msgdef(schema_name(t), definition(t))
+            for t in (
+                "tf2_msgs/TFMessage",
+                "sensor_msgs/PointCloud2",
+                "sensor_msgs/CompressedImage",
+                "sensor_msgs/CameraInfo",
+                "visualization_msgs/MarkerArray",
+            )
+        }
+        first: Frame | None = None
+        for index in tqdm(indices, desc="export frames", unit="frame", disable=not progress):
+            frame = ds.frame(index)
+            ns = frame.timestamp_ns
+            if first is None:
+                first = frame
+                static = [
+                    _transform(EGO_FRAME, c.sensor, c.ego_from_sensor, ns)
+                    for c in calibration.values()
+                ]
+                writer.write_message(
+                    "/tf_static", schemas["tf2_msgs/TFMessage"], {"transforms": static}, ns
+                )
+            pose = _transform(WORLD_FRAME, EGO_FRAME, frame.world_from_ego, ns)
+            writer.write_message("/tf", schemas["tf2_msgs/TFMessage"], {"transforms": [pose]}, ns)
+            for name, scan in frame.lidar.items():
+                writer.write_message(
+                    f"/{name}/points",
+                    schemas["sensor_msgs/PointCloud2"],
+                    pointcloud2(scan, name),
+                    ns,
+                )
+            for name, image in frame.camera.items():
+                calib = calibration[name]
+                writer.write_message(
+                    f"/{name}/camera_info",
+                    schemas["sensor_msgs/CameraInfo"],
+                    camera_info(calib, image.timestamp_ns),
+                    ns,
+                )
+                message = {
+                    "header": _header(image.timestamp_ns, name),
+                    "format": image.encoding,
+                    "data": image.data,
+                }
+                writer.write_message(
+                    f"/{name}/image/compressed", schemas["sensor_msgs/CompressedImage"], message, ns
+                )
+            if frame.boxes is not None:
+                writer.write_message(
+                    BOXES_TOPIC,
+                    schemas["visualization_msgs/MarkerArray"],
+                    marker_array(frame.boxes, ns),
+                    ns,
+                )
+            if frame.frame_id in preds:
+                boxes, scores = preds[frame.frame_id]
+                writer.write_message(
+                    PREDICTIONS_TOPIC,
+                    schemas["visualization_msgs/MarkerArray"],
+                    marker_array(boxes, ns, scores),
+                    ns,
+                )
+            count += 1
+        writer.finish()
+    return count

@@ -1,0 +1,220 @@
+"""Decoding sensor_msgs/PointCloud2 payloads of any field layout into point arrays.
+
+A message describes its own layout (fields with name, offset, datatype and count; point_step;
+row_step; is_bigendian), so the decoder builds one numpy structured dtype from those fields and
+views the whole payload through it: no per-point Python. Padding between fields (PCL's 16-byte
+alignment), padding at the end of each row, big-endian payloads and unknown extra fields all
+fall out of the dtype's explicit offsets and itemsize.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from gsf_data.convert.errors import ConversionError
+
+# sensor_msgs/PointField datatype constants -> numpy type codes (without byte order)
+POINT_FIELD_TYPES: dict[int, str] = {
+    1: "i1",
+    2: "u1",
+    3: "i2",
+    4: "u2",
+    5: "i4",
+    6: "u4",
+    7: "f4",
+    8: "f8",
+}
+INTENSITY_NAMES = ("intensity", "reflectivity", "reflectance", "i")
+RING_NAMES = ("ring", "channel", "laser_id", "beam")
+TIME_NAMES = ("time", "t", "timestamp", "time_offset")
+AZIMUTH_NAMES = ("azimuth_idx",)
+
+
+@dataclass(frozen=True)
+class PointFieldSpec:
+    """One sensor_msgs/PointField: byte offset within a point, datatype code (1..8), count."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int = 1
+
+
+@dataclass(frozen=True)
+class CloudLayout:
+    """The layout half of a PointCloud2: fields, point_step and row_step bytes, byte order."""
+
+    fields: tuple[PointFieldSpec, ...]
+    height: int
+    width: int
+    point_step: int
+    row_step: int
+    is_bigendian: bool
+
+    @staticmethod
+    def of(message: object) -> CloudLayout:
+        """The layout of a decoded PointCloud2 message (ROS 1 or ROS 2, any reader)."""
+        fields = tuple(
+            PointFieldSpec(str(f.name), int(f.offset), int(f.datatype), int(f.count))
+            for f in message.fields  # type: ignore[attr-defined]
+        )
+        return CloudLayout(
+            fields=fields,
+            height=int(message.height),  # type: ignore[attr-defined]
+            width=int(message.width),  # type: ignore[attr-defined]
+            point_step=int(message.point_step),  # type: ignore[attr-defined]
+            row_step=int(message.row_step),  # type: ignore[attr-defined]
+            is_bigendian=bool(message.is_bigendian),  # type: ignore[attr-defined]
+        )
+
+    def dtype(self, where: str) -> np.dtype:
+        """The structured dtype of one point (itemsize = point_step)."""
+        order = ">" if self.is_bigendian else "<"
+        names, formats, offsets = [], [], []
+        for f in self.fields:
+            code = POINT_FIELD_TYPES.get(f.datatype)
+            if code is None:
+                raise ConversionError(
+                    f"{where}: field {f.name!r} has datatype {f.datatype}; expected a "
+                    "sensor_msgs/PointField type 1..8"
+                )
+            size = np.dtype(code).itemsize * max(f.count, 1)
+            if f.offset < 0 or f.offset + size > self.point_step:
+                raise ConversionError(
+                    f"{where}: field {f.name!r} spans bytes {f.offset}..{f.offset + size} but "
+                    f"point_step is {self.point_step}; expected every field inside a point"
+                )
+            if f.name in names or f.count == 0:
+                continue  # a repeated or empty field carries nothing we could use
+            names.append(f.name)
+            formats.append(order + code if f.count == 1 else (order + code, (f.count,)))
+            offsets.append(f.offset)
+        return np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": self.point_step}
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class DecodedCloud:
+    """The points of one PointCloud2, in the message's frame (its header.frame_id).
+
+    xyz: (N, 3) float32 metres; intensity: (N,) float32 or None when the cloud has no
+    intensity-like field; ring: (N,) int16 beam index as the driver numbered it, or None;
+    time: (N,) float64 per-point time in the driver's unit (seconds or ns offsets), or None;
+    azimuth_idx: (N,) int32 azimuth column (gsf's own exports), or None;
+    fields: every field name of the message.
+    """
+
+    xyz: np.ndarray
+    intensity: np.ndarray | None
+    ring: np.ndarray | None
+    time: np.ndarray | None
+    azimuth_idx: np.ndarray | None
+    fields: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+
+def decode_points(layout: CloudLayout, data: bytes | np.ndarray, where: str) -> np.ndarray:
+    """(height * width,) structured array of the points in `data`, row-major.
+
+    data: the message's `data` bytes (or a uint8 array); row padding beyond width * point_step
+    is skipped. Raises ConversionError naming `where` when data is shorter than the layout says.
+    """
+    dtype = layout.dtype(where)
+    buffer = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data
+    buffer = buffer.reshape(-1) if buffer.dtype == np.uint8 else buffer.view(np.uint8).reshape(-1)
+    count = layout.height * layout.width
+    if count == 0:
+        return np.zeros(0, dtype=dtype)
+    row_bytes = layout.width * layout.point_step
+    row_step = layout.row_step if layout.height > 1 else max(layout.row_step, row_bytes)
+    if row_step < row_bytes:
+        raise ConversionError(
+            f"{where}: row_step {layout.row_step} is less than width {layout.width} x "
+            f"point_step {layout.point_step}; expected row_step >= {row_bytes}"
+        )
+    needed = row_step * (layout.height - 1) + row_bytes
+    if len(buffer) < needed:
+        raise ConversionError(
+            f"{where}: data has {len(buffer)} bytes; expected at least {needed} for "
+            f"{layout.height} x {layout.width} points of {layout.point_step} bytes"
+        )
+    if row_step == row_bytes:
+        return buffer[: count * layout.point_step].view(dtype)
+    rows = np.lib.stride_tricks.as_strided(
+        buffer, shape=(layout.height, row_bytes), strides=(row_step, 1), writeable=False
+    )
+    return np.ascontiguousarray(rows).view(dtype).reshape(-1)
+
+
+def _first(names: Sequence[str], available: Sequence[str]) -> str | None:
+    lower = {a.lower(): a for a in available}
+    return next((lower[n] for n in names if n in lower), None)
+
+
+def decode_cloud(message: object, where: str) -> DecodedCloud:
+    """The points of a decoded PointCloud2 message (ROS 1 or ROS 2 spelling, any reader).
+
+    where: the file and topic, for error messages. Requires fields x, y, z; intensity, ring and
+    per-point time are taken when a field of a known name exists (e.g. "intensity" or
+    "reflectivity"; "ring"; "time" or "t").
+    """
+    layout = CloudLayout.of(message)
+    points = decode_points(layout, message.data, where)  # type: ignore[attr-defined]
+    names = points.dtype.names or ()
+    missing = [axis for axis in "xyz" if axis not in names]
+    if missing:
+        raise ConversionError(f"{where}: PointCloud2 has fields {list(names)}; expected x, y and z")
+    xyz = np.empty((len(points), 3), dtype=np.float32)
+    for i, axis in enumerate("xyz"):
+        xyz[:, i] = points[axis]
+    intensity_name = _first(INTENSITY_NAMES, names)
+    ring_name = _first(RING_NAMES, names)
+    time_name = _first(TIME_NAMES, names)
+    azimuth_name = _first(AZIMUTH_NAMES, names)
+    return DecodedCloud(
+        xyz=xyz,
+        intensity=None if intensity_name is None else points[intensity_name].astype(np.float32),
+        ring=None if ring_name is None else points[ring_name].astype(np.int16),
+        time=None if time_name is None else points[time_name].astype(np.float64),
+        azimuth_idx=None if azimuth_name is None else points[azimuth_name].astype(np.int32),
+        fields=tuple(names),
+    )
+
+
+def encode_points(
+    columns: dict[str, np.ndarray], *, big_endian: bool = False, point_step: int | None = None
+) -> tuple[list[PointFieldSpec], int, bytes]:
+    """Pack (N,) columns into PointCloud2 bytes: (fields, point_step, data).
+
+    columns: name -> (N,) array of a PointField-representable dtype, packed in order without
+    padding unless point_step (bytes, >= the packed size) asks for trailing padding.
+    """
+    codes = {v: k for k, v in POINT_FIELD_TYPES.items()}
+    order = ">" if big_endian else "<"
+    fields, names, formats, offsets, offset = [], [], [], [], 0
+    for name, values in columns.items():
+        code = np.dtype(values.dtype).newbyteorder("=").str[1:]
+        if code not in codes:
+            raise ValueError(f"encode_points: column {name!r} has dtype {values.dtype}")
+        fields.append(PointFieldSpec(name, offset, codes[code], 1))
+        names.append(name)
+        formats.append(order + code)
+        offsets.append(offset)
+        offset += np.dtype(code).itemsize
+    step = offset if point_step is None else point_step
+    if step < offset:
+        raise ValueError(f"encode_points: point_step {step} < packed size {offset}")
+    n = len(next(iter(columns.values()))) if columns else 0
+    packed = np.zeros(
+        n,
+        dtype=np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step}),
+    )
+    for name, values in columns.items():
+        packed[name] = values
+    return fields, step, packed.tobytes()

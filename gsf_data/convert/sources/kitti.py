@@ -1,0 +1,193 @@
+"""A KITTI object-benchmark root (velodyne/, image_2/ [image_3/], calib/, label_2/) as frames.
+
+KITTI frames are unrelated snapshots, so each becomes its own log `kitti-<index>` (calibration
+is per log, and KITTI's is per frame). The ego frame is the Velodyne's. Camera i sits where
+its rectified projection P_i = K [I | t_i] says: cam_i_from_velo = [I | t_i] R0_rect
+Tr_velo_to_cam with t_i = K^-1 P_i[:, 3]. Labels (camera-0 rectified frame: bottom-centre
+location, h w l, rotation_y about the camera's y axis) become ego-frame boxes at their
+geometric centre. The Velodyne scan has no ring field: rings come from scan order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from gsf_data.convert.detect import kitti_root
+from gsf_data.convert.errors import ConversionError
+from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
+from gsf_data.lidar.ring_recovery import recover_rings
+from gsf_data.points_in_boxes import count_points_in_boxes
+from gsf_data.se3 import inverse
+
+LIDAR = "velodyne"
+CAMERAS = {"image_2": "P2", "image_3": "P3"}
+FRAME_INTERVAL_NS = 100_000_000
+
+
+def read_calib(path: Path) -> dict[str, np.ndarray]:
+    """KITTI calib file: name -> values (P0..P3 (12,), R0_rect (9,), Tr_velo_to_cam (12,) ...)."""
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as e:
+        raise ConversionError(f"{path}: cannot read KITTI calibration ({e})") from None
+    out = {}
+    for line in lines:
+        key, sep, values = line.partition(":")
+        if sep and values.strip():
+            try:
+                out[key.strip()] = np.array([float(v) for v in values.split()])
+            except ValueError:
+                raise ConversionError(f"{path}: {key}: expected numbers, got {values!r}") from None
+    for key, size in (("R0_rect", 9), ("Tr_velo_to_cam", 12), ("P2", 12)):
+        if key not in out or out[key].size != size:
+            raise ConversionError(f"{path}: expected {key} with {size} values")
+    return out
+
+
+def rect_from_velo(calib: dict[str, np.ndarray]) -> np.ndarray:
+    """(4, 4) rectified camera-0 frame from the Velodyne frame: R0_rect @ Tr_velo_to_cam."""
+    r0 = np.eye(4)
+    r0[:3, :3] = calib["R0_rect"].reshape(3, 3)
+    tr = np.eye(4)
+    tr[:3, :] = calib["Tr_velo_to_cam"].reshape(3, 4)
+    return r0 @ tr
+
+
+def camera_from_velo(
+    calib: dict[str, np.ndarray], projection: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """K (3, 3) and (4, 4) cam_from_velo of the rectified camera with projection `P2`/`P3`."""
+    P = calib[projection].reshape(3, 4)
+    K = P[:, :3]
+    shift = np.eye(4)
+    shift[:3, 3] = np.linalg.solve(K, P[:, 3])
+    return K.copy(), shift @ rect_from_velo(calib)
+
+
+def read_labels(
+    path: Path, velo_from_rect: np.ndarray
+) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """(categories, centers (N, 3), dims (N, 3) l w h, yaw (N,)) in the Velodyne frame."""
+    categories, centers, dims, yaws = [], [], [], []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0] == "DontCare":
+            continue
+        if len(parts) < 15:
+            raise ConversionError(
+                f"{path}:{number}: expected 15 KITTI label fields, got {len(parts)}"
+            )
+        h, w, length = (float(v) for v in parts[8:11])
+        x, y, z, ry = (float(v) for v in parts[11:15])
+        centre_rect = np.array(
+            [x, y - h / 2, z, 1.0]
+        )  # location is the bottom centre; y points down
+        heading_rect = np.array([np.cos(ry), 0.0, -np.sin(ry)])  # rotation_y = 0 faces camera +x
+        heading = velo_from_rect[:3, :3] @ heading_rect
+        categories.append(parts[0].lower())
+        centers.append((velo_from_rect @ centre_rect)[:3])
+        dims.append([length, w, h])
+        yaws.append(np.arctan2(heading[1], heading[0]))
+    return (
+        categories,
+        np.array(centers).reshape(-1, 3),
+        np.array(dims).reshape(-1, 3),
+        np.array(yaws),
+    )
+
+
+def _image(path: Path, timestamp_ns: int) -> CameraImage:
+    from PIL import Image
+
+    data = path.read_bytes()
+    with Image.open(path) as image:
+        width, height = image.size
+        kind = (image.format or "").lower()
+        rgb = image.mode == "RGB"
+    if kind in ("png", "jpeg") and rgb:
+        return CameraImage(data, kind, width, height, timestamp_ns)
+    with Image.open(path) as image:
+        return CameraImage.from_array(np.asarray(image.convert("RGB")), timestamp_ns=timestamp_ns)
+
+
+def kitti_frames(path: Path) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
+    """(frame, calibration of its log) for every scan under the KITTI root `path`."""
+    root = kitti_root(path)
+    scans = sorted((root / "velodyne").glob("*.bin"))
+    if not scans:
+        raise ConversionError(f"{root / 'velodyne'}: no .bin scans")
+    cameras = [c for c in CAMERAS if (root / c).is_dir()]
+    for scan_path in scans:
+        index = scan_path.stem
+        stamp = int(index) * FRAME_INTERVAL_NS if index.isdigit() else 0
+        raw = np.fromfile(scan_path, dtype=np.float32)
+        if raw.size % 4:
+            raise ConversionError(
+                f"{scan_path}: {raw.size * 4} bytes; expected float32 x, y, z, reflectance records"
+            )
+        points = raw.reshape(-1, 4)
+        recovery = recover_rings(points[:, 0], points[:, 1], points[:, 2])
+        scan = LidarScan.from_points(
+            points[:, :3], points[:, 3], timestamp_ns=stamp, ring=recovery.ring
+        )
+        calib = read_calib(root / "calib" / f"{index}.txt")
+        elevations = np.asarray(recovery.elevations, dtype=np.float64)
+        calibrations = [
+            SensorCalibration(
+                sensor=LIDAR,
+                kind="lidar",
+                ego_from_sensor=np.eye(4),
+                model="Velodyne HDL-64E",
+                beam_elevations=elevations if np.all(np.diff(elevations) >= 0) else None,
+            )
+        ]
+        images = {}
+        for cam in cameras:
+            image_path = next(iter(sorted((root / cam).glob(f"{index}.*"))), None)
+            if image_path is None:
+                raise ConversionError(
+                    f"{root / cam}: no image for scan {index}; expected {index}.png"
+                )
+            K, cam_from_velo = camera_from_velo(calib, CAMERAS[cam])
+            image = _image(image_path, stamp)
+            images[cam] = image
+            calibrations.append(
+                SensorCalibration(
+                    sensor=cam,
+                    kind="camera",
+                    ego_from_sensor=inverse(cam_from_velo),
+                    model="KITTI rectified",
+                    K=K,
+                    width=image.width,
+                    height=image.height,
+                    distortion_model="none",
+                    distortion=np.zeros(0),
+                )
+            )
+        boxes = None
+        label_path = root / "label_2" / f"{index}.txt"
+        if label_path.is_file():
+            categories, centers, dims, yaw = read_labels(label_path, inverse(rect_from_velo(calib)))
+            counts = count_points_in_boxes(scan.xyz.astype(np.float64), centers, dims, yaw)
+            boxes = Boxes.create(
+                np.array([f"{index}-{i}" for i in range(len(categories))], dtype=object),
+                np.array(categories, dtype=object),
+                centers,
+                dims,
+                yaw,
+                num_lidar_points_by_sensor={LIDAR: counts},
+            )
+        frame = Frame(
+            log_id=f"kitti-{index}",
+            frame_id=0,
+            timestamp_ns=stamp,
+            split="train" if root.name != "testing" else "test",
+            world_from_ego=np.eye(4),
+            lidar={LIDAR: scan},
+            camera=images,
+            boxes=boxes,
+        )
+        yield frame, calibrations

@@ -1,0 +1,208 @@
+"""The tf tree of a log: static extrinsics from /tf_static, dynamic poses from /tf.
+
+Each frame has one parent. A static edge holds one transform; a dynamic edge holds its
+history, looked up at any instant by linear interpolation of the translation and slerp of the
+rotation between the two bracketing samples (clamped to the first/last sample outside them).
+Transforms are 4x4 float64 `parent_from_child` matrices, metres.
+"""
+
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gsf_data.convert.messages import time_ns
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of a (4,) quaternion (x, y, z, w); normalised first."""
+    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
+    """(4,) unit quaternion (x, y, z, w), w >= 0, of a (3, 3) rotation matrix."""
+    m = np.asarray(rotation, dtype=np.float64)
+    trace = np.trace(m)
+    # pick the largest diagonal term so the square root stays well away from zero
+    if trace > 0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q) / np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, fraction: float) -> np.ndarray:
+    """(4,) unit quaternion a `fraction` in [0, 1] of the shortest arc from q0 to q1."""
+    q0 = q0 / np.linalg.norm(q0)
+    q1 = q1 / np.linalg.norm(q1)
+    dot = float(np.dot(q0, q1))
+    if dot < 0:  # q and -q are the same rotation; take the short way round
+        q1, dot = -q1, -dot
+    if dot > 0.9995:  # nearly parallel: lerp is exact to rounding and avoids 0/0
+        q = q0 + fraction * (q1 - q0)
+        return q / np.linalg.norm(q)
+    theta = np.arccos(dot)
+    return (np.sin((1 - fraction) * theta) * q0 + np.sin(fraction * theta) * q1) / np.sin(theta)
+
+
+def transform_matrix(transform: Any) -> np.ndarray:
+    """(4, 4) matrix of a geometry_msgs/Transform (translation + rotation quaternion)."""
+    t, r = transform.translation, transform.rotation
+    out = np.eye(4)
+    out[:3, :3] = quaternion_to_matrix(np.array([r.x, r.y, r.z, r.w], dtype=np.float64))
+    out[:3, 3] = [t.x, t.y, t.z]
+    return out
+
+
+@dataclass
+class _Track:
+    """The sampled history of one dynamic edge, kept sorted by time."""
+
+    parent: str
+    times: list[int] = field(default_factory=list)
+    translations: list[np.ndarray] = field(default_factory=list)
+    rotations: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, t: int, pose: np.ndarray) -> None:
+        i = bisect.bisect_right(self.times, t)
+        self.times.insert(i, t)
+        self.translations.insert(i, pose[:3, 3].copy())
+        self.rotations.insert(i, matrix_to_quaternion(pose[:3, :3]))
+
+    def at(self, t: int) -> tuple[np.ndarray, bool]:
+        """(4, 4) pose at t and whether t lies outside the samples (clamped)."""
+        i = bisect.bisect_left(self.times, t)
+        out = np.eye(4)
+        if (i < len(self.times) and self.times[i] == t) or i == 0 or i == len(self.times):
+            j = min(max(i, 0), len(self.times) - 1)
+            out[:3, :3] = quaternion_to_matrix(self.rotations[j])
+            out[:3, 3] = self.translations[j]
+            clamped = not (self.times[0] <= t <= self.times[-1])
+            return out, clamped
+        t0, t1 = self.times[i - 1], self.times[i]
+        fraction = (t - t0) / (t1 - t0)
+        out[:3, :3] = quaternion_to_matrix(
+            slerp(self.rotations[i - 1], self.rotations[i], fraction)
+        )
+        out[:3, 3] = (1 - fraction) * self.translations[i - 1] + fraction * self.translations[i]
+        return out, False
+
+
+class TfTree:
+    """Frames, their parents and the transforms between them, static and dynamic."""
+
+    def __init__(self) -> None:
+        self.static: dict[str, tuple[str, np.ndarray]] = {}
+        self.dynamic: dict[str, _Track] = {}
+        self.num_clamped = 0  # lookups outside a dynamic edge's samples, for the summary
+
+    def add_message(self, message: Any, *, static: bool) -> None:
+        """Add every transform of a tf2_msgs/TFMessage (from /tf_static when `static`)."""
+        for t in message.transforms:
+            parent = str(t.header.frame_id).lstrip("/")
+            child = str(t.child_frame_id).lstrip("/")
+            self.add(parent, child, transform_matrix(t.transform), time_ns(t.header.stamp), static)
+
+    def add(
+        self, parent: str, child: str, parent_from_child: np.ndarray, t: int, static: bool
+    ) -> None:
+        """Add one edge sample; a static edge keeps its latest value."""
+        if static:
+            self.static[child] = (parent, np.asarray(parent_from_child, dtype=np.float64))
+            return
+        track = self.dynamic.get(child)
+        if track is None or track.parent != parent:
+            track = self.dynamic[child] = _Track(parent)
+        track.add(int(t), parent_from_child)
+
+    @property
+    def frames(self) -> set[str]:
+        """Every frame named as a parent or child."""
+        names = set(self.static) | set(self.dynamic)
+        names |= {p for p, _ in self.static.values()} | {t.parent for t in self.dynamic.values()}
+        return names
+
+    def parent(self, frame: str) -> str | None:
+        if frame in self.static:
+            return self.static[frame][0]
+        if frame in self.dynamic:
+            return self.dynamic[frame].parent
+        return None
+
+    def chain(self, frame: str) -> list[str]:
+        """frame, its parent, ... up to the root (cycles are cut)."""
+        out = [frame]
+        while (p := self.parent(out[-1])) is not None and p not in out:
+            out.append(p)
+        return out
+
+    def root(self, frame: str) -> str:
+        return self.chain(frame)[-1]
+
+    def is_static_path(self, target: str, source: str) -> bool:
+        """Whether every edge between the two frames is static."""
+        chain_t, chain_s = self.chain(target), self.chain(source)
+        common = next((f for f in chain_s if f in chain_t), None)
+        edges = (
+            chain_s[: chain_s.index(common)] + chain_t[: chain_t.index(common)] if common else []
+        )
+        return common is not None and all(f in self.static for f in edges)
+
+    def _root_from(self, frame: str, t: int | None) -> dict[str, np.ndarray]:
+        """{ancestor: ancestor_from_frame} for frame and each ancestor."""
+        out = {frame: np.eye(4)}
+        current, pose = frame, np.eye(4)
+        for parent in self.chain(frame)[1:]:
+            if current in self.static:
+                edge = self.static[current][1]
+            else:
+                if t is None:
+                    raise LookupError(f"edge {parent} -> {current} is dynamic")
+                edge, clamped = self.dynamic[current].at(t)
+                self.num_clamped += int(clamped)
+            pose = edge @ pose
+            out[parent] = pose
+            current = parent
+        return out
+
+    def lookup(self, target: str, source: str, t: int | None = None) -> np.ndarray:
+        """(4, 4) `target_from_source` at time t (ns); t None: static edges only.
+
+        Raises LookupError naming both frames and the known frames when they are not connected.
+        """
+        if target == source:
+            return np.eye(4)
+        from_source = self._root_from(source, t)
+        from_target = self._root_from(target, t)
+        common = next((f for f in self.chain(source) if f in from_target), None)
+        if common is None:
+            raise LookupError(
+                f"no tf path between {target!r} and {source!r}; known frames: "
+                f"{sorted(self.frames) or 'none'}"
+            )
+        common_from_target = from_target[common]
+        target_from_common = np.linalg.inv(common_from_target)
+        return target_from_common @ from_source[common]
+
+    def has_dynamic_above(self, frame: str) -> bool:
+        """Whether any edge between frame and its root is dynamic (a pose source)."""
+        return any(f in self.dynamic for f in self.chain(frame)[:-1])

@@ -1,0 +1,237 @@
+"""The topic map: which topics are which sensors, which frames are ego and world, tolerances.
+
+A TOML file (docs/convert.md); without one, `default_topic_map` derives one from the message
+types of the log, which the CLI prints so it can be saved and edited.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from gsf_data.convert.errors import ConversionError
+from gsf_data.convert.messages import (
+    CAMERA_INFO,
+    COMPRESSED_IMAGE,
+    IMAGE,
+    MARKER_ARRAY,
+    ODOMETRY,
+    POINTCLOUD2,
+    TopicInfo,
+)
+
+DEFAULT_TOLERANCE_MS = 50.0
+# topic path segments that say what a topic carries rather than which sensor it is
+_GENERIC_SEGMENTS = {
+    "points", "pointcloud", "point_cloud", "pointcloud2", "image", "image_raw", "image_rect",
+    "image_color", "image_rect_color", "image_mono", "compressed", "camera_info", "raw",
+}  # fmt: skip
+_SKIP_BY_DEFAULT = ("radar", "depth")
+
+
+@dataclass(frozen=True)
+class LidarTopic:
+    """A LiDAR: its sensor name, PointCloud2 topic, and tolerance (ms) to the reference sweep."""
+
+    name: str
+    topic: str
+    tolerance_ms: float = DEFAULT_TOLERANCE_MS
+
+
+@dataclass(frozen=True)
+class CameraTopic:
+    """A camera: its sensor name, Image or CompressedImage topic, CameraInfo topic and the
+    tolerance (ms) within which its nearest image to a sweep is taken."""
+
+    name: str
+    topic: str
+    info_topic: str
+    tolerance_ms: float = DEFAULT_TOLERANCE_MS
+
+
+@dataclass(frozen=True)
+class TopicMap:
+    """reference: the LiDAR whose sweeps make frames (lidars[0]); ego_frame: the tf frame
+    that is the ego (None: "base_link" if the tf tree has it, else the reference LiDAR's
+    frame); world_frame: the pose root (None: the root above the ego in the dynamic tf tree);
+    odometry_topic: nav_msgs/Odometry used for poses when tf has none; boxes_topic:
+    MarkerArray of 3D labels (cubes); split: the split of every converted frame."""
+
+    lidars: tuple[LidarTopic, ...]
+    cameras: tuple[CameraTopic, ...] = ()
+    ego_frame: str | None = None
+    world_frame: str | None = None
+    odometry_topic: str | None = None
+    boxes_topic: str | None = None
+    split: str = "train"
+
+    @property
+    def reference(self) -> LidarTopic:
+        return self.lidars[0]
+
+    def topics(self) -> set[str]:
+        names = {lidar.topic for lidar in self.lidars}
+        names |= {c.topic for c in self.cameras} | {c.info_topic for c in self.cameras}
+        names |= {t for t in (self.odometry_topic, self.boxes_topic) if t}
+        return names | {"/tf", "/tf_static"}
+
+    def to_toml(self) -> str:
+        lines = [f"split = {_q(self.split)}"]
+        for key in ("ego_frame", "world_frame", "odometry_topic", "boxes_topic"):
+            value = getattr(self, key)
+            lines.append(f"{key} = {_q(value)}" if value else f'# {key} = "..."')
+        for i, lidar in enumerate(self.lidars):
+            lines += ["", f"[lidar.{lidar.name}]", f"topic = {_q(lidar.topic)}"]
+            if i == 0:
+                lines.append("reference = true")
+            else:
+                lines.append(f"tolerance_ms = {lidar.tolerance_ms:g}")
+        for cam in self.cameras:
+            lines += [
+                "",
+                f"[camera.{cam.name}]",
+                f"topic = {_q(cam.topic)}",
+                f"info_topic = {_q(cam.info_topic)}",
+                f"tolerance_ms = {cam.tolerance_ms:g}",
+            ]
+        return "\n".join(lines) + "\n"
+
+
+def _q(value: str) -> str:
+    return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def sensor_name(topic: str) -> str:
+    """A gsf sensor name from a topic: "/kitti/camera_color_left/image_raw/compressed" ->
+    "kitti_camera_color_left"; generic segments (image_raw, compressed, points ...) dropped."""
+    parts = [p for p in topic.strip("/").split("/") if p]
+    kept = [p for p in parts if p.lower() not in _GENERIC_SEGMENTS] or parts[-1:] or ["sensor"]
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", "_".join(kept)).strip("._-")
+    return name or "sensor"
+
+
+def _parent(topic: str) -> str:
+    parts = topic.rstrip("/").split("/")
+    segments = parts[:-1]
+    while segments and segments[-1].lower() in _GENERIC_SEGMENTS - {"camera_info"}:
+        segments = segments[:-1]
+    return "/".join(segments)
+
+
+def default_topic_map(topics: Sequence[TopicInfo], where: str) -> TopicMap:
+    """The map a log's topics suggest: every PointCloud2 not named like radar is a LiDAR (the
+    one with most messages is the reference), every Image/CompressedImage not named like depth
+    is a camera with the CameraInfo topic beside it."""
+    clouds = [
+        t
+        for t in topics
+        if t.msgtype == POINTCLOUD2 and not any(s in t.topic.lower() for s in _SKIP_BY_DEFAULT)
+    ]
+    if not clouds:
+        found = sorted(f"{t.topic} ({t.msgtype})" for t in topics)
+        raise ConversionError(
+            f"{where}: no sensor_msgs/PointCloud2 LiDAR topic to make frames from; topics: "
+            f"{found or 'none'}. Name the reference LiDAR in a topic map (--map)"
+        )
+    clouds.sort(key=lambda t: (-(t.count or 0), t.topic))
+    infos = {t.topic for t in topics if t.msgtype == CAMERA_INFO}
+    cameras = []
+    for t in sorted(topics, key=lambda t: t.topic):
+        if t.msgtype not in (IMAGE, COMPRESSED_IMAGE) or any(
+            s in t.topic.lower() for s in _SKIP_BY_DEFAULT
+        ):
+            continue
+        info = f"{_parent(t.topic)}/camera_info"
+        near = sorted(i for i in infos if _parent(i) == _parent(t.topic)) or [info]
+        cameras.append(CameraTopic(sensor_name(t.topic), t.topic, near[0]))
+    odometry = next((t.topic for t in topics if t.msgtype == ODOMETRY), None)
+    # predictions exported beside ground truth are not labels
+    boxes = next(
+        (t.topic for t in topics if t.msgtype == MARKER_ARRAY and "pred" not in t.topic.lower()),
+        None,
+    )
+    return TopicMap(
+        lidars=tuple(LidarTopic(sensor_name(t.topic), t.topic) for t in clouds),
+        cameras=_unique_cameras(cameras),
+        odometry_topic=odometry,
+        boxes_topic=boxes,
+    )
+
+
+def _unique_cameras(cameras: list[CameraTopic]) -> tuple[CameraTopic, ...]:
+    # a camera published both raw and compressed appears once, preferring the compressed
+    by_name: dict[str, CameraTopic] = {}
+    for cam in cameras:
+        if cam.name not in by_name or cam.topic.endswith("compressed"):
+            by_name[cam.name] = cam
+    return tuple(by_name.values())
+
+
+def load_topic_map(path: Path) -> TopicMap:
+    """Read a topic map TOML file; errors name the file and the key."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ConversionError(f"{path}: cannot read topic map ({e})") from None
+    return parse_topic_map(data, str(path))
+
+
+def parse_topic_map(data: dict[str, Any], where: str) -> TopicMap:
+    known = {
+        "lidar",
+        "camera",
+        "ego_frame",
+        "world_frame",
+        "odometry_topic",
+        "boxes_topic",
+        "split",
+    }
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConversionError(f"{where}: unknown keys {unknown}; expected some of {sorted(known)}")
+    lidar_tables = data.get("lidar", {})
+    if not isinstance(lidar_tables, dict) or not lidar_tables:
+        raise ConversionError(f"{where}: no [lidar.NAME] table; expected at least one LiDAR")
+    lidars: list[LidarTopic] = []
+    reference: list[LidarTopic] = []
+    for name, table in lidar_tables.items():
+        topic = _string(table, "topic", f"{where}: [lidar.{name}]")
+        lidar = LidarTopic(name, topic, float(table.get("tolerance_ms", DEFAULT_TOLERANCE_MS)))
+        (reference if table.get("reference") else lidars).append(lidar)
+    if len(reference) > 1:
+        raise ConversionError(
+            f"{where}: LiDARs {[r.name for r in reference]} are all marked reference = true; "
+            "expected one"
+        )
+    cameras = []
+    for name, table in data.get("camera", {}).items():
+        context = f"{where}: [camera.{name}]"
+        cameras.append(
+            CameraTopic(
+                name,
+                _string(table, "topic", context),
+                _string(table, "info_topic", context),
+                float(table.get("tolerance_ms", DEFAULT_TOLERANCE_MS)),
+            )
+        )
+    return TopicMap(
+        lidars=tuple(reference + lidars),
+        cameras=tuple(cameras),
+        ego_frame=data.get("ego_frame"),
+        world_frame=data.get("world_frame"),
+        odometry_topic=data.get("odometry_topic"),
+        boxes_topic=data.get("boxes_topic"),
+        split=str(data.get("split", "train")),
+    )
+
+
+def _string(table: Any, key: str, where: str) -> str:
+    value = table.get(key) if isinstance(table, dict) else None
+    if not isinstance(value, str) or not value:
+        raise ConversionError(f"{where}: expected a string {key!r}, got {value!r}")
+    return value

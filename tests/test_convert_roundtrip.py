@@ -1,0 +1,143 @@
+"""export-mcap of a synthetic dataset, convert back (round trip), corrupt inputs, resume."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from gsf_data.cli import main
+from gsf_data.convert.convert import convert, plan_inputs
+from gsf_data.convert.errors import ConversionError
+from gsf_data.convert.export_mcap import export_mcap
+from gsf_data.dataset import Dataset
+from gsf_data.sim.synthesize import SynthSpec, synthesize
+
+SPEC = SynthSpec(logs=1, frames=3, rig="stereo", image_width=64, image_height=36)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rt")
+    synthesize(root / "synth", SPEC, progress=False)
+    # small chunks, so truncation and bit flips land after complete chunks of earlier frames
+    export_mcap(root / "synth", root / "log.mcap", chunk_size=64 * 1024, progress=False)
+    return root
+
+
+def test_round_trip_reproduces_the_dataset(exported, tmp_path):
+    result = CliRunner().invoke(
+        main, ["convert", str(exported / "log.mcap"), "--out", str(tmp_path / "rt")]
+    )
+    assert result.exit_code == 0, result.output
+    assert "[lidar.lidar_top]" in result.output  # the derived topic map is printed
+    a, b = Dataset.open(exported / "synth"), Dataset.open(tmp_path / "rt")
+    assert a.manifest.num_frames == b.manifest.num_frames == 3
+    assert a.lidar_sensors == b.lidar_sensors and a.camera_sensors == b.camera_sensors
+    for i in range(3):
+        fa, fb = a.frame(i), b.frame(i)
+        assert fa.timestamp_ns == fb.timestamp_ns
+        np.testing.assert_allclose(fa.world_from_ego, fb.world_from_ego, atol=1e-12)
+        for name, scan in fa.lidar.items():
+            np.testing.assert_array_equal(scan.xyz, fb.lidar[name].xyz)
+            np.testing.assert_array_equal(scan.intensity, fb.lidar[name].intensity)
+            np.testing.assert_array_equal(scan.ring, fb.lidar[name].ring)
+            np.testing.assert_array_equal(scan.azimuth_idx, fb.lidar[name].azimuth_idx)
+        for name, image in fa.camera.items():
+            assert image.data == fb.camera[name].data
+        for name, calib in fa.calibration.items():
+            np.testing.assert_allclose(
+                calib.ego_from_sensor, fb.calibration[name].ego_from_sensor, atol=1e-12
+            )
+            if calib.K is not None:
+                np.testing.assert_array_equal(calib.K, fb.calibration[name].K)
+                assert (calib.width, calib.height) == (
+                    fb.calibration[name].width,
+                    fb.calibration[name].height,
+                )
+        ba, bb = fa.boxes, fb.boxes
+        assert list(ba.track_id) == list(bb.track_id) and list(ba.category) == list(bb.category)
+        np.testing.assert_allclose(ba.centers, bb.centers, atol=1e-12)
+        np.testing.assert_allclose(ba.dims, bb.dims, atol=1e-12)
+        np.testing.assert_allclose(ba.yaw, bb.yaw, atol=1e-9)
+        np.testing.assert_array_equal(ba.num_lidar_points, bb.num_lidar_points)
+
+
+def test_rerun_does_nothing_and_resume_skips_done_inputs(exported, tmp_path):
+    out = tmp_path / "ds"
+    plans = plan_inputs([exported / "log.mcap"], None, None)
+    first = convert(plans, out, progress=False)
+    again = convert(plans, out, progress=False)
+    assert again.up_to_date and again.manifest == first.manifest
+    # an interrupted run: shards and record staged, no manifest yet
+    shutil.copytree(out, tmp_path / "copy")
+    (out / "manifest.json").unlink()
+    report = convert(plans, out, progress=False)
+    assert report.manifest.num_frames == 3
+
+
+def _corrupt(exported, tmp_path, how):
+    data = bytearray((exported / "log.mcap").read_bytes())
+    if how == "truncate":
+        data = data[: len(data) * 2 // 3]
+    else:  # flip a byte inside the last chunk's compressed records
+        data[len(data) * 2 // 3] ^= 0xFF
+    path = tmp_path / f"{how}.mcap"
+    path.write_bytes(bytes(data))
+    return path
+
+
+@pytest.mark.parametrize("how", ["truncate", "flip"])
+def test_corrupt_mcap_keeps_frames_before_it(exported, tmp_path, how):
+    path = _corrupt(exported, tmp_path, how)
+    plans = plan_inputs([path], None, plan_inputs([exported / "log.mcap"], None, None)[0].topic_map)
+    report = convert(plans, tmp_path / "ds", progress=False)
+    (error,) = report.errors
+    assert str(path) in error and "at byte" in error
+    assert (
+        ("truncated" in error)
+        if how == "truncate"
+        else ("CRC mismatch" in error or "corrupt" in error)
+    )
+    assert 0 < report.manifest.num_frames < 3
+    assert not (tmp_path / "ds" / "_staging").exists()
+
+
+def test_corrupt_mcap_strict_publishes_nothing(exported, tmp_path):
+    path = _corrupt(exported, tmp_path, "truncate")
+    plans = plan_inputs([path], None, plan_inputs([exported / "log.mcap"], None, None)[0].topic_map)
+    with pytest.raises(ConversionError, match=r"truncated.*at byte \d+.*nothing published"):
+        convert(plans, tmp_path / "ds", strict=True, progress=False)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_cli_corrupt_input_is_one_error_line(exported, tmp_path):
+    path = _corrupt(exported, tmp_path, "truncate")
+    runner = CliRunner()
+    result = runner.invoke(main, ["convert", str(path), "--out", str(tmp_path / "ds"), "--strict"])
+    assert result.exit_code == 1
+    assert result.output.count("error:") == 1 and "Traceback" not in result.output
+
+
+def test_bag_cut_mid_chunk(tmp_path):
+    from real_data import real_file
+
+    bag = real_file("ros1/sick_rms_lms_pointcloud2.bag")
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
+    report = convert(plan_inputs([cut], None, None), tmp_path / "ds", progress=False)
+    (error,) = report.errors
+    assert "cut.bag: file is truncated" in error and "at byte" in error
+    assert 0 < report.manifest.num_frames < 89
+    with pytest.raises(ConversionError, match="nothing published"):
+        convert(plan_inputs([cut], None, None), tmp_path / "strict", strict=True, progress=False)
+    assert not (tmp_path / "strict").exists()
+
+
+def test_not_a_log_is_rejected(tmp_path):
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(b"hello world, not a log")
+    result = CliRunner().invoke(main, ["convert", str(junk), "--out", str(tmp_path / "ds")])
+    assert result.exit_code == 1 and "not a recognised log" in result.output
