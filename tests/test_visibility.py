@@ -414,7 +414,7 @@ def test_job_resumes_and_reruns_do_nothing(
     first = out / "visibility" / "part-00000.parquet"
     stamp = first.stat().st_mtime_ns
     calls.clear()
-    with pytest.raises(DatasetError, match="interrupted visibility job"):
+    with pytest.raises(DatasetError, match="an interrupted job"):
         run_visibility(synthetic, out, threshold=0.9, progress=False)
     manifest = run_visibility(synthetic, out, progress=False)
     assert calls == ["part-00001"] and first.stat().st_mtime_ns == stamp

@@ -21,6 +21,7 @@ import pyarrow as pa
 from gsf_data.dataset import Dataset
 from gsf_data.errors import DatasetError
 from gsf_data.frame import Boxes, LidarScan, SensorCalibration
+from gsf_data.job_output import as_json, claim_output
 from gsf_data.lidar.ld_simulation import LdScanSimulator, LdSpec, scan_key
 from gsf_data.lidar.pd_map import load_pd_map
 from gsf_data.manifest import Manifest
@@ -29,6 +30,8 @@ from gsf_data.se3 import transform_points
 from gsf_data.shard_jobs import run_shard_jobs
 from gsf_data.tables import boxes_table, calibration_table, lidar_table
 from gsf_data.writer import committed_shard, finalize, write_shard
+
+COMMAND = "gsf-data simulate-lidar"
 
 
 def resolve_sensor(ds: Dataset, sensor: str | None) -> str:
@@ -133,16 +136,10 @@ def simulate_lidar(
     load_pd_map(spec.pd_map)  # a bad map fails here, before any work
     # a bad beam choice fails here too, on the first log's calibration
     LdScanSimulator(spec, ds.calibration(ds.log_ids[0])[sensor], None)
-    spec_json = dataclasses.asdict(spec)
-    if (dst / "manifest.json").exists():
-        existing = Manifest.load(dst)
-        if existing.provenance.get("spec") == spec_json:
-            return existing
-        raise DatasetError(
-            f"{dst}: already holds a dataset made with other settings "
-            f"({existing.provenance.get('spec')}); expected an empty or "
-            "matching --out"
-        )
+    spec_json = as_json(dataclasses.asdict(spec))
+    existing = claim_output(dst, COMMAND, spec_json, parent=src)
+    if existing is not None:
+        return existing
     todo = [i for i, name in enumerate(ds.shard_names) if committed_shard(dst, name) is None]
     results = run_shard_jobs(
         partial(simulate_shard, src, dst, spec, sensor),
@@ -170,7 +167,7 @@ def simulate_lidar(
         sensors={"lidar": {sensor: info}},
         parent=src,
         provenance={
-            "command": "gsf-data simulate-lidar",
+            "command": COMMAND,
             "spec": spec_json,
             "seed": spec.seed,
             # scans per ring source ("field" or a recovery method), of this run's shards

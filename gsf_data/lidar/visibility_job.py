@@ -9,19 +9,17 @@ LiDAR fraction in a dataset without cameras; `valid` = visibility >= threshold, 
 the input's flag so a rerun with another threshold can both raise and lower it.
 
 Shards are written one by one and committed; a rerun skips committed shards, so an
-interrupted job resumes. The settings are recorded in `_staging/` while the job runs and in
-the manifest's provenance afterwards: rerunning with other settings into the same output is
+interrupted job resumes. The settings are claimed with `job_output.claim_output` (recorded while
+the job runs and in the manifest's provenance afterwards): rerunning with other settings is
 an error rather than a mix.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -29,18 +27,17 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from gsf_data import component as comp
-from gsf_data.atomic import atomic_write_bytes
 from gsf_data.dataset import Dataset
 from gsf_data.errors import DatasetError
 from gsf_data.frame import Boxes, SensorCalibration, Visibility
+from gsf_data.job_output import claim_output
 from gsf_data.lidar.visibility import VisibilityConfig, box_visibility, frame_visibility
 from gsf_data.lidar.visibility_defaults import DEFAULT_SUFFIX, DEFAULT_THRESHOLD
-from gsf_data.manifest import MANIFEST_FILE, Manifest
+from gsf_data.manifest import Manifest
 from gsf_data.tables import visibility_table
-from gsf_data.writer import STAGING_DIR, committed_shard, finalize, write_shard
+from gsf_data.writer import committed_shard, finalize, write_shard
 
 COMMAND = "gsf-data visibility"
-_JOB_FILE = "visibility-job.json"
 
 
 def default_output(dataset: Path | str) -> Path:
@@ -105,10 +102,9 @@ def run_visibility(
         "cameras": list(ds.camera_sensors),
         "config": dataclasses.asdict(config),
     }
-    existing = _finished(root, ds, spec)
+    existing = claim_output(root, COMMAND, spec, parent=ds.root)
     if existing is not None:
         return existing
-    _claim(root, spec)
 
     cameras = tuple(ds.camera_sensors)
     offsets = np.concatenate([[0], np.cumsum([s.rows for s in ds.manifest.shards])])
@@ -139,47 +135,6 @@ def run_visibility(
         provenance={"command": COMMAND, "spec": spec, "input": str(ds.root)},
         parent=ds.root,
     )
-
-
-def _finished(root: Path, ds: Dataset, spec: dict[str, Any]) -> Manifest | None:
-    """The output's manifest if it is this job's, already done; DatasetError if it holds
-    something else."""
-    if not (root / MANIFEST_FILE).exists():
-        return None
-    manifest = Manifest.load(root)
-    provenance = manifest.provenance
-    parent = None if manifest.parent is None else os.path.normpath(root / manifest.parent)
-    if (
-        provenance.get("command") == COMMAND
-        and provenance.get("spec") == spec
-        and parent == os.path.normpath(ds.root)
-    ):
-        return manifest
-    raise DatasetError(
-        f"{root}: already holds a dataset (command {provenance.get('command')!r}, settings "
-        f"{provenance.get('spec')}, parent {manifest.parent!r}); expected an empty --out or "
-        f"one this job wrote with the same settings {spec} from {ds.root}"
-    )
-
-
-def _claim(root: Path, spec: dict[str, Any]) -> None:
-    """Record the settings of a job starting in `root`, or check those of the one resumed."""
-    path = root / STAGING_DIR / _JOB_FILE
-    if path.exists():
-        try:
-            recorded = json.loads(path.read_text())
-        except (OSError, ValueError):
-            recorded = None
-        if recorded != spec:
-            raise DatasetError(
-                f"{path}: an interrupted visibility job with settings {recorded} is in "
-                f"{root}; expected the same settings {spec} to resume it (or remove {root})"
-            )
-        return
-    if root.exists() and any(p.name != STAGING_DIR for p in root.iterdir()):
-        raise DatasetError(f"{root}: exists and is not empty; expected an empty --out")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, (json.dumps(spec, indent=2) + "\n").encode())
 
 
 def _shard_tables(

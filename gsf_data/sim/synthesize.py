@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from gsf_data.counter_rng import stream_key
-from gsf_data.errors import DatasetError
 from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
+from gsf_data.job_output import as_json, claim_output
 from gsf_data.manifest import Manifest
 from gsf_data.points_in_boxes import count_points_in_boxes
 from gsf_data.se3 import inverse, transform_points, yaw_of
@@ -30,6 +30,7 @@ from gsf_data.sim.world import FrameWorld
 from gsf_data.tables import calibration_table, frame_tables
 from gsf_data.writer import ShardRecord, committed_shard, finalize, shard_name, write_shard
 
+COMMAND = "gsf-data synth"
 LIDAR_NAME = "lidar_top"
 DEFAULT_IMAGE_SIZE = {"panoramic": (320, 180), "stereo": (384, 180), "none": (0, 0)}
 LOG_EPOCH_NS = 1_700_000_000 * 10**9  # first log's start; later logs start an hour apart
@@ -250,15 +251,10 @@ def synthesize(
     own seed, so the bytes do not depend on `workers`.
     """
     root = Path(out)
-    spec_json = dataclasses.asdict(spec)
-    if (root / "manifest.json").exists():
-        existing = Manifest.load(root)
-        if existing.provenance.get("spec") == spec_json:
-            return existing
-        raise DatasetError(
-            f"{root}: already holds a dataset made with other settings "
-            f"({existing.provenance.get('spec')}); expected an empty or matching --out"
-        )
+    spec_json = as_json(dataclasses.asdict(spec))
+    existing = claim_output(root, COMMAND, spec_json)
+    if existing is not None:
+        return existing
     todo = [i for i in range(spec.logs) if committed_shard(root, shard_name(i)) is None]
     run_shard_jobs(
         partial(write_log, root, spec), todo, workers=workers, desc="synth logs", progress=progress
@@ -267,5 +263,5 @@ def synthesize(
         root,
         [shard_name(i) for i in range(spec.logs)],
         sensors=sensor_info(spec),
-        provenance={"command": "gsf-data synth", "spec": spec_json, "seed": spec.seed},
+        provenance={"command": COMMAND, "spec": spec_json, "seed": spec.seed},
     )
