@@ -7,10 +7,12 @@ from pathlib import Path
 
 import click
 
+from gsf_data.cli_options import executor_options
 from gsf_data.convert.cli import convert_command, export_mcap_command
 from gsf_data.errors import DatasetError
 from gsf_data.info import format_summary, summarize
 from gsf_data.lidar.visibility_cli import visibility_command
+from gsf_data.shard_jobs import Executor
 from gsf_data.validate import validate
 
 
@@ -102,13 +104,7 @@ def _echo_summary(dataset: Path, *, as_json: bool) -> None:
     type=click.FloatRange(0, 1, max_open=True),
     help="Share of logs (the last ones) in the val split.",
 )
-@click.option(
-    "--workers",
-    default=1,
-    show_default=True,
-    type=click.IntRange(min=1),
-    help="Processes generating logs in parallel; the output does not depend on it.",
-)
+@executor_options
 def synth_command(
     out: Path,
     logs: int,
@@ -118,7 +114,7 @@ def synth_command(
     image_size: str | None,
     image_format: str,
     val_fraction: float,
-    workers: int,
+    executor: Executor,
 ) -> None:
     """Generate a synthetic multi-sensor dataset: 64-beam LiDAR, camera rig, exact boxes."""
     from gsf_data.sim.synthesize import SynthSpec, synthesize
@@ -147,7 +143,7 @@ def synth_command(
             image_encoding=image_format,
             val_fraction=val_fraction,
         )
-        manifest = synthesize(out, spec, workers=workers)
+        manifest = synthesize(out, spec, executor=executor)
     except (DatasetError, ValueError) as e:
         click.echo(f"error: {e}", err=True)
         raise SystemExit(1) from None
@@ -218,13 +214,7 @@ def _int_list(value: str | None, option: str) -> tuple[int, ...] | None:
 )
 @click.option("--sensor", default=None, help="The LiDAR to simulate (default: the only one).")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the random drops.")
-@click.option(
-    "--workers",
-    default=1,
-    show_default=True,
-    type=click.IntRange(min=1),
-    help="Processes simulating shards in parallel; the output does not depend on it.",
-)
+@executor_options
 def simulate_lidar_command(
     src: Path,
     dst: Path,
@@ -236,7 +226,7 @@ def simulate_lidar_command(
     pd_map: str,
     sensor: str | None,
     seed: int,
-    workers: int,
+    executor: Executor,
 ) -> None:
     """Simulate a low-density LiDAR from SRC's high-density one (beams, columns, detection map)."""
     from gsf_data.lidar.ld_dataset import simulate_lidar
@@ -264,7 +254,7 @@ def simulate_lidar_command(
             seed=seed,
             sensor=sensor,
         )
-        manifest = simulate_lidar(src, dst, spec, workers=workers)
+        manifest = simulate_lidar(src, dst, spec, executor=executor)
     except (DatasetError, ValueError) as e:
         click.echo(f"error: {e}", err=True)
         raise SystemExit(1) from None

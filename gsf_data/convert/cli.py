@@ -6,8 +6,10 @@ from pathlib import Path
 
 import click
 
+from gsf_data.cli_options import executor_options
 from gsf_data.convert.errors import ConversionError
 from gsf_data.errors import DatasetError
+from gsf_data.shard_jobs import Executor
 
 
 @click.command("convert")
@@ -33,13 +35,7 @@ from gsf_data.errors import DatasetError
     default=None,
     help="Input kind (default: recognised from content).",
 )
-@click.option(
-    "--workers",
-    default=1,
-    show_default=True,
-    type=click.IntRange(min=1),
-    help="Inputs converted in parallel.",
-)
+@executor_options
 @click.option("--strict", is_flag=True, help="Publish nothing if any input is corrupt.")
 @click.option(
     "--frames-per-shard",
@@ -53,7 +49,7 @@ def convert_command(
     out: Path,
     map_path: Path | None,
     from_kind: str | None,
-    workers: int,
+    executor: Executor,
     strict: bool,
     frames_per_shard: int,
 ) -> None:
@@ -75,7 +71,7 @@ def convert_command(
                     )
                     click.echo(text)
         report = convert(
-            plans, out, workers=workers, strict=strict, frames_per_shard=frames_per_shard
+            plans, out, executor=executor, strict=strict, frames_per_shard=frames_per_shard
         )
     except (ConversionError, DatasetError, OSError) as e:
         click.echo(f"error: {e}", err=True)

@@ -29,7 +29,7 @@ from gsf_data.convert.messages import TopicInfo
 from gsf_data.convert.topic_map import TopicMap, default_topic_map
 from gsf_data.frame import Frame, SensorCalibration
 from gsf_data.manifest import Manifest
-from gsf_data.shard_jobs import run_shard_jobs
+from gsf_data.shard_jobs import Executor, run_shard_jobs
 from gsf_data.tables import calibration_table, frame_tables
 from gsf_data.writer import STAGING_DIR, committed_shard, finalize, write_shard
 
@@ -312,6 +312,7 @@ def convert(
     out: Path | str,
     *,
     workers: int = 1,
+    executor: Executor | None = None,
     strict: bool = False,
     frames_per_shard: int = FRAMES_PER_SHARD,
     progress: bool = True,
@@ -333,12 +334,19 @@ def convert(
         )
     existed = root.exists()
     todo = [p for p in plans if _load_result(root, p.index) is None]
+    plans_by_index = {p.index: p for p in plans}
+    executor = executor or Executor(workers=workers)
     job: Callable[[int], object] = partial(
         _run_plan, root, {p.index: p for p in todo}, strict, frames_per_shard
     )
     try:
         run_shard_jobs(
-            job, [p.index for p in todo], workers=workers, desc="convert logs", progress=progress
+            job,
+            [p.index for p in todo],
+            executor=executor,
+            names=lambda i: str(plans_by_index[i].path),
+            desc="convert logs",
+            progress=progress,
         )
     except BaseException:
         if strict:
@@ -370,6 +378,7 @@ def convert(
             "inputs": prints,
             "errors": errors,
             "frames_per_input": {r.path: r.frames for r in done},
+            "executor": executor.provenance(),
         },
     )
     return ConvertReport(done, manifest)

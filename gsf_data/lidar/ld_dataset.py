@@ -27,7 +27,7 @@ from gsf_data.lidar.pd_map import load_pd_map
 from gsf_data.manifest import Manifest
 from gsf_data.points_in_boxes import count_points_in_boxes
 from gsf_data.se3 import transform_points
-from gsf_data.shard_jobs import run_shard_jobs
+from gsf_data.shard_jobs import Executor, run_shard_jobs
 from gsf_data.tables import boxes_table, calibration_table, lidar_table
 from gsf_data.writer import committed_shard, finalize, write_shard
 
@@ -126,7 +126,13 @@ def _ld_calibration(simulator: LdScanSimulator, log: dict[str, list]) -> SensorC
 
 
 def simulate_lidar(
-    src: Path | str, dst: Path | str, spec: LdSpec, *, workers: int = 1, progress: bool = True
+    src: Path | str,
+    dst: Path | str,
+    spec: LdSpec,
+    *,
+    workers: int = 1,
+    executor: Executor | None = None,
+    progress: bool = True,
 ) -> Manifest:
     """Write the LD simulation of `src` as a derived dataset at `dst` (resumable)."""
     src, dst = Path(src), Path(dst)
@@ -141,10 +147,12 @@ def simulate_lidar(
     if existing is not None:
         return existing
     todo = [i for i, name in enumerate(ds.shard_names) if committed_shard(dst, name) is None]
+    executor = executor or Executor(workers=workers)
     results = run_shard_jobs(
         partial(simulate_shard, src, dst, spec, sensor),
         todo,
-        workers=workers,
+        executor=executor,
+        names=lambda i: f"shard {ds.shard_names[i]} of {src}",
         desc="simulate-lidar",
         progress=progress,
     )
@@ -172,5 +180,6 @@ def simulate_lidar(
             "seed": spec.seed,
             # scans per ring source ("field" or a recovery method), of this run's shards
             "ring_sources": dict(sorted(ring_sources.items())),
+            "executor": executor.provenance(),
         },
     )

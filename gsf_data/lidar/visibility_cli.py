@@ -7,9 +7,11 @@ from pathlib import Path
 import click
 import pyarrow.compute as pc
 
+from gsf_data.cli_options import executor_options
 from gsf_data.dataset import Dataset
 from gsf_data.errors import DatasetError
 from gsf_data.lidar.visibility_defaults import DEFAULT_SUFFIX, DEFAULT_THRESHOLD
+from gsf_data.shard_jobs import Executor
 
 
 @click.command("visibility")
@@ -35,8 +37,9 @@ from gsf_data.lidar.visibility_defaults import DEFAULT_SUFFIX, DEFAULT_THRESHOLD
     help=f"Directory of the derived dataset (default: DATASET{DEFAULT_SUFFIX}); resumed if "
     "interrupted.",
 )
+@executor_options
 def visibility_command(
-    dataset: Path, lidar: str | None, threshold: float, out: Path | None
+    dataset: Path, lidar: str | None, threshold: float, out: Path | None, executor: Executor
 ) -> None:
     """Per-camera and LiDAR visible fraction of every box, and boxes.valid, as a derived
     dataset of DATASET."""
@@ -45,7 +48,9 @@ def visibility_command(
 
     root = out if out is not None else default_output(dataset)
     try:
-        manifest = run_visibility(dataset, root, lidar=lidar, threshold=threshold)
+        manifest = run_visibility(
+            dataset, root, lidar=lidar, threshold=threshold, executor=executor
+        )
         boxes = Dataset.open(root).read_component("boxes", columns=["valid"])
     except DatasetError as e:
         click.echo(f"error: {e}", err=True)

@@ -19,12 +19,12 @@ from __future__ import annotations
 import dataclasses
 import os
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from tqdm import tqdm
 
 from gsf_data import component as comp
 from gsf_data.dataset import Dataset
@@ -34,6 +34,7 @@ from gsf_data.job_output import claim_output
 from gsf_data.lidar.visibility import VisibilityConfig, box_visibility, frame_visibility
 from gsf_data.lidar.visibility_defaults import DEFAULT_SUFFIX, DEFAULT_THRESHOLD
 from gsf_data.manifest import Manifest
+from gsf_data.shard_jobs import Executor, run_shard_jobs
 from gsf_data.tables import visibility_table
 from gsf_data.writer import committed_shard, finalize, write_shard
 
@@ -69,10 +70,13 @@ def run_visibility(
     lidar: str | None = None,
     threshold: float = DEFAULT_THRESHOLD,
     config: VisibilityConfig | None = None,
+    workers: int = 1,
+    executor: Executor | None = None,
     progress: bool = True,
 ) -> Manifest:
     """Compute visibility for every box of `dataset` and write the derived dataset `out`
-    (default `default_output(dataset)`); returns its manifest.
+    (default `default_output(dataset)`); returns its manifest. Shards run as jobs of
+    `executor` (default: `workers` local processes).
 
     A finished output with the same settings is left as it is (nothing to do); committed
     shards of an interrupted run are kept. DatasetError for a dataset without boxes or
@@ -106,35 +110,48 @@ def run_visibility(
     if existing is not None:
         return existing
 
-    cameras = tuple(ds.camera_sensors)
-    offsets = np.concatenate([[0], np.cumsum([s.rows for s in ds.manifest.shards])])
     todo = [k for k, name in enumerate(ds.shard_names) if committed_shard(root, name) is None]
-    bar = tqdm(
-        total=int(sum(ds.manifest.shards[k].rows for k in todo)),
-        desc="visibility",
-        unit="frame",
-        disable=not progress,
+    executor = executor or Executor(workers=workers)
+    job = partial(
+        visibility_shard, ds.root, root, lidar, tuple(ds.camera_sensors), threshold, config
     )
-    with bar:
-        for k in todo:
-            tables = _shard_tables(
-                ds,
-                k,
-                range(int(offsets[k]), int(offsets[k + 1])),
-                lidar,
-                cameras,
-                threshold,
-                config,
-                bar,
-            )
-            write_shard(root, ds.shard_names[k], tables)
+    run_shard_jobs(
+        job,
+        todo,
+        executor=executor,
+        desc="visibility",
+        progress=progress,
+        names=lambda k: f"shard {ds.shard_names[k]} of {ds.root}",
+    )
     return finalize(
         root,
         list(ds.shard_names),
         sensors={},
-        provenance={"command": COMMAND, "spec": spec, "input": str(ds.root)},
+        provenance={
+            "command": COMMAND,
+            "spec": spec,
+            "input": str(ds.root),
+            "executor": executor.provenance(),
+        },
         parent=ds.root,
     )
+
+
+def visibility_shard(
+    source: Path,
+    root: Path,
+    lidar: str,
+    cameras: tuple[str, ...],
+    threshold: float,
+    config: VisibilityConfig,
+    shard: int,
+) -> None:
+    """Compute and commit shard `shard` of the visibility dataset at `root` (one job)."""
+    ds = Dataset.open(source)
+    start = int(sum(s.rows for s in ds.manifest.shards[:shard]))
+    frames = range(start, start + int(ds.manifest.shards[shard].rows))
+    tables = _shard_tables(ds, shard, frames, lidar, cameras, threshold, config)
+    write_shard(root, ds.shard_names[shard], tables)
 
 
 def _shard_tables(
@@ -145,7 +162,6 @@ def _shard_tables(
     cameras: Sequence[str],
     threshold: float,
     config: VisibilityConfig,
-    bar: tqdm,
 ) -> dict[str, pa.Table]:
     """The shard's "boxes" (visibility and valid set) and "visibility" tables."""
     components = [f"lidar/{lidar}", comp.BOXES]
@@ -170,7 +186,6 @@ def _shard_tables(
         values.append(value)
         flags.append(valid)
         track_ids.append(boxes.track_id)
-        bar.update(1)
 
     boxes_table = _boxes_file(ds, shard)
     ordered = np.concatenate(track_ids) if track_ids else np.zeros(0, object)

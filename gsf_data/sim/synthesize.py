@@ -22,7 +22,7 @@ from gsf_data.job_output import as_json, claim_output
 from gsf_data.manifest import Manifest
 from gsf_data.points_in_boxes import count_points_in_boxes
 from gsf_data.se3 import inverse, transform_points, yaw_of
-from gsf_data.shard_jobs import run_shard_jobs
+from gsf_data.shard_jobs import Executor, run_shard_jobs
 from gsf_data.sim.camera import CameraModel, camera_rig, render
 from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, LIDAR_PRESETS, LidarModel, simulate_scan
 from gsf_data.sim.scene import Scene, SurfaceSet, generate_scene
@@ -242,7 +242,12 @@ def sensor_info(spec: SynthSpec) -> dict[str, dict[str, dict[str, Any]]]:
 
 
 def synthesize(
-    out: Path | str, spec: SynthSpec, *, workers: int = 1, progress: bool = True
+    out: Path | str,
+    spec: SynthSpec,
+    *,
+    workers: int = 1,
+    executor: Executor | None = None,
+    progress: bool = True,
 ) -> Manifest:
     """Write the synthetic dataset `spec` to `out`, resuming whatever is already committed.
 
@@ -256,12 +261,23 @@ def synthesize(
     if existing is not None:
         return existing
     todo = [i for i in range(spec.logs) if committed_shard(root, shard_name(i)) is None]
+    executor = executor or Executor(workers=workers)
     run_shard_jobs(
-        partial(write_log, root, spec), todo, workers=workers, desc="synth logs", progress=progress
+        partial(write_log, root, spec),
+        todo,
+        executor=executor,
+        names=spec.log_id,
+        desc="synth logs",
+        progress=progress,
     )
     return finalize(
         root,
         [shard_name(i) for i in range(spec.logs)],
         sensors=sensor_info(spec),
-        provenance={"command": COMMAND, "spec": spec_json, "seed": spec.seed},
+        provenance={
+            "command": COMMAND,
+            "spec": spec_json,
+            "seed": spec.seed,
+            "executor": executor.provenance(),
+        },
     )

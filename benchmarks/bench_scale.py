@@ -1,0 +1,63 @@
+"""The same simulate-lidar job on 1 and 2 local workers and on a 2-CPU local Ray cluster.
+
+Prints wall time and speed-up against one worker, so the overhead of each engine is known,
+and checks that all three wrote the same bytes. Run: .venv/bin/python benchmarks/bench_scale.py
+[--logs 4 --frames 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+from gsf_data.lidar.ld_dataset import simulate_lidar
+from gsf_data.lidar.ld_simulation import LdSpec
+from gsf_data.manifest import Manifest
+from gsf_data.shard_jobs import Executor
+from gsf_data.sim.synthesize import SynthSpec, synthesize
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--logs", type=int, default=4)
+    parser.add_argument("--frames", type=int, default=30)
+    args = parser.parse_args()
+    import ray
+
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "hd"
+        synthesize(
+            src,
+            SynthSpec(logs=args.logs, frames=args.frames, rig="none", seed=0),
+            workers=2,
+            progress=False,
+        )
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        runs = {
+            "local, 1 worker": Executor(workers=1),
+            "local, 2 workers": Executor(workers=2),
+            "ray, 2-CPU local cluster": Executor(kind="ray"),
+        }
+        timings, hashes = {}, {}
+        for name, executor in runs.items():
+            out = Path(tmp) / name.replace(" ", "_").replace(",", "")
+            start = time.perf_counter()
+            simulate_lidar(src, out, LdSpec(), executor=executor, progress=False)
+            timings[name] = time.perf_counter() - start
+            hashes[name] = [f.sha256 for f in Manifest.load(out).files()]
+        ray.shutdown()
+    base = timings["local, 1 worker"]
+    print(f"simulate-lidar of {args.logs} logs x {args.frames} HD frames")
+    print(f"{'executor':<28}{'wall s':>8}{'speed-up':>10}")
+    for name, seconds in timings.items():
+        print(f"{name:<28}{seconds:>8.2f}{base / seconds:>10.2f}")
+    same = all(h == hashes["local, 1 worker"] for h in hashes.values())
+    print(f"identical bytes across executors: {same}")
+    print(f"driver peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()
