@@ -1,0 +1,146 @@
+"""Backbone: warp every encoder Grid into one Space, fuse, run a BEV hour-glass, yield a Grid.
+
+The hour-glass has three ResNet-style stages at strides 1, 2 and 4 of the backbone Space's
+x/y lattice; the deeper stages are upsampled and added back to the shallower ones, so the
+output is at stride 1, one Z cell spanning the backbone Space's z range.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+from gsf_model.grid import Grid
+from gsf_model.pose import Pose
+from gsf_model.space import CartesianSpace
+from gsf_model.space_warp import SpaceWarp
+
+FUSIONS = ("concat", "sum")
+
+
+class ResidualBlock(nn.Module):
+    """Two 3x3 conv-BN layers with an identity (or strided 1x1) shortcut."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1) -> None:
+        super().__init__()
+        self.body = nn.Sequential(
+            nn.Conv2d(in_channels, out_channels, 3, stride, 1, bias=False),
+            nn.BatchNorm2d(out_channels),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(out_channels, out_channels, 3, 1, 1, bias=False),
+            nn.BatchNorm2d(out_channels),
+        )
+        self.shortcut: nn.Module = nn.Identity()
+        if stride != 1 or in_channels != out_channels:
+            self.shortcut = nn.Sequential(
+                nn.Conv2d(in_channels, out_channels, 1, stride, bias=False),
+                nn.BatchNorm2d(out_channels),
+            )
+        self.relu = nn.ReLU(inplace=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.relu(self.body(x) + self.shortcut(x))
+
+
+def _stage(in_channels: int, out_channels: int, blocks: int, stride: int) -> nn.Sequential:
+    layers = [ResidualBlock(in_channels, out_channels, stride)]
+    layers += [ResidualBlock(out_channels, out_channels) for _ in range(blocks - 1)]
+    return nn.Sequential(*layers)
+
+
+def bev_space(space: CartesianSpace) -> CartesianSpace:
+    """The same x/y lattice with one Z cell over the whole z range."""
+    extent = space.range_max[2] - space.range_min[2]
+    return CartesianSpace(space.range_min, space.range_max, (*space.resolution[:2], extent))
+
+
+class HourglassBackbone(nn.Module):
+    """Fuses encoder Grids in `space` and runs a 3-stage hour-glass over BEV features.
+
+    in_channels: each encoder's Grid channels, in the order Grids are passed to forward.
+    fusion: "concat" (channels add up) or "sum" (all encoders must have equal channels).
+    channels / blocks: per-stage widths and residual block counts (3 each).
+    The output Grid is (N, out_channels, 1, X, Y) in bev_space(space), Pose = the target pose.
+    """
+
+    def __init__(
+        self,
+        space: CartesianSpace,
+        in_channels: Sequence[int],
+        fusion: str = "concat",
+        channels: Sequence[int] = (64, 128, 256),
+        blocks: Sequence[int] = (2, 2, 2),
+        out_channels: int = 128,
+    ) -> None:
+        super().__init__()
+        if fusion not in FUSIONS:
+            raise ValueError(f"HourglassBackbone.fusion: expected one of {FUSIONS}, got {fusion!r}")
+        if len(channels) != 3 or len(blocks) != 3:
+            raise ValueError(
+                f"HourglassBackbone: expected 3 stage widths and 3 block counts, got "
+                f"channels={list(channels)}, blocks={list(blocks)}"
+            )
+        if fusion == "sum" and len(set(in_channels)) > 1:
+            raise ValueError(
+                f"HourglassBackbone: fusion 'sum' needs equal encoder channels, got {in_channels}"
+            )
+        nz, nx, ny = space.shape
+        if nx % 4 or ny % 4:
+            raise ValueError(
+                f"HourglassBackbone.space: X, Y = {nx}, {ny} cells must be multiples of 4 for "
+                "the stride-4 stage"
+            )
+        self.space = space
+        self.output_space = bev_space(space)
+        self.fusion = fusion
+        self.warp = SpaceWarp(space)
+        fused = (sum(in_channels) if fusion == "concat" else in_channels[0]) * nz
+        c1, c2, c3 = (int(c) for c in channels)
+        self.stage1 = _stage(fused, c1, int(blocks[0]), 1)
+        self.stage2 = _stage(c1, c2, int(blocks[1]), 2)
+        self.stage3 = _stage(c2, c3, int(blocks[2]), 2)
+        self.up3 = nn.Sequential(
+            nn.ConvTranspose2d(c3, c2, 2, 2, bias=False), nn.BatchNorm2d(c2), nn.ReLU(True)
+        )
+        self.up2 = nn.Sequential(
+            nn.ConvTranspose2d(c2, c1, 2, 2, bias=False), nn.BatchNorm2d(c1), nn.ReLU(True)
+        )
+        self.out = nn.Sequential(
+            nn.Conv2d(c1, out_channels, 3, 1, 1, bias=False),
+            nn.BatchNorm2d(out_channels),
+            nn.ReLU(True),
+        )
+        self.out_channels = int(out_channels)
+
+    @staticmethod
+    def from_config(
+        table: Mapping[str, Any], where: str, in_channels: Sequence[int], default_space: Any
+    ) -> HourglassBackbone:
+        space = (
+            CartesianSpace.from_config(table["space"], f"{where}.space")
+            if "space" in table
+            else default_space
+        )
+        return HourglassBackbone(
+            space=space,
+            in_channels=in_channels,
+            fusion=str(table.get("fusion", "concat")),
+            channels=tuple(table.get("channels", (64, 128, 256))),
+            blocks=tuple(table.get("blocks", (2, 2, 2))),
+            out_channels=int(table.get("out_channels", 128)),
+        )
+
+    def forward(self, grids: Sequence[Grid], target_pose: Pose) -> Grid:
+        """grids: encoder Grids; target_pose: `base_from_backbone` (identity: the ego frame)."""
+        warped = [self.warp(g, target_pose).features for g in grids]
+        fused = torch.cat(warped, dim=1) if self.fusion == "concat" else torch.stack(warped).sum(0)
+        n, c, z, x, y = fused.shape
+        h1 = self.stage1(fused.reshape(n, c * z, x, y))
+        h2 = self.stage2(h1)
+        h3 = self.stage3(h2)
+        h = self.up2(self.up3(h3) + h2) + h1
+        out = self.out(h)
+        return Grid(out[:, :, None], self.output_space, target_pose.expand(n))

@@ -1,0 +1,124 @@
+"""`gsf-model`: train GSF models and run them on datasets."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from gsf_model.config import ConfigError, load_config, shipped_configs
+
+
+@click.group()
+def main() -> None:
+    """Train GSF models (gsf-model train) and run them on datasets (gsf-model predict)."""
+
+
+@main.command("train")
+@click.option(
+    "--config",
+    "config_path",
+    required=True,
+    help="Config file (.toml/.yaml) or a shipped config name, e.g. hd_lidar_tiny.",
+)
+@click.option(
+    "--data", required=True, type=click.Path(path_type=Path), help="gsf dataset directory."
+)
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Run directory.")
+@click.option("--epochs", type=int, default=None, help="Override train.epochs.")
+@click.option("--batch-size", type=int, default=None, help="Override train.batch_size.")
+@click.option("--workers", type=int, default=None, help="DataLoader workers (train.num_workers).")
+@click.option(
+    "--max-steps",
+    type=int,
+    default=None,
+    help="Stop after this global step (the LR schedule still spans all epochs).",
+)
+@click.option("--resume", is_flag=True, help="Continue from RUN_DIR/checkpoints/last.pt.")
+@click.option("--no-predict", is_flag=True, help="Skip predictions on the eval split at the end.")
+def train_command(
+    config_path: str,
+    data: Path,
+    out: Path,
+    epochs: int | None,
+    batch_size: int | None,
+    workers: int | None,
+    max_steps: int | None,
+    resume: bool,
+    no_predict: bool,
+) -> None:
+    """Train a model; under torchrun --nproc_per_node N it trains with DDP."""
+    from gsf_model.train import train
+
+    try:
+        config = load_config(config_path)
+        result = train(
+            config,
+            data,
+            out,
+            epochs=epochs,
+            batch_size=batch_size,
+            resume=resume,
+            max_steps=max_steps,
+            num_workers=workers,
+            predict=not no_predict,
+        )
+    except (ConfigError, ValueError, FileNotFoundError, KeyError) as e:
+        raise click.ClickException(str(e)) from None
+    click.echo(f"trained {result.step} steps into {result.run}")
+    if "latency_ms_mean" in result.timings:
+        click.echo(f"predictions: {result.run / 'predictions.parquet'}")
+
+
+@main.command("predict")
+@click.option(
+    "--run",
+    "run_dir",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="A training run directory.",
+)
+@click.option(
+    "--data", required=True, type=click.Path(path_type=Path), help="gsf dataset to run on."
+)
+@click.option(
+    "--out", required=True, type=click.Path(path_type=Path), help="Run directory to write."
+)
+@click.option(
+    "--split", default="val", show_default=True, help="Split to run on ('all': every frame)."
+)
+@click.option("--checkpoint", default="best", show_default=True, help="best or last.")
+@click.option("--workers", type=int, default=1, show_default=True, help="DataLoader workers.")
+def predict_command(
+    run_dir: Path, data: Path, out: Path, split: str, checkpoint: str, workers: int
+) -> None:
+    """Run a trained model on DATA's split; writes predictions.parquet and run.json."""
+    from gsf_model.predict import predict
+
+    try:
+        content = predict(
+            run_dir, data, out, None if split == "all" else split, checkpoint, workers
+        )
+    except (ConfigError, ValueError, FileNotFoundError, KeyError) as e:
+        raise click.ClickException(str(e)) from None
+    t = content["timings"]
+    click.echo(
+        f"{t['frames']} frames -> {out / 'predictions.parquet'}; latency per frame "
+        f"{t['latency_ms_mean']:.1f} ms mean, {t['latency_ms_p95']:.1f} ms p95 "
+        f"({t['latency_device']})"
+    )
+
+
+@main.command("configs")
+@click.option("--show", default=None, help="Print this shipped config as JSON.")
+def configs_command(show: str | None) -> None:
+    """List the shipped configs."""
+    if show is None:
+        for name in shipped_configs():
+            click.echo(name)
+        return
+    try:
+        click.echo(json.dumps(load_config(show).raw, indent=2))
+    except ConfigError as e:
+        raise click.ClickException(str(e)) from None

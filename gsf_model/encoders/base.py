@@ -1,0 +1,66 @@
+"""The encoder interface: sensor input -> Grid, with CPU preparation split out.
+
+An encoder has two halves. Its *input* half (an EncoderInput) runs in DataLoader worker
+processes: it reads what it needs from a dataset Frame and turns it into numpy arrays (e.g.
+voxels), and it collates a batch of those into tensors. Its *module* half (an Encoder,
+nn.Module) turns the collated tensors into a Grid in its own Space and Pose. A camera encoder
+implements the same two halves (images + intrinsics in, a Grid out).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from gsf_data.frame import Frame
+from gsf_model.grid import Grid
+from gsf_model.space import Space
+
+# pose sources: where an encoder's Space sits relative to the ego frame
+POSE_SOURCES = ("ego", "sensor")
+
+
+class EncoderInput(ABC):
+    """CPU-side preparation of one encoder's input; must be picklable."""
+
+    #: dataset components this input reads, e.g. ("lidar/lidar_top",)
+    components: tuple[str, ...]
+
+    @abstractmethod
+    def prepare(self, frame: Frame) -> dict[str, np.ndarray]:
+        """Arrays for one frame (run in a DataLoader worker)."""
+
+    @abstractmethod
+    def collate(self, samples: Sequence[Mapping[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+        """One batch of prepared samples as tensors."""
+
+
+class Encoder(nn.Module, ABC):
+    """Collated sensor tensors -> Grid (N, out_channels, Z, X, Y) in `space`."""
+
+    space: Space
+    out_channels: int
+
+    @abstractmethod
+    def make_input(self) -> EncoderInput:
+        """The matching CPU-side preparation."""
+
+    @abstractmethod
+    def forward(self, inputs: Mapping[str, torch.Tensor]) -> Grid:
+        """The encoder Grid; its Pose comes from the collated input ("base_from_space")."""
+
+    def auxiliary_losses(self) -> dict[str, torch.Tensor]:
+        """Extra losses of the last forward (none by default)."""
+        return {}
+
+
+def pose_source(table: Mapping[str, Any], where: str) -> str:
+    value = table.get("pose", "ego")
+    if value not in POSE_SOURCES:
+        raise ValueError(f"{where}.pose: expected one of {POSE_SOURCES}, got {value!r}")
+    return str(value)

@@ -1,0 +1,184 @@
+"""PointNet voxel encoder: hard-voxelized LiDAR points -> per-voxel features -> Grid.
+
+Each point gets (x, y, z, intensity, offset to its voxel's point mean, offset to its voxel's
+centre); two shared linear layers (with batch norm and ReLU) lift it, a max over the voxel's
+points pools it, and the voxel features are scattered into a dense (N, C, Z, X, Y) Grid.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from gsf_data.frame import Frame
+from gsf_data.se3 import inverse
+from gsf_model.encoders.base import Encoder, EncoderInput, pose_source
+from gsf_model.grid import Grid
+from gsf_model.pose import Pose
+from gsf_model.space import CartesianSpace
+from gsf_model.voxelize import Voxelizer
+
+POINT_FEATURES = 10  # xyz, intensity, 3 offsets to the mean, 3 offsets to the centre
+
+
+class LidarVoxelInput(EncoderInput):
+    """Reads one LiDAR, moves its points into the encoder's frame and voxelizes them.
+
+    pose "ego": the encoder Space is in the ego frame (points go through ego_from_sensor);
+    pose "sensor": the Space rides on the sensor (points stay, the Grid's Pose is
+    ego_from_sensor).
+    """
+
+    def __init__(
+        self,
+        sensor: str,
+        pose: str,
+        space: CartesianSpace,
+        max_points_per_voxel: int,
+        max_voxels: int,
+    ) -> None:
+        self.sensor = sensor
+        self.pose = pose
+        self.components = (f"lidar/{sensor}",)
+        self.voxelizer = Voxelizer(space, max_points_per_voxel, max_voxels, num_features=4)
+
+    def prepare(self, frame: Frame) -> dict[str, np.ndarray]:
+        if self.sensor not in frame.lidar or self.sensor not in frame.calibration:
+            raise KeyError(
+                f"frame {frame.log_id}/{frame.frame_id}: no LiDAR {self.sensor!r} (has "
+                f"{sorted(frame.lidar)}); the encoder config's sensor must name one"
+            )
+        scan = frame.lidar[self.sensor]
+        ego_from_sensor = frame.calibration[self.sensor].ego_from_sensor
+        base_from_space = ego_from_sensor if self.pose == "sensor" else np.eye(4)
+        space_from_sensor = inverse(base_from_space) @ ego_from_sensor
+        rotation = space_from_sensor[:3, :3].astype(np.float32)
+        translation = space_from_sensor[:3, 3].astype(np.float32)
+        columns = np.empty((4, len(scan)), dtype=np.float32)
+        columns[:3] = rotation @ np.stack([scan.x, scan.y, scan.z]) + translation[:, None]
+        columns[3] = scan.intensity
+        voxels = self.voxelizer.voxelize_columns(columns)
+        return {
+            "voxels": voxels.features,
+            "coordinates": voxels.coordinates,
+            "points_per_voxel": voxels.points_per_voxel,
+            "pose": base_from_space,
+        }
+
+    def collate(self, samples: Sequence[Mapping[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+        """voxels (sum V, P, 4); coordinates (sum V, 4) int64 (sample, z, x, y);
+        points_per_voxel (sum V,); pose (N, 4, 4) float64."""
+        coordinates = [
+            np.concatenate([np.full((len(s["coordinates"]), 1), b), s["coordinates"]], axis=1)
+            for b, s in enumerate(samples)
+        ]
+        return {
+            "voxels": torch.from_numpy(np.concatenate([s["voxels"] for s in samples])),
+            "coordinates": torch.from_numpy(np.concatenate(coordinates).astype(np.int64)),
+            "points_per_voxel": torch.from_numpy(
+                np.concatenate([s["points_per_voxel"] for s in samples])
+            ),
+            "pose": torch.from_numpy(np.stack([s["pose"] for s in samples])),
+            "batch_size": torch.tensor(len(samples)),
+        }
+
+
+class PointNetEncoder(Encoder):
+    """Two-layer PointNet over hard voxels, max-pooled per voxel, scattered into a Grid."""
+
+    def __init__(
+        self,
+        space: CartesianSpace,
+        sensor: str = "lidar_top",
+        pose: str = "ego",
+        channels: Sequence[int] = (32, 64),
+        max_points_per_voxel: int = 32,
+        max_voxels: int = 30000,
+    ) -> None:
+        super().__init__()
+        if len(channels) != 2:
+            raise ValueError(f"PointNetEncoder.channels: expected 2 layer widths, got {channels}")
+        self.space = space
+        self.sensor = sensor
+        self.pose_source = pose
+        self.max_points_per_voxel = max_points_per_voxel
+        self.max_voxels = max_voxels
+        self.out_channels = int(channels[1])
+        self.layer1 = nn.Sequential(
+            nn.Linear(POINT_FEATURES, channels[0], bias=False),
+            nn.BatchNorm1d(channels[0]),
+            nn.ReLU(inplace=True),
+        )
+        # the second layer sees each point's features beside its voxel's pooled ones
+        self.layer2 = nn.Sequential(
+            nn.Linear(2 * channels[0], channels[1], bias=False),
+            nn.BatchNorm1d(channels[1]),
+            nn.ReLU(inplace=True),
+        )
+        self.register_buffer("_lo", torch.tensor(space.range_min, dtype=torch.float32), False)
+        self.register_buffer("_res", torch.tensor(space.resolution, dtype=torch.float32), False)
+
+    @staticmethod
+    def from_config(table: Mapping[str, Any], where: str) -> PointNetEncoder:
+        if "space" not in table:
+            raise ValueError(f"{where}: missing [space] table (range_min, range_max, resolution)")
+        return PointNetEncoder(
+            space=CartesianSpace.from_config(table["space"], f"{where}.space"),
+            sensor=str(table.get("sensor", "lidar_top")),
+            pose=pose_source(table, where),
+            channels=tuple(table.get("channels", (32, 64))),
+            max_points_per_voxel=int(table.get("max_points_per_voxel", 32)),
+            max_voxels=int(table.get("max_voxels", 30000)),
+        )
+
+    def make_input(self) -> LidarVoxelInput:
+        return LidarVoxelInput(
+            self.sensor, self.pose_source, self.space, self.max_points_per_voxel, self.max_voxels
+        )
+
+    def point_features(
+        self, voxels: torch.Tensor, coordinates: torch.Tensor, points_per_voxel: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(V, P, 10) decorated point features and the (V, P) mask of real points."""
+        p = voxels.shape[1]
+        mask = torch.arange(p, device=voxels.device)[None, :] < points_per_voxel[:, None]
+        xyz = voxels[..., :3]
+        count = points_per_voxel.clamp(min=1).to(voxels.dtype)[:, None]
+        mean = (xyz * mask[..., None]).sum(1) / count
+        # coordinates are (sample, z, x, y); centres in metric (x, y, z)
+        cell = coordinates[:, [2, 3, 1]].to(voxels.dtype)
+        centre = self._lo + (cell + 0.5) * self._res
+        features = torch.cat(
+            [xyz, voxels[..., 3:4], xyz - mean[:, None], xyz - centre[:, None]], dim=-1
+        )
+        return features * mask[..., None], mask
+
+    def forward(self, inputs: Mapping[str, torch.Tensor]) -> Grid:
+        voxels = inputs["voxels"]
+        coordinates = inputs["coordinates"]
+        features, mask = self.point_features(voxels, coordinates, inputs["points_per_voxel"])
+        # only real points go through the layers, so padding never enters batch statistics
+        voxel_of_point = torch.nonzero(mask)[:, 0]
+        h = self.layer1(features[mask])
+        pooled = _voxel_max(h, voxel_of_point, len(voxels))
+        h = self.layer2(torch.cat([h, pooled[voxel_of_point]], dim=1))
+        voxel_features = _voxel_max(h, voxel_of_point, len(voxels))
+        n = int(inputs["batch_size"])
+        nz, nx, ny = self.space.shape
+        canvas = voxels.new_zeros(n, nz * nx * ny, self.out_channels)
+        cell = (coordinates[:, 1] * nx + coordinates[:, 2]) * ny + coordinates[:, 3]
+        canvas = canvas.index_put((coordinates[:, 0], cell), voxel_features)
+        grid = canvas.permute(0, 2, 1).reshape(n, self.out_channels, nz, nx, ny)
+        return Grid(grid, self.space, Pose(inputs["pose"].to(torch.float64)))
+
+
+def _voxel_max(h: torch.Tensor, voxel_of_point: torch.Tensor, num_voxels: int) -> torch.Tensor:
+    """(V, C) max of (M, C) point features per voxel; features are >= 0 after ReLU, so the
+    zero start never wins against a real point."""
+    out = h.new_zeros(num_voxels, h.shape[1])
+    index = voxel_of_point[:, None].expand_as(h)
+    return out.scatter_reduce(0, index, h, reduce="amax", include_self=True)

@@ -1,0 +1,11 @@
+"""Heads by config `type`; each registered head is one file."""
+
+from __future__ import annotations
+
+from gsf_model.heads.afdet import AFDetHead, Detections
+from gsf_model.heads.base import Head, HeadTargets
+from gsf_model.heads.occupancy import OccupancyHead
+
+HEADS: dict[str, type[Head]] = {"afdet": AFDetHead, "occupancy": OccupancyHead}
+
+__all__ = ["HEADS", "AFDetHead", "Detections", "Head", "HeadTargets", "OccupancyHead"]

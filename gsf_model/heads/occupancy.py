@@ -1,0 +1,120 @@
+"""Occupancy head: per-voxel occupancy logits from the BEV backbone Grid (auxiliary task).
+
+Two 2D conv layers; the last has one output channel per Z cell of the head's Space, so channel
+k of BEV cell (i, j) is the logit of voxel (k, i, j). The target is a LiDAR (usually the HD
+one, which may be absent from the model's inputs) voxelised in the head's Space: a voxel with
+at least one point is occupied. Loss: binary cross-entropy, averaged over voxels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from gsf_data.frame import Frame
+from gsf_data.se3 import transform_points
+from gsf_model.grid import Grid
+from gsf_model.heads.base import Head, HeadTargets
+from gsf_model.space import CartesianSpace
+from gsf_model.space_warp import SpaceWarp
+
+
+def occupancy_grid(points: np.ndarray, space: CartesianSpace) -> np.ndarray:
+    """(Z, X, Y) bool: cells of `space` holding >= 1 of the (N, 3) points (Space frame, m)."""
+    nz, nx, ny = space.shape
+    cell = np.floor(
+        (np.asarray(points, np.float64) - np.asarray(space.range_min))
+        / np.asarray(space.resolution)
+    )
+    inside = np.all((cell >= 0) & (cell < np.array([nx, ny, nz])), axis=1)
+    ix, iy, iz = cell[inside].astype(np.int64).T
+    occupied = np.zeros(nz * nx * ny, bool)
+    occupied[(iz * nx + ix) * ny + iy] = True
+    return occupied.reshape(nz, nx, ny)
+
+
+class OccupancyTargets(HeadTargets):
+    def __init__(self, space: CartesianSpace, sensor: str) -> None:
+        self.space = space
+        self.sensor = sensor
+        self.components = (f"lidar/{sensor}",)
+
+    def prepare(self, frame: Frame) -> dict[str, np.ndarray]:
+        if self.sensor not in frame.lidar:
+            raise KeyError(
+                f"frame {frame.log_id}/{frame.frame_id}: no LiDAR {self.sensor!r} for the "
+                f"occupancy target (has {sorted(frame.lidar)})"
+            )
+        scan = frame.lidar[self.sensor]
+        xyz = np.stack([scan.x, scan.y, scan.z], axis=1)
+        ego = transform_points(frame.calibration[self.sensor].ego_from_sensor, xyz)
+        return {"occupancy": occupancy_grid(ego, self.space)}
+
+
+class OccupancyHead(Head):
+    """space: the occupancy lattice (ego frame); input_space: the backbone Grid's Space, whose
+    z slab the head reads (the input is warped onto the head's x/y lattice over that slab).
+    """
+
+    def __init__(
+        self,
+        space: CartesianSpace,
+        input_space: CartesianSpace,
+        in_channels: int,
+        sensor: str = "lidar_top",
+        hidden_channels: int = 64,
+    ) -> None:
+        super().__init__()
+        self.space = space
+        self.sensor = sensor
+        lo, hi = input_space.range_min, input_space.range_max
+        res = (*space.resolution[:2], hi[2] - lo[2])
+        self.bev_space = CartesianSpace(
+            (*space.range_min[:2], lo[2]), (*space.range_max[:2], hi[2]), res
+        )
+        self.warp = SpaceWarp(self.bev_space)
+        bev_channels = in_channels * self.bev_space.shape[0]
+        self.layers = nn.Sequential(
+            nn.Conv2d(bev_channels, hidden_channels, 3, 1, 1),
+            nn.ReLU(True),
+            nn.Conv2d(hidden_channels, space.shape[0], 1),
+        )
+
+    @staticmethod
+    def from_config(
+        table: Mapping[str, Any],
+        where: str,
+        input_space: CartesianSpace,
+        in_channels: int,
+        classes: Sequence[str] = (),
+    ) -> OccupancyHead:
+        """classes: unused (the occupancy head is class-agnostic), kept for one signature."""
+        if "space" not in table:
+            raise ValueError(f"{where}: missing [space] table (the occupancy voxel lattice)")
+        return OccupancyHead(
+            space=CartesianSpace.from_config(table["space"], f"{where}.space"),
+            input_space=input_space,
+            in_channels=in_channels,
+            sensor=str(table.get("sensor", "lidar_top")),
+            hidden_channels=int(table.get("hidden_channels", 64)),
+        )
+
+    def make_targets(self) -> OccupancyTargets:
+        return OccupancyTargets(self.space, self.sensor)
+
+    def forward(self, grid: Grid) -> dict[str, torch.Tensor]:
+        """logits (N, Z, X, Y), Z = the head Space's z cells."""
+        grid = self.warp(grid, grid.pose)
+        return {"logits": self.layers(grid.bev())}
+
+    def loss(
+        self, outputs: Mapping[str, torch.Tensor], targets: Mapping[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        logits = outputs["logits"]
+        target = targets["occupancy"].to(logits.dtype)
+        return {"occupancy": F.binary_cross_entropy_with_logits(logits, target)}

@@ -1,0 +1,146 @@
+"""GSFModel: encoders -> backbone -> heads, assembled from a config.
+
+The model's base frame is the ego frame of each sample: encoder Grids carry their own Poses
+(`ego_from_space`), the backbone warps them into its Space at the identity pose, and each head
+warps the backbone Grid into its own Space.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import nn
+
+from gsf_model.backbone import HourglassBackbone
+from gsf_model.config import ConfigError, ModelConfig
+from gsf_model.encoders import ENCODERS, Encoder, EncoderInput
+from gsf_model.heads import HEADS, AFDetHead, Detections, Head, HeadTargets
+from gsf_model.pose import Pose
+
+BACKBONES = {"hourglass": HourglassBackbone}
+
+
+class GSFModel(nn.Module):
+    """encoders: by name; heads: by name, with loss_weights (name -> weight)."""
+
+    def __init__(
+        self,
+        encoders: Mapping[str, Encoder],
+        backbone: HourglassBackbone,
+        heads: Mapping[str, Head],
+        loss_weights: Mapping[str, float],
+        classes: tuple[str, ...],
+    ) -> None:
+        super().__init__()
+        self.encoders = nn.ModuleDict(dict(encoders))
+        self.backbone = backbone
+        self.heads = nn.ModuleDict(dict(heads))
+        self.loss_weights = dict(loss_weights)
+        self.classes = classes
+
+    @staticmethod
+    def from_config(config: ModelConfig) -> GSFModel:
+        src = config.source
+        encoders: dict[str, Encoder] = {}
+        for i, table in enumerate(config.encoders):
+            where = f"{src}: encoders[{i}] ({table['name']})"
+            kind = ENCODERS.get(table["type"])
+            if kind is None:
+                raise ConfigError(
+                    f"{where}.type: unknown encoder {table['type']!r}; "
+                    f"expected one of {sorted(ENCODERS)}"
+                )
+            encoders[table["name"]] = _build(kind, _strip(table, ("name", "type")), where)
+        table = config.backbone
+        kind_name = table.get("type", "hourglass")
+        if kind_name not in BACKBONES:
+            raise ConfigError(
+                f"{src}: backbone.type: unknown backbone {kind_name!r}; "
+                f"expected one of {sorted(BACKBONES)}"
+            )
+        first = next(iter(encoders.values()))
+        backbone = _build(
+            BACKBONES[kind_name],
+            _strip(table, ("type",)),
+            f"{src}: backbone",
+            in_channels=[e.out_channels for e in encoders.values()],
+            default_space=first.space,
+        )
+        heads: dict[str, Head] = {}
+        weights: dict[str, float] = {}
+        for i, table in enumerate(config.heads):
+            where = f"{src}: heads[{i}] ({table['name']})"
+            kind = HEADS.get(table["type"])
+            if kind is None:
+                raise ConfigError(
+                    f"{where}.type: unknown head {table['type']!r}; expected one of {sorted(HEADS)}"
+                )
+            heads[table["name"]] = _build(
+                kind,
+                _strip(table, ("name", "type", "loss_weight")),
+                where,
+                input_space=backbone.output_space,
+                in_channels=backbone.out_channels,
+                classes=config.classes,
+            )
+            weights[table["name"]] = float(table.get("loss_weight", 1.0))
+        return GSFModel(encoders, backbone, heads, weights, config.classes)
+
+    def encoder_inputs(self) -> dict[str, EncoderInput]:
+        return {name: e.make_input() for name, e in self.encoders.items()}
+
+    def head_targets(self) -> dict[str, HeadTargets]:
+        return {name: h.make_targets() for name, h in self.heads.items()}
+
+    def forward(self, inputs: Mapping[str, Mapping[str, torch.Tensor]]) -> dict[str, Any]:
+        """inputs: collated tensors by encoder name -> raw outputs by head name."""
+        grids = [encoder(inputs[name]) for name, encoder in self.encoders.items()]
+        n = grids[0].batch_size
+        features = self.backbone(grids, Pose.identity(n, grids[0].features.device))
+        return {name: head(features) for name, head in self.heads.items()}
+
+    def losses(
+        self, outputs: Mapping[str, Any], targets: Mapping[str, Mapping[str, torch.Tensor]]
+    ) -> dict[str, torch.Tensor]:
+        """Named losses "head/term" (weighted by the head's loss_weight) and their "total"."""
+        out: dict[str, torch.Tensor] = {}
+        for name, head in self.heads.items():
+            for term, value in head.loss(outputs[name], targets[name]).items():
+                out[f"{name}/{term}"] = value * self.loss_weights[name]
+        for encoder_name, encoder in self.encoders.items():
+            for term, value in encoder.auxiliary_losses().items():
+                out[f"{encoder_name}/{term}"] = value
+        out["total"] = torch.stack(list(out.values())).sum()
+        return out
+
+    def detection_head(self) -> tuple[str, AFDetHead]:
+        for name, head in self.heads.items():
+            if isinstance(head, AFDetHead):
+                return name, head
+        raise ConfigError("model has no detection (afdet) head to predict boxes with")
+
+    def detect(self, outputs: Mapping[str, Any]) -> list[Detections]:
+        name, head = self.detection_head()
+        return head.decode(outputs[name])
+
+
+def _strip(table: Mapping[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
+    return {k: v for k, v in table.items() if k not in keys}
+
+
+def _build(kind: Any, table: dict[str, Any], where: str, **context: Any) -> Any:
+    """kind.from_config with unknown keys and bad values reported against the config."""
+    allowed = set(inspect.signature(kind.__init__).parameters) - {"self"}
+    allowed = (allowed | {"space", "loss_weights"}) - set(context) - {"input_space"}
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown}; expected some of {sorted(allowed)}")
+    try:
+        return kind.from_config(table, where, **context)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError, KeyError) as e:
+        raise ConfigError(f"{where}: {e}") from None

@@ -1,0 +1,116 @@
+"""Inference: a trained model over a dataset split -> predictions.parquet + run.json."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gsf_data.dataset import Dataset
+from gsf_model.config import from_dict
+from gsf_model.data import EpochSampler, FrameSamples, make_loader, to_device
+from gsf_model.model import GSFModel
+from gsf_model.run_dir import (
+    predictions_table,
+    read_run_json,
+    write_predictions,
+    write_run_json,
+)
+
+
+def run_inference(
+    model: GSFModel,
+    dataset: Dataset,
+    split: str | None,
+    device: torch.device,
+    num_workers: int = 1,
+    progress: bool = True,
+) -> tuple[Any, dict[str, float]]:
+    """Detections of every frame of `split`, one frame per forward pass.
+
+    Returns the predictions table and timings: latency_ms_mean / latency_ms_p95 per frame
+    (forward + decode, data loading excluded; the first frame, a warm-up, left out when there
+    are more) and total seconds.
+    """
+    indices = dataset.frame_indices(split)
+    samples = FrameSamples(dataset, indices, model.encoder_inputs())
+    loader = make_loader(samples, 1, EpochSampler(len(samples), 0, False), num_workers, False)
+    model.eval()
+    keys, detections, latencies = [], [], []
+    start = time.perf_counter()
+    with torch.no_grad():
+        for batch in tqdm(loader, desc=f"predict {split}", disable=not progress, unit="frame"):
+            inputs = to_device(batch["inputs"], device)
+            t = time.perf_counter()
+            dets = model.detect(model(inputs))
+            if device.type == "cuda":
+                torch.cuda.synchronize(device)
+            latencies.append((time.perf_counter() - t) * 1e3)
+            keys += batch["keys"]
+            detections += dets
+    lat = np.asarray(latencies[1:] if len(latencies) > 1 else latencies)
+    timings = {
+        "frames": len(keys),
+        "predict_s": time.perf_counter() - start,
+        "latency_ms_mean": float(lat.mean()) if len(lat) else float("nan"),
+        "latency_ms_p95": float(np.percentile(lat, 95)) if len(lat) else float("nan"),
+        "latency_device": str(device),
+    }
+    return predictions_table(keys, detections, model.classes), timings
+
+
+def load_trained(run: Path, checkpoint: str = "best") -> tuple[GSFModel, dict[str, Any]]:
+    """The model of a run directory with the weights of checkpoints/<checkpoint>.pt (falls
+    back to last.pt when there is no best.pt)."""
+    info = read_run_json(run)
+    config = from_dict(info["config"], f"{run / 'run.json'}:config")
+    model = GSFModel.from_config(config)
+    path = run / "checkpoints" / f"{checkpoint}.pt"
+    if not path.exists():
+        path = run / "checkpoints" / "last.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"{run / 'checkpoints'}: no {checkpoint}.pt or last.pt")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    model.load_state_dict(state["model"])
+    return model, {**info, "checkpoint_path": str(path)}
+
+
+def predict(
+    run: Path,
+    data: Path,
+    out: Path,
+    split: str | None = "val",
+    checkpoint: str = "best",
+    num_workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the model trained in `run` on `data` and write the run-dir layout to `out`."""
+    model, info = load_trained(run, checkpoint)
+    threads = int(info.get("train_settings", {}).get("threads", 1))
+    if threads > 0:
+        torch.set_num_threads(threads)
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    model.to(device)
+    dataset = Dataset.open(data)
+    table, timings = run_inference(model, dataset, split, device, num_workers, progress)
+    write_predictions(out, table)
+    content = {
+        "kind": "predict",
+        "name": f"{info.get('name') or info.get('config_name')} on {Path(data).name}",
+        "config": info["config"],
+        "config_name": info.get("config_name"),
+        "dataset": str(Path(data).absolute()),
+        "split": split,
+        "seed": info.get("seed"),
+        "classes": list(model.classes),
+        "source_run": str(Path(run).absolute()),
+        "checkpoint": info["checkpoint_path"],
+        "trained_on": info.get("dataset"),
+        "timings": timings,
+    }
+    write_run_json(out, content)
+    return content
