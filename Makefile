@@ -12,7 +12,8 @@ $(STAMP): pyproject.toml scripts/setup.sh
 setup: $(STAMP)
 
 # The main job on the synthetic default: a small synthetic HD dataset; the visibility of every
-# box (which boxes are fair to score); the simulated LD LiDAR; the paper's LiDAR table for both.
+# box (which boxes are fair to score); the simulated LD LiDAR; the paper's LiDAR table for both;
+# a tiny HD LiDAR detector trained for a few minutes and its evaluation report.
 demo: $(STAMP)
 	$(VENV)/bin/gsf-data synth --out $(DEMO_DIR)/synth_hd --logs 4 --frames 20 --rig panoramic --seed 0 --workers 2
 	$(VENV)/bin/gsf-data validate $(DEMO_DIR)/synth_hd
@@ -22,6 +23,9 @@ demo: $(STAMP)
 	$(VENV)/bin/gsf-data validate $(DEMO_DIR)/synth_ld
 	$(VENV)/bin/gsf-data lidar-stats $(DEMO_DIR)/synth_hd_vis --category car
 	$(VENV)/bin/gsf-data lidar-stats $(DEMO_DIR)/synth_ld --category car
+	$(VENV)/bin/gsf-model train --config hd_lidar_tiny --data $(DEMO_DIR)/synth_hd_vis --out $(DEMO_DIR)/run_hd_tiny --epochs 20
+	$(VENV)/bin/gsf-eval report $(DEMO_DIR)/run_hd_tiny --max-range 51.2
+	@echo "report: $(DEMO_DIR)/run_hd_tiny/eval/report.md"
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
