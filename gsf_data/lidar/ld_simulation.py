@@ -19,7 +19,7 @@ from gsf_data.counter_rng import stream_key, uniform
 from gsf_data.frame import LidarScan, SensorCalibration
 from gsf_data.lidar.beams import select_beams
 from gsf_data.lidar.geometry import azimuth_columns, estimate_azimuth_step
-from gsf_data.lidar.pd_map import DetectionProbabilityMap
+from gsf_data.lidar.pd_map import DetectionProbabilityMap, bilinear_at
 from gsf_data.lidar.ring_recovery import RingRecovery, recover_rings
 
 
@@ -128,23 +128,39 @@ class LdScanSimulator:
         columns = scan.azimuth_idx
         if columns is None:
             columns = azimuth_columns(scan.x, scan.y, self.azimuth_step(scan))
-        new_ring_of = np.full(
-            max(len(table), int(ring.max()) + 1 if len(ring) else 0), -1, np.int64
-        )
+        # rings beyond the table and columns beyond the sweep are never kept (checked per point)
+        new_ring_of = np.full(len(table), -1, np.int64)
         new_ring_of[kept] = np.arange(len(kept))
         k, phase = self.spec.azimuth_subsample, self.spec.azimuth_phase
+        step = self.calibration.azimuth_step
+        width = round(2 * np.pi / step) if step else (int(columns.max()) + 1 if len(columns) else 1)
+        column_kept = np.zeros(width, np.bool_)
+        column_kept[phase::k] = True
+        pd_map = self.pd_map
+        # the incidence-aware map needs whole-scan normals first; the others run fused
+        fused = pd_map if pd_map is not None and not pd_map.uses_incidence else None
         index, skipped = _subsample(
-            scan.x, scan.y, scan.z, scan.intensity, ring, columns, new_ring_of, k, phase
+            scan.x,
+            scan.y,
+            scan.z,
+            scan.intensity,
+            ring,
+            columns,
+            new_ring_of >= 0,
+            column_kept,
+            fused is not None,
+            _NO_TABLE if fused is None else fused.range_centres,
+            _NO_TABLE if fused is None else fused.intensity_centres,
+            _NO_TABLE_2D if fused is None else fused.probability,
+            key,
         )
         invalid += skipped
-        if self.pd_map is not None and len(index):
+        if pd_map is not None and pd_map.uses_incidence and len(index):
             distance = np.sqrt(
                 scan.x[index].astype(np.float64) ** 2 + scan.y[index] ** 2 + scan.z[index] ** 2
             )
-            incidence = None
-            if self.pd_map.uses_incidence:
-                incidence = _incidence_deg(scan, ring, columns)[index]
-            probability = self.pd_map(distance, scan.intensity[index], incidence)
+            incidence = _incidence_deg(scan, ring, columns)[index]
+            probability = pd_map(distance, scan.intensity[index], incidence)
             index = index[_survivors(index, probability, key)]
         out = LidarScan(
             x=scan.x[index],
@@ -164,6 +180,10 @@ def scan_key(seed: int, log_id: str, frame_id: int, sensor: str) -> np.uint64:
     return stream_key(seed, "ld-pd", log_id, frame_id, sensor)
 
 
+_NO_TABLE = np.zeros(1)
+_NO_TABLE_2D = np.zeros((1, 1))
+
+
 @numba.njit(cache=True)
 def _subsample(
     x: np.ndarray,
@@ -172,18 +192,21 @@ def _subsample(
     intensity: np.ndarray,
     ring: np.ndarray,
     columns: np.ndarray,
-    new_ring_of: np.ndarray,
-    k: int,
-    phase: int,
+    ring_kept: np.ndarray,
+    column_kept: np.ndarray,
+    use_map: bool,
+    range_centres: np.ndarray,
+    intensity_centres: np.ndarray,
+    probability: np.ndarray,
+    key: np.uint64,
 ) -> tuple[np.ndarray, int]:
-    """(K,) int64 indices, in scan order, of the finite points on a kept ring and a kept column,
-    and how many non-finite points were skipped; one pass over the scan."""
+    """(K,) int64 indices, in scan order, of the finite points on a kept ring and a kept column
+    that (with use_map) survive the detection map, and how many non-finite points were seen.
+
+    One pass over the scan; the map is evaluated only for the few points that are kept, and
+    each survival draw is indexed by the source point, as `_survivors` does.
+    """
     n = ring.shape[0]
-    # lookup tables instead of a modulo per point
-    width = columns.max() + 1 if n else 1
-    column_kept = np.zeros(width, np.bool_)
-    column_kept[phase::k] = True
-    ring_kept = new_ring_of >= 0
     keep = np.empty(n, np.int64)
     count = 0
     invalid = 0
@@ -191,9 +214,22 @@ def _subsample(
         # x - x is 0 for finite x and NaN otherwise: one test covers NaN and inf
         if (x[i] - x[i]) + (y[i] - y[i]) + (z[i] - z[i]) + (intensity[i] - intensity[i]) != 0:
             invalid += 1
-        elif ring_kept[ring[i]] and column_kept[columns[i]]:
-            keep[count] = i
-            count += 1
+            continue
+        r_i, c_i = ring[i], columns[i]
+        if not (
+            0 <= r_i < ring_kept.shape[0]
+            and ring_kept[r_i]
+            and 0 <= c_i < column_kept.shape[0]
+            and column_kept[c_i]
+        ):
+            continue
+        if use_map:
+            r = np.sqrt(np.float64(x[i]) ** 2 + np.float64(y[i]) ** 2 + np.float64(z[i]) ** 2)
+            p = bilinear_at(range_centres, intensity_centres, probability, r, intensity[i])
+            if not uniform(key, np.uint64(i)) < p:
+                continue
+        keep[count] = i
+        count += 1
     return keep[:count], invalid
 
 

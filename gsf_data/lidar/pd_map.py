@@ -15,6 +15,7 @@ Intensity is in the dataset's own units; the builtin profile assumes [0, 1] refl
 from __future__ import annotations
 
 import csv
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,13 +68,24 @@ class DetectionProbabilityMap:
     def uses_incidence(self) -> bool:
         return self.incidence_factor is not None
 
+    # frozen dataclasses allow cached_property: it writes the instance __dict__ directly
+    @functools.cached_property
+    def range_centres(self) -> np.ndarray:
+        """(R,) metres: where the table's range bins are read."""
+        return _centres(self.range_edges)
+
+    @functools.cached_property
+    def intensity_centres(self) -> np.ndarray:
+        """(I,): where the table's intensity bins are read."""
+        return _centres(self.intensity_edges)
+
     def __call__(
         self, distance: np.ndarray, intensity: np.ndarray, incidence_deg: np.ndarray | None = None
     ) -> np.ndarray:
         """(N,) detection probability for (N,) ranges (m), intensities and incidence angles."""
         p = _bilinear(
-            _centres(self.range_edges),
-            _centres(self.intensity_edges),
+            self.range_centres,
+            self.intensity_centres,
             self.probability,
             np.asarray(distance, np.float64),
             np.asarray(intensity, np.float64),
@@ -109,13 +121,20 @@ def _bilinear(
 ) -> np.ndarray:
     out = np.empty(x.shape[0])
     for n in range(x.shape[0]):
-        i, fx = _locate(xc, x[n])
-        j, fy = _locate(yc, y[n])
-        i1, j1 = min(i + 1, xc.shape[0] - 1), min(j + 1, yc.shape[0] - 1)
-        out[n] = (table[i, j] * (1 - fy) + table[i, j1] * fy) * (1 - fx) + (
-            table[i1, j] * (1 - fy) + table[i1, j1] * fy
-        ) * fx
+        out[n] = bilinear_at(xc, yc, table, x[n], y[n])
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def bilinear_at(xc: np.ndarray, yc: np.ndarray, table: np.ndarray, x: float, y: float) -> float:
+    """The table read at (x, y): bilinear between bin centres xc (rows) and yc (columns),
+    clamped beyond the outermost centres. For numba kernels that evaluate a map per point."""
+    i, fx = _locate(xc, x)
+    j, fy = _locate(yc, y)
+    i1, j1 = min(i + 1, xc.shape[0] - 1), min(j + 1, yc.shape[0] - 1)
+    return (table[i, j] * (1 - fy) + table[i, j1] * fy) * (1 - fx) + (
+        table[i1, j] * (1 - fy) + table[i1, j1] * fy
+    ) * fx
 
 
 @numba.njit(cache=True, inline="always")
