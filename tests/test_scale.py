@@ -137,3 +137,18 @@ def test_missing_ray_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> Non
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
     with pytest.raises(DatasetError, match=r"pip install 'gsf\[ray\]'"):
         run_shard_jobs(always_fail, [0], executor=RAY, progress=False)
+
+
+def test_ray_convert_matches_local(cluster, tmp_path: Path) -> None:
+    from real_data import real_file
+
+    from gsf_data.convert.convert import convert, plan_inputs
+
+    inputs = [
+        real_file("mcap/sick_rms_lms_ros2.mcap"),
+        real_file("ros1/sick_rms_lms_pointcloud2.bag"),
+    ]
+    convert(plan_inputs(inputs, None, None), tmp_path / "local", progress=False)
+    convert(plan_inputs(inputs, None, None), tmp_path / "ray", executor=RAY, progress=False)
+    assert hashes(tmp_path / "ray") == hashes(tmp_path / "local")
+    assert comparable(tmp_path / "ray") == comparable(tmp_path / "local")
