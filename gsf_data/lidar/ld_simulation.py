@@ -73,6 +73,8 @@ class LdScanSimulator:
         self.pd_map = pd_map
         self.table = calibration.beam_elevations
         self.kept = None if self.table is None else self._select(self.table)
+        self._layout: tuple | None = None
+        self._tables: tuple[np.ndarray, np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
 
     def _select(self, elevations: np.ndarray) -> np.ndarray:
         s = self.spec
@@ -128,14 +130,10 @@ class LdScanSimulator:
         columns = scan.azimuth_idx
         if columns is None:
             columns = azimuth_columns(scan.x, scan.y, self.azimuth_step(scan))
-        # rings beyond the table and columns beyond the sweep are never kept (checked per point)
-        new_ring_of = np.full(len(table), -1, np.int64)
-        new_ring_of[kept] = np.arange(len(kept))
-        k, phase = self.spec.azimuth_subsample, self.spec.azimuth_phase
+        k = self.spec.azimuth_subsample
         step = self.calibration.azimuth_step
         width = round(2 * np.pi / step) if step else (int(columns.max()) + 1 if len(columns) else 1)
-        column_kept = np.zeros(width, np.bool_)
-        column_kept[phase::k] = True
+        new_ring_of, ring_kept, column_kept = self._lookups(len(table), kept, width)
         pd_map = self.pd_map
         # the incidence-aware map needs whole-scan normals first; the others run fused
         fused = pd_map if pd_map is not None and not pd_map.uses_incidence else None
@@ -146,7 +144,7 @@ class LdScanSimulator:
             scan.intensity,
             ring,
             columns,
-            new_ring_of >= 0,
+            ring_kept,
             column_kept,
             fused is not None,
             _NO_TABLE if fused is None else fused.range_centres,
@@ -162,17 +160,37 @@ class LdScanSimulator:
             incidence = _incidence_deg(scan, ring, columns)[index]
             probability = pd_map(distance, scan.intensity[index], incidence)
             index = index[_survivors(index, probability, key)]
+        x, y, z, intensity, new_ring, new_column = _gather(
+            index, scan.x, scan.y, scan.z, scan.intensity, ring, columns, new_ring_of, k
+        )
         out = LidarScan(
-            x=scan.x[index],
-            y=scan.y[index],
-            z=scan.z[index],
-            intensity=scan.intensity[index],
-            ring=new_ring_of[ring[index]].astype(np.int16),
-            azimuth_idx=(columns[index] // k).astype(np.int32),
+            x=x,
+            y=y,
+            z=z,
+            intensity=intensity,
+            ring=new_ring,
+            azimuth_idx=new_column,
             timestamp_ns=scan.timestamp_ns,
             num_invalid_dropped=scan.num_invalid_dropped + invalid,
         )
         return SimulatedScan(out, source, confidence, np.asarray(table)[kept])
+
+    def _lookups(
+        self, rings: int, kept: np.ndarray, columns: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(new ring of each source ring or -1, ring kept, column kept), cached per layout.
+
+        Rings beyond the table and columns beyond the sweep are never kept (checked per point).
+        """
+        layout = (rings, tuple(int(r) for r in kept), columns)
+        if self._layout != layout:
+            new_ring_of = np.full(rings, -1, np.int64)
+            new_ring_of[kept] = np.arange(len(kept))
+            column_kept = np.zeros(columns, np.bool_)
+            column_kept[self.spec.azimuth_phase :: self.spec.azimuth_subsample] = True
+            self._layout = layout
+            self._tables = (new_ring_of, new_ring_of >= 0, column_kept)
+        return self._tables
 
 
 def scan_key(seed: int, log_id: str, frame_id: int, sensor: str) -> np.uint64:
@@ -231,6 +249,21 @@ def _subsample(
         keep[count] = i
         count += 1
     return keep[:count], invalid
+
+
+@numba.njit(cache=True)
+def _gather(index, x, y, z, intensity, ring, columns, new_ring_of, k):
+    """The LD scan's columns for the kept source points `index`, rings and columns renumbered."""
+    n = index.shape[0]
+    ox, oy, oz = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
+    oi = np.empty(n, np.float32)
+    oring, ocolumn = np.empty(n, np.int16), np.empty(n, np.int32)
+    for j in range(n):
+        i = index[j]
+        ox[j], oy[j], oz[j], oi[j] = x[i], y[i], z[i], intensity[i]
+        oring[j] = new_ring_of[ring[i]]
+        ocolumn[j] = columns[i] // k
+    return ox, oy, oz, oi, oring, ocolumn
 
 
 @numba.njit(cache=True)
