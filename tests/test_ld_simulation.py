@@ -289,3 +289,17 @@ def test_cli_errors_are_one_line(hd_dataset: Path, tmp_path: Path) -> None:
     assert bad.exit_code == 1 and "65 beams" in bad.output
     stats = runner.invoke(main, ["lidar-stats", str(hd_dataset), "--json"])
     assert stats.exit_code == 0 and json.loads(stats.output)[0]["beams"] == 64
+
+
+def test_uncalibrated_step_is_estimated_on_the_source_scan(hd_frame) -> None:
+    import dataclasses
+
+    from gsf_data.lidar.ld_dataset import _ld_calibration
+
+    frame, calibration = hd_frame
+    bare = dataclasses.replace(calibration, azimuth_step=None)
+    sim = LdScanSimulator(LdSpec(beams=13, azimuth_subsample=2, pd_map="none"), bare, None)
+    result = sim(frame.lidar["lidar_top"], np.uint64(0))
+    assert np.isclose(np.rad2deg(sim.source_step), 0.2, atol=1e-3)
+    ld = _ld_calibration(sim, {"scans": [result.scan], "beams": [result.kept_elevations]})
+    assert np.isclose(np.rad2deg(ld.azimuth_step), 0.4, atol=2e-3)  # k times the source's

@@ -114,9 +114,7 @@ def _ld_calibration(simulator: LdScanSimulator, log: dict[str, list]) -> SensorC
     """The simulated sensor's calibration: kept beams, k times wider azimuth columns."""
     source = simulator.calibration
     k = simulator.spec.azimuth_subsample
-    step = source.azimuth_step
-    if step is None:
-        step = simulator.azimuth_step(log["scans"][0]) if log["scans"] else None
+    step = simulator.source_step  # calibrated, or estimated from the log's first source scan
     return dataclasses.replace(
         source,
         model=f"ld-sim({source.model or 'unknown'})",

@@ -73,6 +73,7 @@ class LdScanSimulator:
         self.pd_map = pd_map
         self.table = calibration.beam_elevations
         self.kept = None if self.table is None else self._select(self.table)
+        self.source_step: float | None = calibration.azimuth_step
         self._layout: tuple | None = None
         self._tables: tuple[np.ndarray, np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
 
@@ -89,10 +90,11 @@ class LdScanSimulator:
         )
 
     def azimuth_step(self, scan: LidarScan) -> float:
-        """The source's column width (radians): from calibration, else estimated from the scan."""
-        if self.calibration.azimuth_step is not None:
-            return self.calibration.azimuth_step
-        return estimate_azimuth_step(scan.x, scan.y, scan.ring)
+        """The source's column width (radians): from calibration, else estimated once from the
+        first source scan of the log (the LD calibration is this times k)."""
+        if self.source_step is None:
+            self.source_step = estimate_azimuth_step(scan.x, scan.y, scan.ring)
+        return self.source_step
 
     def __call__(self, scan: LidarScan, key: np.uint64) -> SimulatedScan:
         invalid = 0
@@ -132,6 +134,8 @@ class LdScanSimulator:
             columns = azimuth_columns(scan.x, scan.y, self.azimuth_step(scan))
         k = self.spec.azimuth_subsample
         step = self.calibration.azimuth_step
+        if step is None and len(scan.x) > 2:
+            self.azimuth_step(scan)  # the LD calibration needs the source's step
         width = round(2 * np.pi / step) if step else (int(columns.max()) + 1 if len(columns) else 1)
         new_ring_of, ring_kept, column_kept = self._lookups(len(table), kept, width)
         pd_map = self.pd_map
