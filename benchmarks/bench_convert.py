@@ -3,18 +3,22 @@ with the mcap library alone.
 
 An MCAP is built from a small synthetic dataset by export-mcap's message builders, repeating
 its frames with fresh timestamps until it reaches --mb megabytes (so building stays cheap);
-then, each in its own process so peak RSS is its own, (a) the floor: every message read and
-CDR-decoded with mcap + mcap-ros2-support, and (b) `gsf_data.convert.convert` of the file.
+then, each in its own process so peak RSS and CPU time are its own, (a) the floor: every
+message read and CDR-decoded with mcap + mcap-ros2-support, and (b) `gsf_data.convert.convert`
+of the file. Each is run --repeat times, alternating, and the medians are reported; with
+several --mb sizes, one result per size (memory should be flat in log size).
 
-    .venv/bin/python benchmarks/bench_convert.py [--mb 300] [--work DIR]
+    .venv/bin/python benchmarks/bench_convert.py [--mb 100 300] [--repeat 3] [--work DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -78,6 +82,16 @@ def floor(path: str) -> None:
             1 for _ in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
         )
     print(count)
+    print(_peak_rss_mb())
+
+
+def _peak_rss_mb() -> float:
+    """This process's own peak RSS: VmHWM of its address space. (A child's ru_maxrss would
+    start from the parent's RSS at fork, which holds the synthetic dataset.)"""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def run_convert(path: str, out: str) -> None:
@@ -85,22 +99,66 @@ def run_convert(path: str, out: str) -> None:
 
     report = convert(plan_inputs([Path(path)], None, None), out, progress=False)
     print(report.manifest.num_frames)
+    print(_peak_rss_mb())
 
 
-def measure(args: list[str]) -> tuple[float, float, str]:
-    """Seconds, peak RSS (MB) and stdout of this script run with `args` in a child process."""
-    start = time.perf_counter()
-    out = subprocess.run(
-        [sys.executable, __file__, *args], capture_output=True, text=True, check=True
-    )
-    seconds = time.perf_counter() - start
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    return seconds, peak, out.stdout.strip()
+def measure(args: list[str]) -> tuple[float, float, float, str]:
+    """Wall seconds, CPU seconds, peak RSS (MB) and count printed of a child run of `args`."""
+    with tempfile.TemporaryFile() as err:
+        start = time.perf_counter()
+        child = subprocess.Popen(
+            [sys.executable, __file__, *args], stdout=subprocess.PIPE, stderr=err, text=True
+        )
+        assert child.stdout is not None
+        out = child.stdout.read()
+        # wait4, not RUSAGE_CHILDREN: the latter sums the CPU of every child so far
+        _, status, usage = os.wait4(child.pid, 0)
+        seconds = time.perf_counter() - start
+        child.returncode = os.waitstatus_to_exitcode(status)
+        if child.returncode:
+            err.seek(0)
+            raise RuntimeError(f"{args[:2]} failed:\n{err.read().decode(errors='replace')}")
+    count, peak = out.split()
+    return seconds, usage.ru_utime + usage.ru_stime, float(peak), count
+
+
+def bench(work: Path, target_mb: float, repeat: int) -> dict[str, float | int]:
+    """Medians of `repeat` alternating floor and convert runs on a log of `target_mb` MB."""
+    path = build_mcap(work, target_mb)
+    size_mb = path.stat().st_size / 1e6
+    runs: dict[str, list[tuple[float, float, float]]] = {"floor": [], "convert": []}
+    messages = frames = ""
+    for _ in range(repeat):
+        wall, cpu, peak, messages = measure(["--child", "floor", str(path)])
+        runs["floor"].append((wall, cpu, peak))
+        shutil.rmtree(work / "out", ignore_errors=True)
+        wall, cpu, peak, frames = measure(["--child", "convert", str(path), str(work / "out")])
+        runs["convert"].append((wall, cpu, peak))
+
+    def median(kind: str, i: int) -> float:
+        return statistics.median(run[i] for run in runs[kind])
+
+    floor_s, conv_s = median("floor", 0), median("convert", 0)
+    return {
+        "mcap_mb": round(size_mb, 1),
+        "messages": int(messages),
+        "frames": int(frames),
+        "repeats": repeat,
+        "floor_mb_per_s": round(size_mb / floor_s, 1),
+        "convert_mb_per_s": round(size_mb / conv_s, 1),
+        "ratio_convert_vs_floor": round(floor_s / conv_s, 3),
+        "floor_cpu_s": round(median("floor", 1), 2),
+        "convert_cpu_s": round(median("convert", 1), 2),
+        "ratio_cpu": round(median("floor", 1) / median("convert", 1), 3),
+        "floor_peak_rss_mb": round(median("floor", 2)),
+        "convert_peak_rss_mb": round(median("convert", 2)),
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--mb", type=float, default=300.0)
+    parser.add_argument("--mb", type=float, nargs="+", default=[300.0])
+    parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--work", type=Path, default=None)
     parser.add_argument("--child", nargs="+", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -108,23 +166,13 @@ def main() -> None:
         {"floor": floor, "convert": run_convert}[args.child[0]](*args.child[1:])
         return
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_convert_"))
-    path = build_mcap(work, args.mb)
-    size_mb = path.stat().st_size / 1e6
-    # RUSAGE_CHILDREN is the max over children so far: run the lighter floor first
-    floor_s, floor_peak, messages = measure(["--child", "floor", str(path)])
-    shutil.rmtree(work / "out", ignore_errors=True)
-    conv_s, conv_peak, frames = measure(["--child", "convert", str(path), str(work / "out")])
-    result = {
-        "mcap_mb": round(size_mb, 1),
-        "messages": int(messages),
-        "frames": int(frames),
-        "floor_mb_per_s": round(size_mb / floor_s, 1),
-        "convert_mb_per_s": round(size_mb / conv_s, 1),
-        "ratio_convert_vs_floor": round(floor_s / conv_s, 3),
-        "floor_peak_rss_mb": round(floor_peak),
-        "convert_peak_rss_mb": round(conv_peak),
-    }
-    print(json.dumps(result, indent=2))
+    results = []
+    for mb in args.mb:
+        size_work = work / f"{mb:g}mb"
+        size_work.mkdir(parents=True, exist_ok=True)
+        results.append(bench(size_work, mb, args.repeat))
+        shutil.rmtree(size_work / "out", ignore_errors=True)
+    print(json.dumps(results if len(results) > 1 else results[0], indent=2))
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -397,17 +397,14 @@ def _lists(arrays: Sequence[np.ndarray | None], value_type: pa.DataType) -> pa.A
             f"a list column of one table would hold {offsets[-1]} values; expected at most "
             f"{np.iinfo(np.int32).max}: write fewer frames per shard"
         )
-    values = (
-        np.concatenate([np.asarray(a, dtype=dtype) for a in present])
-        if present
-        else np.zeros(0, dtype=dtype)
-    )
+    # concatenated by Arrow into its pooled memory: a fresh numpy buffer per table costs page
+    # faults on every call once tables are built a row group at a time
+    parts = [pa.array(np.asarray(a, dtype=dtype), value_type) for a in present]
+    values = pa.concat_arrays(parts) if parts else pa.array(np.zeros(0, dtype=dtype), value_type)
     mask = None
     if len(present) != len(arrays):
         mask = pa.array([a is None for a in arrays], pa.bool_())
-    return pa.ListArray.from_arrays(
-        pa.array(offsets.astype(np.int32)), pa.array(values, value_type), mask=mask
-    )
+    return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), values, mask=mask)
 
 
 def _single_chunk(column: pa.ChunkedArray | pa.Array) -> pa.Array:

@@ -9,24 +9,29 @@ any point leaves only complete files under final names and the previous manifest
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import datetime
+import hashlib
 import importlib.metadata
+import io
 import itertools
 import json
 import os
 import shutil
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from gsf_data import atomic
 from gsf_data import component as comp
-from gsf_data.atomic import atomic_path, atomic_write_bytes
+from gsf_data.atomic import atomic_write_bytes, temporary_sibling
 from gsf_data.calibration import check_unique as check_calibration_unique
 from gsf_data.calibration import merge_staged
 from gsf_data.conform import conform_table
@@ -39,7 +44,7 @@ from gsf_data.keys import (
     check_unique,
     frame_positions,
 )
-from gsf_data.manifest import FileRecord, Manifest, ShardEntry, file_sha256
+from gsf_data.manifest import FileRecord, Manifest, ShardEntry
 from gsf_data.schema import component_schema
 
 # Four frames per row group keeps one frame a cheap read while row groups stay large enough
@@ -205,6 +210,178 @@ def write_shard(
     return record
 
 
+class ShardStream:
+    """One shard written batch by batch, so memory is bounded by a row group, not a shard.
+
+    The result is the shard `write_shard` makes of the same rows, byte for byte: `append` takes
+    the components of the next FRAMES_PER_ROW_GROUP frames (fewer only for the shard's last
+    batch), each per-frame table becoming one row group at once and per-object rows waiting
+    for their FRAMES_PER_OBJECT_ROW_GROUP frames; `commit` finishes the files, renames them
+    into place, stages the calibration and writes the commit record last; `abort` removes the
+    temporary files instead. Parquet encoding, compression and hashing run on one background
+    thread (they release the GIL) while the caller produces the next batch; at most
+    `max_pending` batches wait for it.
+    """
+
+    def __init__(
+        self, root: Path | str, shard_name: str, *, background: bool = True, max_pending: int = 2
+    ) -> None:
+        comp.check_name(shard_name, "shard")
+        self.root, self.name = Path(root), shard_name
+        self._files: dict[str, ParquetFile] = {}
+        self._per_frame: tuple[str, ...] | None = None
+        self._reference = comp.FRAMES
+        self._keys: list[FrameKeys] = []
+        self._frames = 0
+        self._short = False
+        self._objects: dict[str, list[pa.Table]] = {}
+        self._pool = ThreadPoolExecutor(1, "gsf-shard-writer") if background else None
+        self._pending: collections.deque[Future[None]] = collections.deque()
+        self._max_pending = max(1, max_pending)
+        self._done = False
+        (self.root / STAGING_DIR).mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(FileNotFoundError):
+            commit_path(self.root, shard_name).unlink()
+
+    def _where(self, name: str) -> str:
+        return f"component {name!r} of shard {self.name!r}"
+
+    def append(self, components: Mapping[str, pa.Table]) -> None:
+        """Add the rows of the next frames (see the class docstring; not "calibration")."""
+        if self._done:
+            raise RuntimeError(f"shard {self.name!r}: append after commit or abort")
+        tables: dict[str, pa.Table] = {}
+        for name, table in components.items():
+            comp.check_component(name)
+            if name == comp.CALIBRATION:
+                raise ValueError(f"shard {self.name!r}: pass calibration to commit")
+            tables[name] = conform_table(table, component_schema(name), self._where(name))
+        per_frame = tuple(sorted(n for n in tables if comp.is_per_frame(n)))
+        if not per_frame:
+            raise DatasetError(f"shard {self.name!r}: a batch without per-frame components")
+        if self._per_frame is None:
+            self._per_frame = per_frame
+        elif per_frame != self._per_frame:
+            raise DatasetError(
+                f"shard {self.name!r}: a batch has per-frame components {list(per_frame)}; "
+                f"expected {list(self._per_frame)} as in the first"
+            )
+        reference = comp.FRAMES if comp.FRAMES in tables else per_frame[0]
+        self._reference = reference
+        keys = FrameKeys.of(tables[reference])
+        if self._short or len(keys) > FRAMES_PER_ROW_GROUP:
+            raise ValueError(
+                f"shard {self.name!r}: a batch of {len(keys)} frames after "
+                f"{self._frames}; expected {FRAMES_PER_ROW_GROUP} frames a batch, fewer only in "
+                "the last"
+            )
+        self._short = len(keys) < FRAMES_PER_ROW_GROUP
+        # uniqueness is checked once over the whole shard, in commit
+        for name in per_frame:
+            if name != reference:
+                check_aligned(
+                    keys, FrameKeys.of(tables[name]), self._where(name), self._where(reference)
+                )
+        for name in [n for n in tables if comp.is_per_object(n)]:
+            table, _ = _grouped_objects(
+                tables[name], keys, self._where(name), self._where(reference)
+            )
+            self._objects.setdefault(name, []).append(table)
+        for name in tables:
+            if name not in self._files:
+                self._files[name] = ParquetFile(
+                    self.root, comp.shard_file(name, self.name), tables[name].schema
+                )
+        self._keys.append(keys)
+        self._frames += len(keys)
+        for name in per_frame:
+            self._submit(self._files[name].write, tables[name])
+        if self._frames % FRAMES_PER_OBJECT_ROW_GROUP == 0:
+            self._flush_objects()
+
+    def _flush_objects(self) -> None:
+        for name, parts in self._objects.items():
+            if parts:
+                # one chunk, as a slice of write_shard's table is, so the bytes are the same
+                self._submit(self._files[name].write, pa.concat_tables(parts).combine_chunks())
+        self._objects = {name: [] for name in self._objects}
+
+    def _submit(self, write: Any, table: pa.Table) -> None:
+        if self._pool is None:
+            write(table)
+            return
+        while self._pending and (
+            len(self._pending) >= self._max_pending or self._pending[0].done()
+        ):
+            self._pending.popleft().result()
+        self._pending.append(self._pool.submit(write, table))
+
+    def _drain(self) -> None:
+        while self._pending:
+            self._pending.popleft().result()
+
+    def commit(self, calibration: pa.Table | None = None) -> ShardRecord:
+        """Finish and publish the shard (see the class docstring); `calibration` holds the rows
+        of this shard's logs."""
+        if self._done or not self._keys:
+            raise RuntimeError(f"shard {self.name!r}: commit without rows, or twice")
+        try:
+            self._flush_objects()
+            keys = FrameKeys(
+                log_id=np.concatenate([k.log_id for k in self._keys]),
+                frame_id=np.concatenate([k.frame_id for k in self._keys]),
+            )
+            check_unique(keys, self._where(self._reference))
+            staged_table = None
+            if calibration is not None:
+                staged_table = conform_table(
+                    calibration,
+                    component_schema(comp.CALIBRATION),
+                    self._where(comp.CALIBRATION),
+                )
+                check_calibration_unique(staged_table, self._where(comp.CALIBRATION))
+            self._drain()
+            closing = {name: f.close for name, f in self._files.items()}
+            if self._pool is not None:
+                futures = {name: self._pool.submit(close) for name, close in closing.items()}
+                files = {name: future.result() for name, future in futures.items()}
+            else:
+                files = {name: close() for name, close in closing.items()}
+        except BaseException:
+            self.abort()
+            raise
+        for f in self._files.values():
+            f.publish()
+        self._finish()
+        staged = (
+            None
+            if staged_table is None
+            else write_parquet(self.root, staged_calibration_path(self.name), staged_table, None)
+        )
+        record = ShardRecord(
+            name=self.name, rows=len(keys), log_ids=keys.log_ids(), files=files, calibration=staged
+        )
+        commit = commit_path(self.root, self.name)
+        atomic_write_bytes(commit, (json.dumps(record.to_json(), indent=2) + "\n").encode())
+        return record
+
+    def abort(self) -> None:
+        """Drop everything written so far (no-op after commit)."""
+        if self._done:
+            return
+        with contextlib.suppress(BaseException):
+            self._drain()
+        for f in self._files.values():
+            f.discard()
+        self._finish()
+
+    def _finish(self) -> None:
+        self._done = True
+        self._pending.clear()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+
+
 def committed_shard(root: Path | str, shard_name: str) -> ShardRecord | None:
     """The shard's commit record if it is complete and its files are still as recorded.
 
@@ -324,15 +501,122 @@ def write_parquet(
     groups: (R,) non-decreasing row-group id of each row (a new row group starts where it
     changes), or None for a single row group.
     """
-    path = root / relative
-    with atomic_path(path) as tmp:
-        with pq.ParquetWriter(tmp, table.schema, compression=COMPRESSION) as out:
-            for start, stop in _group_bounds(table.num_rows, groups):
-                out.write_table(table.slice(start, stop - start), row_group_size=stop - start)
-        record = FileRecord(
-            path=relative, rows=table.num_rows, bytes=tmp.stat().st_size, sha256=file_sha256(tmp)
-        )
+    out = ParquetFile(root, relative, table.schema)
+    try:
+        for start, stop in _group_bounds(table.num_rows, groups):
+            out.write(table.slice(start, stop - start))
+        record = out.close()
+    except BaseException:
+        out.discard()
+        raise
+    out.publish()
     return record
+
+
+class _HashingSink(io.RawIOBase):
+    """A binary file that hashes what goes through it, so a written file is never re-read."""
+
+    def __init__(self, raw: BinaryIO) -> None:
+        super().__init__()
+        self.raw = raw
+        self.digest = hashlib.sha256()
+        self.size = 0
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, data: Any) -> int:
+        self.digest.update(data)
+        written = self.raw.write(data)
+        self.size += written
+        return written
+
+    def tell(self) -> int:
+        return self.size
+
+
+class ParquetFile:
+    """One Parquet file written row group by row group under a temporary name.
+
+    `close` finishes it (fsynced) and returns its record; `publish` then renames it to its
+    final name, atomically as `atomic_path` does; `discard` removes it instead. Columns are
+    zstd compressed; floating point columns are not dictionary-encoded (`dictionary_columns`).
+    """
+
+    def __init__(self, root: Path, relative: str, schema: pa.Schema) -> None:
+        self.relative = relative
+        self.path = Path(root) / relative
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = temporary_sibling(self.path)
+        self._raw = open(self.tmp, "wb")  # noqa: SIM115 (closed in close or discard)
+        self._sink = _HashingSink(self._raw)
+        self._writer: pq.ParquetWriter | None = pq.ParquetWriter(
+            self._sink,
+            schema,
+            compression=COMPRESSION,
+            use_dictionary=dictionary_columns(schema),
+        )
+        self.rows = 0
+
+    def write(self, table: pa.Table) -> None:
+        """Append `table` as one row group (nothing for an empty table)."""
+        assert self._writer is not None
+        if table.num_rows:
+            self._writer.write_table(table, row_group_size=table.num_rows)
+            self.rows += table.num_rows
+
+    def close(self) -> FileRecord:
+        assert self._writer is not None
+        self._writer.close()
+        self._writer = None
+        self._raw.close()
+        atomic.fsync_file(self.tmp)
+        return FileRecord(
+            path=self.relative,
+            rows=self.rows,
+            bytes=self._sink.size,
+            sha256=self._sink.digest.hexdigest(),
+        )
+
+    def publish(self) -> None:
+        os.replace(self.tmp, self.path)
+        atomic.fsync_directory(self.path.parent)
+
+    def discard(self) -> None:
+        with contextlib.suppress(Exception):
+            if self._writer is not None:
+                self._writer.close()
+        self._writer = None
+        with contextlib.suppress(Exception):
+            self._raw.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.tmp.unlink()
+
+
+def dictionary_columns(schema: pa.Schema) -> list[str]:
+    """Parquet paths of the leaf columns to dictionary-encode: all but floating point ones.
+
+    Point coordinates and other measured floats hardly ever repeat, so a dictionary only costs
+    the writer a hash table per page before it falls back to plain encoding (4x the write
+    time of a LiDAR component, and larger files); ids, strings and small integers keep theirs.
+    """
+    paths: list[str] = []
+
+    def walk(path: str, kind: pa.DataType) -> None:
+        if pa.types.is_struct(kind):
+            for i in range(kind.num_fields):
+                walk(f"{path}.{kind.field(i).name}", kind.field(i).type)
+        elif pa.types.is_map(kind):
+            walk(f"{path}.key_value.key", kind.key_type)
+            walk(f"{path}.key_value.value", kind.item_type)
+        elif isinstance(kind, pa.ListType | pa.LargeListType | pa.FixedSizeListType):
+            walk(f"{path}.list.element", kind.value_type)
+        elif not pa.types.is_floating(kind):
+            paths.append(path)
+
+    for f in schema:
+        walk(f.name, f.type)
+    return paths
 
 
 def _group_bounds(num_rows: int, groups: np.ndarray | None) -> list[tuple[int, int]]:

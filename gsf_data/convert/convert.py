@@ -31,7 +31,13 @@ from gsf_data.frame import Frame, SensorCalibration
 from gsf_data.manifest import Manifest
 from gsf_data.shard_jobs import Executor, run_shard_jobs
 from gsf_data.tables import calibration_table, frame_tables
-from gsf_data.writer import STAGING_DIR, committed_shard, finalize, write_shard
+from gsf_data.writer import (
+    FRAMES_PER_ROW_GROUP,
+    STAGING_DIR,
+    ShardStream,
+    committed_shard,
+    finalize,
+)
 
 FRAMES_PER_SHARD = 200
 MAX_SHARD_BYTES = 256 * 2**20  # flush a shard early when its frames hold this much
@@ -152,37 +158,78 @@ def _frame_bytes(frame: Frame) -> int:
 
 
 class _ShardWriter:
-    """Collects frames and writes them as the input's numbered shards."""
+    """Streams frames into the input's numbered shards, one row group at a time.
+
+    Frames are turned into tables FRAMES_PER_ROW_GROUP at a time and handed to a ShardStream,
+    so memory holds a row group rather than a shard; the shards are those `write_shard` would
+    make of the same frames. A shard already committed (a resumed run) is not rewritten.
+    """
 
     def __init__(self, root: Path, index: int, frames_per_shard: int) -> None:
         self.root, self.index, self.frames_per_shard = root, index, frames_per_shard
-        self.frames: list[Frame] = []
+        self.batch: list[Frame] = []
+        self.first: Frame | None = None
+        self.stream: ShardStream | None = None
+        self.count = 0
         self.calibration: dict[str, list[SensorCalibration]] = {}
         self.shards: list[str] = []
         self.bytes = 0
         self.total = 0
 
     def add(self, frame: Frame, calibration: list[SensorCalibration]) -> None:
-        self.frames.append(frame)
+        if self.first is None:
+            self.first = frame
+            name = shard_of(self.index, len(self.shards))
+            if committed_shard(self.root, name) is None:
+                self.stream = ShardStream(self.root, name)
+        else:
+            _check_sensors(self.first, frame)
+        self.batch.append(frame)
         self.calibration.setdefault(frame.log_id, calibration)
         self.bytes += _frame_bytes(frame)
         self.total += 1
-        if len(self.frames) >= self.frames_per_shard or self.bytes >= MAX_SHARD_BYTES:
+        self.count += 1
+        if len(self.batch) >= FRAMES_PER_ROW_GROUP:
+            self._write_batch()
+        if self.count >= self.frames_per_shard or self.bytes >= MAX_SHARD_BYTES:
             self.flush()
 
+    def _write_batch(self) -> None:
+        if self.batch and self.stream is not None:
+            self.stream.append(frame_tables(self.batch))
+        self.batch = []
+
     def flush(self) -> None:
-        if not self.frames:
+        """End the current shard (commit what it holds)."""
+        if self.first is None:
             return
-        name = shard_of(self.index, len(self.shards))
-        if committed_shard(self.root, name) is None:
-            tables = frame_tables(self.frames)
-            tables["calibration"] = pa.concat_tables(
-                [calibration_table(log, calibs) for log, calibs in self.calibration.items()]
+        self._write_batch()
+        if self.stream is not None:
+            self.stream.commit(
+                pa.concat_tables(
+                    [calibration_table(log, calibs) for log, calibs in self.calibration.items()]
+                )
             )
-            write_shard(self.root, name, tables)
-        self.shards.append(name)
-        self.frames, self.bytes = [], 0
+        self.shards.append(shard_of(self.index, len(self.shards)))
+        self.batch, self.first, self.stream = [], None, None
+        self.count, self.bytes = 0, 0
         self.calibration = {}
+
+    def abort(self) -> None:
+        """Drop the current shard's uncommitted rows (no-op once flushed)."""
+        if self.stream is not None:
+            self.stream.abort()
+        self.batch, self.first, self.stream = [], None, None
+
+
+def _check_sensors(first: Frame, frame: Frame) -> None:
+    """As `frame_tables` checks within a call: every frame of a shard has the same sensors."""
+    if sorted(frame.lidar) != sorted(first.lidar) or sorted(frame.camera) != sorted(first.camera):
+        raise ValueError(
+            f"frame_tables: frame ({frame.log_id!r}, {frame.frame_id}) has lidar "
+            f"{sorted(frame.lidar)} and camera {sorted(frame.camera)}; expected "
+            f"{sorted(first.lidar)} and {sorted(first.camera)} as in the first frame"
+        )
 
 
 def _log_frames(
@@ -243,16 +290,19 @@ def convert_input(root: Path, plan: InputPlan, strict: bool, frames_per_shard: i
     stats: dict[str, Any] = {}
     calibration: list[SensorCalibration] = []
     try:
-        for frame, calibration in _frames_of(plan, stats):
-            writer.add(frame, calibration)
-    except CorruptInputError as e:
-        kept = 0 if strict else writer.total
-        kept_text = (
-            "nothing published (--strict)" if strict else f"kept the {kept} frames before it"
-        )
-        result.error = f"{e}; {kept_text}"
-    if result.error is None or not strict:
-        writer.flush()
+        try:
+            for frame, calibration in _frames_of(plan, stats):
+                writer.add(frame, calibration)
+        except CorruptInputError as e:
+            kept = 0 if strict else writer.total
+            kept_text = (
+                "nothing published (--strict)" if strict else f"kept the {kept} frames before it"
+            )
+            result.error = f"{e}; {kept_text}"
+        if result.error is None or not strict:
+            writer.flush()
+    finally:
+        writer.abort()
     result.shards, result.frames = (
         writer.shards,
         writer.total if result.error is None or not strict else 0,

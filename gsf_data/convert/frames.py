@@ -37,7 +37,7 @@ from gsf_data.convert.pointcloud2 import DecodedCloud, decode_cloud
 from gsf_data.convert.tf_tree import TfTree, quaternion_to_matrix
 from gsf_data.convert.topic_map import TopicMap
 from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
-from gsf_data.points_in_boxes import count_points_in_boxes
+from gsf_data.points_in_boxes import count_points_in_boxes_xyz
 from gsf_data.se3 import transform_points
 
 HORIZON_MARGIN_NS = 500_000_000  # wait this long past a sweep (beyond tolerances) for late data
@@ -242,13 +242,27 @@ class FrameAssembler:
         intensity = (
             cloud.intensity if cloud.intensity is not None else np.zeros(len(cloud), np.float32)
         )
-        scan = LidarScan.from_points(
-            cloud.xyz,
-            intensity,
-            timestamp_ns=sample.stamp,
-            ring=ring,
-            azimuth_idx=cloud.azimuth_idx,
-        )
+        axes = cloud.xyz.T
+        if np.isfinite(axes).all() and np.isfinite(intensity).all():
+            # what from_points builds when it drops nothing, without its per-point mask
+            scan = LidarScan(
+                x=axes[0],
+                y=axes[1],
+                z=axes[2],
+                intensity=intensity,
+                ring=ring,
+                azimuth_idx=cloud.azimuth_idx,
+                timestamp_ns=sample.stamp,
+                num_invalid_dropped=0,
+            )
+        else:
+            scan = LidarScan.from_points(
+                cloud.xyz,
+                intensity,
+                timestamp_ns=sample.stamp,
+                ring=ring,
+                azimuth_idx=cloud.azimuth_idx,
+            )
         self.stats.invalid_points += scan.num_invalid_dropped
         return scan
 
@@ -331,12 +345,16 @@ class FrameAssembler:
         yaw = np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])
         assert self._calibration is not None
         ego_from_sensor = {c.sensor: c.ego_from_sensor for c in self._calibration}
+        # each point is mapped to the ego frame inside the counter: no float64 copy of sweeps
         counts = {
-            name: count_points_in_boxes(
-                transform_points(ego_from_sensor[name], scan.xyz.astype(np.float64)),
+            name: count_points_in_boxes_xyz(
+                scan.x,
+                scan.y,
+                scan.z,
                 centers,
                 marker.dims,
                 yaw,
+                boxes_from_points=ego_from_sensor[name],
             )
             for name, scan in scans.items()
         }

@@ -101,8 +101,9 @@ class CloudLayout:
 class DecodedCloud:
     """The points of one PointCloud2, in the message's frame (its header.frame_id).
 
-    xyz: (N, 3) float32 metres; intensity: (N,) float32 or None when the cloud has no
-    intensity-like field; ring: (N,) int16 beam index as the driver numbered it, or None;
+    xyz: (N, 3) float32 metres (a transposed view: `xyz.T[i]` is axis i, contiguous);
+    intensity: (N,) float32 or None when the cloud has no intensity-like field;
+    ring: (N,) int16 beam index as the driver numbered it, or None;
     time: (N,) float64 per-point time in the driver's unit (seconds or ns offsets), or None;
     azimuth_idx: (N,) int32 azimuth column (gsf's own exports), or None;
     fields: every field name of the message.
@@ -170,9 +171,11 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
     missing = [axis for axis in "xyz" if axis not in names]
     if missing:
         raise ConversionError(f"{where}: PointCloud2 has fields {list(names)}; expected x, y and z")
-    xyz = np.empty((len(points), 3), dtype=np.float32)
+    # (3, N) underneath, so each axis is one contiguous array for the scan and the tables
+    columns = np.empty((3, len(points)), dtype=np.float32)
     for i, axis in enumerate("xyz"):
-        xyz[:, i] = points[axis]
+        columns[i] = points[axis]
+    xyz = columns.T
     intensity_name = _first(INTENSITY_NAMES, names)
     ring_name = _first(RING_NAMES, names)
     time_name = _first(TIME_NAMES, names)

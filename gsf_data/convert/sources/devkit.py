@@ -24,7 +24,7 @@ from gsf_data.convert.detect import devkit_table_dir
 from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.tf_tree import quaternion_to_matrix
 from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
-from gsf_data.points_in_boxes import count_points_in_boxes
+from gsf_data.points_in_boxes import count_points_in_boxes_xyz
 from gsf_data.se3 import inverse, transform_points
 
 REFERENCE_LIDAR = "LIDAR_TOP"
@@ -284,14 +284,14 @@ def devkit_frames(
                     )
                 )
         by_sensor = {
-            name: count_points_in_boxes(
-                transform_points(
-                    next(c.ego_from_sensor for c in calibrations if c.sensor == name),
-                    scan.xyz.astype(np.float64),
-                ),
+            name: count_points_in_boxes_xyz(
+                scan.x,
+                scan.y,
+                scan.z,
                 record.centers,
                 record.dims,
                 record.yaw,
+                boxes_from_points=next(c.ego_from_sensor for c in calibrations if c.sensor == name),
             )
             for name, scan in lidar.items()
         }

@@ -19,7 +19,7 @@ from gsf_data.convert.detect import kitti_root
 from gsf_data.convert.errors import ConversionError
 from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
 from gsf_data.lidar.ring_recovery import recover_rings
-from gsf_data.points_in_boxes import count_points_in_boxes
+from gsf_data.points_in_boxes import count_points_in_boxes_xyz
 from gsf_data.se3 import inverse
 
 LIDAR = "velodyne"
@@ -171,7 +171,7 @@ def kitti_frames(path: Path) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
         label_path = root / "label_2" / f"{index}.txt"
         if label_path.is_file():
             categories, centers, dims, yaw = read_labels(label_path, inverse(rect_from_velo(calib)))
-            counts = count_points_in_boxes(scan.xyz.astype(np.float64), centers, dims, yaw)
+            counts = count_points_in_boxes_xyz(scan.x, scan.y, scan.z, centers, dims, yaw)
             boxes = Boxes.create(
                 np.array([f"{index}-{i}" for i in range(len(categories))], dtype=object),
                 np.array(categories, dtype=object),
