@@ -8,10 +8,13 @@ the writer, the reader and `validate`, so all three agree on what aligned means.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 from gsf_data.errors import DatasetError
 from gsf_data.schema import FRAME_KEY
@@ -51,6 +54,9 @@ class FrameKeys:
         )
 
     def index(self) -> pd.MultiIndex:
+        # pandas loads only where an index is asked for: it costs every worker process ~0.2 s
+        import pandas as pd
+
         return pd.MultiIndex.from_arrays([self.log_id, self.frame_id])
 
 
