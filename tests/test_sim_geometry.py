@@ -158,7 +158,8 @@ def test_lidar_points_on_cars_project_onto_their_pixels(log: SyntheticLog, frame
             front = cam_points[:, 2] > 0.5
             uvw = cam_points[front] @ calib.K.T
             uv = uvw[:, :2] / uvw[:, 2:]
-            u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+            # OpenCV convention: pixel centres at integer coordinates
+            u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
             ok = (u >= 0) & (u < calib.width) & (v >= 0) & (v < calib.height)
             owner = rendered[name].owner[v[ok], u[ok]]
             agree += int((owner == index_of[boxes.track_id[b]]).sum())

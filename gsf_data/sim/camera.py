@@ -27,7 +27,8 @@ SKY_ZENITH = np.array([0.35, 0.55, 0.85], np.float32)
 
 @dataclass(frozen=True)
 class CameraModel:
-    """A pinhole camera: horizontal field of view `hfov_deg`, image `width` x `height` pixels,
+    """A pinhole camera: horizontal field of view `hfov_deg` (edge to edge of the image),
+    image `width` x `height` pixels,
     mounted at `position` (metres, ego frame) looking along `yaw_deg` (ego frame, CCW from +x),
     level with the ground. Square pixels, principal point at the image centre, no distortion."""
 
@@ -40,9 +41,11 @@ class CameraModel:
 
     @property
     def K(self) -> np.ndarray:
-        """(3, 3) intrinsic matrix in pixels."""
+        """(3, 3) intrinsic matrix in pixels, OpenCV's convention: pixel (u, v) has its centre at
+        integer coordinates, so the image spans [-0.5, W - 0.5] and its centre is (W - 1) / 2."""
         f = (self.width / 2) / np.tan(np.deg2rad(self.hfov_deg) / 2)
-        return np.array([[f, 0.0, self.width / 2], [0.0, f, self.height / 2], [0.0, 0.0, 1.0]])
+        cx, cy = (self.width - 1) / 2, (self.height - 1) / 2
+        return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
 
     @property
     def ego_from_camera(self) -> np.ndarray:
@@ -58,7 +61,7 @@ class CameraModel:
     @cached_property
     def pixel_rays(self) -> np.ndarray:
         """(H * W, 3) float32 unit ray directions through pixel centres, camera frame, row-major."""
-        u, v = np.meshgrid(np.arange(self.width) + 0.5, np.arange(self.height) + 0.5)
+        u, v = np.meshgrid(np.arange(self.width), np.arange(self.height))
         pixels = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
         rays = pixels @ np.linalg.inv(self.K).T
         return (rays / np.linalg.norm(rays, axis=1, keepdims=True)).astype(np.float32)
