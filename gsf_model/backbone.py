@@ -1,5 +1,11 @@
 """Backbone: warp every encoder Grid into one Space, fuse, run a BEV hour-glass, yield a Grid.
 
+Each encoder Grid is warped onto the backbone Space's x/y lattice but keeps its own z slabs
+(a CartesianSpace encoder's z range and z resolution), then its Z cells are folded into
+channels: a pillar Grid (one z cell) and a Raycast Grid of true 3D voxels (e.g. 14 z cells)
+fuse without the 3D one being sampled at a single height. An encoder whose Space is not
+Cartesian (e.g. a camera frustum) is warped into the backbone Space itself.
+
 The hour-glass has three ResNet-style stages at strides 1, 2 and 4 of the backbone Space's
 x/y lattice; the deeper stages are upsampled and added back to the shallower ones, so the
 output is at stride 1, one Z cell spanning the backbone Space's z range.
@@ -15,7 +21,7 @@ from torch import nn
 
 from gsf_model.grid import Grid
 from gsf_model.pose import Pose
-from gsf_model.space import CartesianSpace
+from gsf_model.space import CartesianSpace, Space
 from gsf_model.space_warp import SpaceWarp
 
 FUSIONS = ("concat", "sum")
@@ -57,10 +63,23 @@ def bev_space(space: CartesianSpace) -> CartesianSpace:
     return CartesianSpace(space.range_min, space.range_max, (*space.resolution[:2], extent))
 
 
+def column_space(backbone: CartesianSpace, encoder: Space | None) -> CartesianSpace:
+    """The backbone's x/y lattice over the encoder Space's z slabs (z range and resolution of
+    a CartesianSpace, taken in the backbone frame); the backbone Space for other Spaces."""
+    if not isinstance(encoder, CartesianSpace):
+        return backbone
+    return CartesianSpace(
+        (*backbone.range_min[:2], encoder.range_min[2]),
+        (*backbone.range_max[:2], encoder.range_max[2]),
+        (*backbone.resolution[:2], encoder.resolution[2]),
+    )
+
+
 class HourglassBackbone(nn.Module):
     """Fuses encoder Grids in `space` and runs a 3-stage hour-glass over BEV features.
 
-    in_channels: each encoder's Grid channels, in the order Grids are passed to forward.
+    in_channels: each encoder's Grid channels, in the order Grids are passed to forward;
+    in_spaces: each encoder's Space (None: every Grid is warped into `space` itself).
     fusion: "concat" (channels add up) or "sum" (all encoders must have equal channels).
     channels / blocks: per-stage widths and residual block counts (3 each).
     The output Grid is (N, out_channels, 1, X, Y) in bev_space(space), Pose = the target pose.
@@ -74,6 +93,7 @@ class HourglassBackbone(nn.Module):
         channels: Sequence[int] = (64, 128, 256),
         blocks: Sequence[int] = (2, 2, 2),
         out_channels: int = 128,
+        in_spaces: Sequence[Space] | None = None,
     ) -> None:
         super().__init__()
         if fusion not in FUSIONS:
@@ -83,11 +103,19 @@ class HourglassBackbone(nn.Module):
                 f"HourglassBackbone: expected 3 stage widths and 3 block counts, got "
                 f"channels={list(channels)}, blocks={list(blocks)}"
             )
-        if fusion == "sum" and len(set(in_channels)) > 1:
+        if in_spaces is not None and len(in_spaces) != len(in_channels):
             raise ValueError(
-                f"HourglassBackbone: fusion 'sum' needs equal encoder channels, got {in_channels}"
+                f"HourglassBackbone: {len(in_spaces)} encoder Spaces for {len(in_channels)} "
+                "encoder channel counts"
             )
-        nz, nx, ny = space.shape
+        columns = [column_space(space, s) for s in (in_spaces or [None] * len(in_channels))]
+        bev_channels = [c * col.shape[0] for c, col in zip(in_channels, columns, strict=True)]
+        if fusion == "sum" and len(set(bev_channels)) > 1:
+            raise ValueError(
+                f"HourglassBackbone: fusion 'sum' needs equal encoder channels x z cells, got "
+                f"{bev_channels}"
+            )
+        _, nx, ny = space.shape
         if nx % 4 or ny % 4:
             raise ValueError(
                 f"HourglassBackbone.space: X, Y = {nx}, {ny} cells must be multiples of 4 for "
@@ -96,8 +124,8 @@ class HourglassBackbone(nn.Module):
         self.space = space
         self.output_space = bev_space(space)
         self.fusion = fusion
-        self.warp = SpaceWarp(space)
-        fused = (sum(in_channels) if fusion == "concat" else in_channels[0]) * nz
+        self.warps = nn.ModuleList(SpaceWarp(col) for col in columns)
+        fused = sum(bev_channels) if fusion == "concat" else bev_channels[0]
         c1, c2, c3 = (int(c) for c in channels)
         self.stage1 = _stage(fused, c1, int(blocks[0]), 1)
         self.stage2 = _stage(c1, c2, int(blocks[1]), 2)
@@ -117,7 +145,11 @@ class HourglassBackbone(nn.Module):
 
     @staticmethod
     def from_config(
-        table: Mapping[str, Any], where: str, in_channels: Sequence[int], default_space: Any
+        table: Mapping[str, Any],
+        where: str,
+        in_channels: Sequence[int],
+        default_space: Any,
+        in_spaces: Sequence[Space] | None = None,
     ) -> HourglassBackbone:
         space = (
             CartesianSpace.from_config(table["space"], f"{where}.space")
@@ -131,16 +163,20 @@ class HourglassBackbone(nn.Module):
             channels=tuple(table.get("channels", (64, 128, 256))),
             blocks=tuple(table.get("blocks", (2, 2, 2))),
             out_channels=int(table.get("out_channels", 128)),
+            in_spaces=in_spaces,
         )
 
     def forward(self, grids: Sequence[Grid], target_pose: Pose) -> Grid:
         """grids: encoder Grids; target_pose: `base_from_backbone` (identity: the ego frame)."""
-        warped = [self.warp(g, target_pose).features for g in grids]
+        if len(grids) != len(self.warps):
+            raise ValueError(
+                f"HourglassBackbone: built for {len(self.warps)} encoder Grids, got {len(grids)}"
+            )
+        warped = [warp(g, target_pose).bev() for warp, g in zip(self.warps, grids, strict=True)]
         fused = torch.cat(warped, dim=1) if self.fusion == "concat" else torch.stack(warped).sum(0)
-        n, c, z, x, y = fused.shape
-        h1 = self.stage1(fused.reshape(n, c * z, x, y))
+        h1 = self.stage1(fused)
         h2 = self.stage2(h1)
         h3 = self.stage3(h2)
         h = self.up2(self.up3(h3) + h2) + h1
         out = self.out(h)
-        return Grid(out[:, :, None], self.output_space, target_pose.expand(n))
+        return Grid(out[:, :, None], self.output_space, target_pose.expand(out.shape[0]))

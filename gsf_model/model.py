@@ -68,6 +68,7 @@ class GSFModel(nn.Module):
             f"{src}: backbone",
             in_channels=[e.out_channels for e in encoders.values()],
             default_space=first.space,
+            in_spaces=[e.space for e in encoders.values()],
         )
         heads: dict[str, Head] = {}
         weights: dict[str, float] = {}

@@ -1,0 +1,253 @@
+"""Stereo cost-volume encoder (DSGN-like plane sweep) with an auxiliary depth task.
+
+Left and right images go through the shared featurizer. For each depth plane the right
+features are warped to the left view by that plane's disparity (fx * baseline / depth, the
+baseline read from calibration); left features, warped right features and their correlation
+form a (N, 2C + 1, D, h, w) volume over a FrustumSpace of the left camera. 3D convolutions
+aggregate it; a 1-channel 3D conv gives per-plane depth logits, whose softmax is the depth
+distribution (expected depth = soft-argmin). The frustum Grid (aggregated features weighted
+by that distribution, plus the distribution itself) is SpaceWarped into the encoder's
+CartesianSpace.
+
+Auxiliary depth ("depth_loss"): "supervised" (smooth L1 against the LiDAR projected into the
+left image), "unsupervised" (photometric reconstruction of the left image from the right one,
+SSIM + L1, with edge-aware smoothness) or "none".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from gsf_data.frame import Frame
+from gsf_data.se3 import inverse
+from gsf_model.camera import PinholeCamera, scale_intrinsics
+from gsf_model.encoders.base import Encoder
+from gsf_model.encoders.camera_input import CameraImagesInput
+from gsf_model.encoders.image_features import ImageFeatureNet
+from gsf_model.encoders.raycast_encoder import image_size_of
+from gsf_model.frustum_space import FrustumSpace, uniform_depth_bins
+from gsf_model.grid import Grid
+from gsf_model.losses.depth import photometric_loss, smoothness_loss, supervised_depth_loss
+from gsf_model.pose import Pose
+from gsf_model.space import CartesianSpace
+from gsf_model.space_warp import space_warp
+from gsf_model.stereo_warp import disparity_of_depth, stereo_baseline, warp_right_to_left
+
+DEPTH_LOSSES = ("supervised", "unsupervised", "none")
+
+
+def lidar_depth_image(
+    points_ego: np.ndarray, camera_from_ego: np.ndarray, K: np.ndarray, width: int, height: int
+) -> np.ndarray:
+    """(H, W) float32 depth (metres, camera z) of the nearest of (P, 3) ego-frame points at
+    each pixel they project to; 0 where none does."""
+    cam = points_ego @ camera_from_ego[:3, :3].T + camera_from_ego[:3, 3]
+    ahead = cam[:, 2] > 0.1
+    cam = cam[ahead]
+    u = np.rint(K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    depth = np.full(height * width, np.inf, np.float32)
+    np.minimum.at(depth, v[inside] * width + u[inside], cam[inside, 2].astype(np.float32))
+    depth[np.isinf(depth)] = 0.0
+    return depth.reshape(height, width)
+
+
+class StereoImagesInput(CameraImagesInput):
+    """The left/right images, plus (depth_sensor given) the LiDAR's depth image in the left
+    camera at the encoder's image size: "depth_target" (H, W) float32 metres, 0 = no point."""
+
+    def __init__(
+        self,
+        cameras: Sequence[str],
+        image_size: tuple[int, int] | None,
+        depth_sensor: str | None,
+    ) -> None:
+        super().__init__(cameras, image_size, "ego")
+        self.depth_sensor = depth_sensor
+        if depth_sensor is not None:
+            self.components = (*self.components, f"lidar/{depth_sensor}")
+
+    def prepare(self, frame: Frame) -> dict[str, np.ndarray]:
+        out = super().prepare(frame)
+        if self.depth_sensor is None:
+            return out
+        if self.depth_sensor not in frame.lidar:
+            raise KeyError(
+                f"frame {frame.log_id}/{frame.frame_id}: no LiDAR {self.depth_sensor!r} for the "
+                f"supervised depth target (has {sorted(frame.lidar)})"
+            )
+        scan = frame.lidar[self.depth_sensor]
+        ego_from_lidar = frame.calibration[self.depth_sensor].ego_from_sensor
+        points = scan.xyz.astype(np.float64) @ ego_from_lidar[:3, :3].T + ego_from_lidar[:3, 3]
+        _, _, height, width = out["images"].shape
+        out["depth_target"] = lidar_depth_image(
+            points, inverse(out["ego_from_camera"][0]), out["intrinsics"][0], width, height
+        )
+        return out
+
+
+class StereoCostVolumeEncoder(Encoder):
+    """cameras: (left, right) of a rectified pair; depth: (min, max, count) plane depths in
+    metres; volume_channels / volume_layers: the 3D aggregation; depth_loss: see the module;
+    depth_sensor: the LiDAR giving supervised targets; depth_loss_weight: its weight.
+    The Grid has volume_channels + 1 channels in `space` (ego frame).
+    """
+
+    def __init__(
+        self,
+        space: CartesianSpace,
+        cameras: Sequence[str],
+        features: ImageFeatureNet,
+        image_size: tuple[int, int] | None = None,
+        depth: Sequence[float] = (2.0, 60.0, 48),
+        volume_channels: int = 32,
+        volume_layers: int = 2,
+        depth_loss: str = "supervised",
+        depth_sensor: str = "lidar_top",
+        depth_loss_weight: float = 1.0,
+        smoothness_weight: float = 1e-3,
+    ) -> None:
+        super().__init__()
+        if len(cameras) != 2:
+            raise ValueError(
+                f"StereoCostVolumeEncoder.cameras: expected [left, right], got {cameras}"
+            )
+        if depth_loss not in DEPTH_LOSSES:
+            raise ValueError(
+                f"StereoCostVolumeEncoder.depth_loss: expected one of {DEPTH_LOSSES}, "
+                f"got {depth_loss!r}"
+            )
+        if len(depth) != 3:
+            raise ValueError(
+                f"StereoCostVolumeEncoder.depth: expected [min, max, count], got {depth}"
+            )
+        self.space = space
+        self.cameras = tuple(str(c) for c in cameras)
+        self.image_size = image_size
+        self.features = features
+        self.depth_bins = uniform_depth_bins(float(depth[0]), float(depth[1]), int(depth[2]))
+        self.depth_loss = depth_loss
+        self.depth_sensor = depth_sensor
+        self.depth_loss_weight = float(depth_loss_weight)
+        self.smoothness_weight = float(smoothness_weight)
+        c = features.out_channels
+        layers: list[nn.Module] = []
+        width = 2 * c + 1
+        for _ in range(int(volume_layers)):
+            layers += [
+                nn.Conv3d(width, volume_channels, 3, 1, 1, bias=False),
+                nn.BatchNorm3d(volume_channels),
+                nn.ReLU(inplace=True),
+            ]
+            width = volume_channels
+        self.aggregate = nn.Sequential(*layers)
+        self.depth_logits = nn.Conv3d(width, 1, 3, 1, 1)
+        self.out_channels = int(width) + 1
+        self.register_buffer("_depths", torch.tensor(self.depth_bins), False)
+        self._aux: dict[str, torch.Tensor] = {}
+        self.last_depth: torch.Tensor | None = None
+
+    @staticmethod
+    def from_config(table: Mapping[str, Any], where: str) -> StereoCostVolumeEncoder:
+        if "space" not in table:
+            raise ValueError(f"{where}: missing [space] table (range_min, range_max, resolution)")
+        return StereoCostVolumeEncoder(
+            space=CartesianSpace.from_config(table["space"], f"{where}.space"),
+            cameras=table.get("cameras", ["stereo_left", "stereo_right"]),
+            features=ImageFeatureNet.from_config(table.get("features", {}), f"{where}.features"),
+            image_size=image_size_of(table, where),
+            depth=tuple(table.get("depth", (2.0, 60.0, 48))),
+            volume_channels=int(table.get("volume_channels", 32)),
+            volume_layers=int(table.get("volume_layers", 2)),
+            depth_loss=str(table.get("depth_loss", "supervised")),
+            depth_sensor=str(table.get("depth_sensor", "lidar_top")),
+            depth_loss_weight=float(table.get("depth_loss_weight", 1.0)),
+            smoothness_weight=float(table.get("smoothness_weight", 1e-3)),
+        )
+
+    def make_input(self) -> StereoImagesInput:
+        sensor = self.depth_sensor if self.depth_loss == "supervised" else None
+        return StereoImagesInput(self.cameras, self.image_size, sensor)
+
+    def auxiliary_losses(self) -> dict[str, torch.Tensor]:
+        return dict(self._aux)
+
+    def forward(self, inputs: Mapping[str, torch.Tensor]) -> Grid:
+        images = inputs["images"]  # (N, 2, 3, H, W)
+        n, _, _, height, width = images.shape
+        features = self.features(images.flatten(0, 1))
+        h, w = features.shape[2:]
+        features = features.reshape(n, 2, *features.shape[1:])
+        left, right = features[:, 0], features[:, 1]
+        intrinsics = scale_intrinsics(
+            inputs["intrinsics"][:, 0].to(torch.float64), w / width, h / height
+        )
+        poses = inputs["ego_from_camera"].to(torch.float64)
+        baseline = stereo_baseline(poses[:, 0], poses[:, 1])
+        depths = self._depths.to(left.dtype)
+        disparity = disparity_of_depth(
+            depths[None, :, None, None].expand(n, -1, h, w), intrinsics[:, 0, 0], baseline
+        )
+        warped, _ = warp_right_to_left(right, disparity)
+        d = len(self.depth_bins)
+        correlation = (left[:, :, None] * warped).mean(1, keepdim=True)
+        volume = torch.cat([left[:, :, None].expand(-1, -1, d, -1, -1), warped, correlation], 1)
+        aggregated = self.aggregate(volume)
+        probability = torch.softmax(self.depth_logits(aggregated)[:, 0], dim=1)  # (N, D, h, w)
+        expected = (probability * depths[None, :, None, None]).sum(1)  # (N, h, w) metres
+        self.last_depth = expected.detach()
+        self._aux = self._depth_losses(expected, inputs, images, intrinsics, baseline, (h, w))
+        frustum = Grid(
+            torch.cat([aggregated * probability[:, None], probability[:, None]], dim=1),
+            self._frustum_space(intrinsics, (h, w)),
+            Pose(poses[:, 0]),
+        )
+        return space_warp(frustum, self.space, Pose.identity(n, images.device))
+
+    def _frustum_space(self, intrinsics: torch.Tensor, size: tuple[int, int]) -> FrustumSpace:
+        """The left camera's feature-map frustum; one Space per batch, so every sample must
+        share the intrinsics."""
+        if not torch.allclose(intrinsics, intrinsics[:1].expand_as(intrinsics)):
+            raise ValueError(
+                "StereoCostVolumeEncoder: the samples of a batch have different left-camera "
+                "intrinsics; batch frames of one calibration (or resize to a common image_size)"
+            )
+        camera = PinholeCamera.from_matrix(intrinsics[0], size[1], size[0])
+        return FrustumSpace(camera, self.depth_bins)
+
+    def _depth_losses(
+        self,
+        depth: torch.Tensor,
+        inputs: Mapping[str, torch.Tensor],
+        images: torch.Tensor,
+        intrinsics: torch.Tensor,
+        baseline: torch.Tensor,
+        size: tuple[int, int],
+    ) -> dict[str, torch.Tensor]:
+        if self.depth_loss == "none":
+            return {}
+        height, width = images.shape[-2:]
+        full = F.interpolate(depth[:, None], (height, width), mode="bilinear", align_corners=False)
+        full = full[:, 0]
+        if self.depth_loss == "supervised":
+            target = inputs["depth_target"]
+            loss = supervised_depth_loss(full, target, max_depth=self.depth_bins[-1])
+            return {"depth": loss * self.depth_loss_weight}
+        fx_image = intrinsics[:, 0, 0] * width / size[1]
+        disparity = disparity_of_depth(full, fx_image, baseline)
+        left_image = images[:, 0].to(depth.dtype) / 255.0
+        right_image = images[:, 1].to(depth.dtype) / 255.0
+        reconstruction, inside = warp_right_to_left(right_image, disparity)
+        photometric = photometric_loss(left_image, reconstruction, inside)
+        smooth = smoothness_loss(disparity, left_image)
+        return {
+            "photometric": photometric * self.depth_loss_weight,
+            "smoothness": smooth * self.smoothness_weight,
+        }

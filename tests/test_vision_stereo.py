@@ -1,0 +1,100 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from vision_fixtures import stereo_dataset  # noqa: F401 (fixture)
+
+from gsf_data.dataset import Dataset
+from gsf_model.encoders.image_features import ImageFeatureNet
+from gsf_model.encoders.stereo_cost_volume import StereoCostVolumeEncoder, lidar_depth_image
+from gsf_model.losses.depth import photometric_loss, ssim, supervised_depth_loss
+from gsf_model.space import CartesianSpace
+from gsf_model.stereo_warp import stereo_baseline, warp_right_to_left
+
+
+def _shifted_pair(shift: int, channels: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
+    """(left, right) (1, C, 12, 20) views of one random scene with left(u) = right(u - shift)."""
+    torch.manual_seed(0)
+    scene = torch.rand(1, channels, 12, 20 + shift)
+    return scene[..., :20], scene[..., shift : 20 + shift]
+
+
+def test_the_true_disparity_plane_wins_the_sweep() -> None:
+    left, right = _shifted_pair(3, channels=8)
+    planes = torch.arange(7.0)[None, :, None, None].expand(1, 7, 12, 20)
+    warped, inside = warp_right_to_left(right, planes)
+    assert warped.shape == (1, 8, 7, 12, 20) and inside.shape == (1, 7, 12, 20)
+    # score each plane where every plane's sample is inside the right image
+    cost = ((warped - left[:, :, None]) ** 2).mean(1)[..., 6:]
+    assert cost.mean((0, 2, 3)).argmin().item() == 3
+    assert torch.all(cost[:, 3] < 1e-10)
+    # normalised correlation peaks at the true plane at every pixel
+    similarity = torch.nn.functional.cosine_similarity(warped, left[:, :, None], dim=1)
+    assert bool((similarity[..., 6:].argmax(1) == 3).all())
+
+
+def test_photometric_loss_is_zero_for_a_perfect_warp() -> None:
+    left, right = _shifted_pair(2)
+    reconstruction, inside = warp_right_to_left(right, torch.full((1, 12, 20), 2.0))
+    mask = inside.clone()
+    mask[..., :3] = False  # SSIM windows at the first valid column reach unwarped pixels
+    assert photometric_loss(left, reconstruction, mask).item() == pytest.approx(0.0, abs=1e-6)
+    assert photometric_loss(left, torch.rand_like(left), mask).item() > 0.05
+    torch.testing.assert_close(ssim(left, left), torch.ones_like(left))
+
+
+def test_supervised_depth_loss() -> None:
+    target = torch.zeros(1, 4, 5)
+    target[0, 1, 2], target[0, 3, 4] = 12.0, 30.0
+    perfect = torch.where(target > 0, target, torch.full_like(target, 7.0))
+    assert supervised_depth_loss(perfect, target).item() == 0.0
+    off = perfect + 2.0
+    assert supervised_depth_loss(off, target).item() == pytest.approx(1.5)  # smooth L1 at 2 m
+    empty = supervised_depth_loss(perfect.requires_grad_(), torch.zeros(1, 4, 5))
+    assert empty.item() == 0.0 and empty.requires_grad
+
+
+def test_lidar_depth_image_keeps_the_nearest_point() -> None:
+    K = np.array([[10.0, 0, 4.0], [0, 10.0, 3.0], [0, 0, 1]])
+    points = np.array([[0.0, 0.0, 5.0], [0.0, 0.0, 8.0], [1.0, 0.0, 10.0], [0.0, 0.0, -3.0]])
+    depth = lidar_depth_image(points, np.eye(4), K, 8, 6)
+    assert depth[3, 4] == 5.0 and depth[3, 5] == 10.0 and np.count_nonzero(depth) == 2
+
+
+def test_cost_volume_encoder_on_a_synthetic_pair(stereo_dataset: Path) -> None:  # noqa: F811
+    ds = Dataset.open(stereo_dataset)
+    frame = ds.frame(0)
+    calib = frame.calibration
+    poses = torch.tensor(
+        np.stack([calib["stereo_left"].ego_from_sensor, calib["stereo_right"].ego_from_sensor])
+    )
+    assert stereo_baseline(poses[None, 0], poses[None, 1]).item() == pytest.approx(0.356)
+    with pytest.raises(ValueError, match="rectified"):
+        stereo_baseline(poses[None, 1], poses[None, 0])
+    space = CartesianSpace((0.0, -9.6, -1.0), (19.2, 9.6, 3.0), (0.6, 0.6, 1.0))
+    features = ImageFeatureNet((8, 8), (1, 1), out_channels=8)
+    for loss in ("supervised", "unsupervised"):
+        encoder = StereoCostVolumeEncoder(
+            space,
+            ["stereo_left", "stereo_right"],
+            features,
+            depth=(2.0, 30.0, 8),
+            volume_channels=6,
+            volume_layers=1,
+            depth_loss=loss,
+        )
+        prepare = encoder.make_input()
+        sample = prepare.prepare(frame)
+        if loss == "supervised":
+            target = sample["depth_target"]
+            assert target.shape == (48, 96) and np.count_nonzero(target) > 100
+        grid = encoder(prepare.collate([sample, sample]))
+        assert grid.features.shape == (2, 7, *space.shape)
+        assert encoder.last_depth is not None and encoder.last_depth.shape == (2, 12, 24)
+        aux = encoder.auxiliary_losses()
+        assert set(aux) == ({"depth"} if loss == "supervised" else {"photometric", "smoothness"})
+        sum(aux.values()).backward()
+        assert encoder.depth_logits.weight.grad is not None
