@@ -41,7 +41,7 @@ from gsf_data.lidar.box_samples import SamplingGrid, box_arrays, facing_samples,
 from gsf_data.lidar.camera_depth import CameraProjection, DepthGrid, project, sparse_depth
 from gsf_data.lidar.range_image import DEFAULT_ELEVATION_STEP, RangeImage, build_range_image, locate
 from gsf_data.lidar.visibility_defaults import DEFAULT_THRESHOLD
-from gsf_data.se3 import inverse
+from gsf_data.se3 import inverse, transform_point
 
 
 @dataclass(frozen=True)
@@ -291,9 +291,7 @@ def _project_samples(points, camera_from_ego, K, distortion, width, height, max_
     C = camera_from_ego
     for k in range(n):
         ex, ey, ez = points[k, 0], points[k, 1], points[k, 2]
-        xc = C[0, 0] * ex + C[0, 1] * ey + C[0, 2] * ez + C[0, 3]
-        yc = C[1, 0] * ex + C[1, 1] * ey + C[1, 2] * ez + C[1, 3]
-        zc = C[2, 0] * ex + C[2, 1] * ey + C[2, 2] * ez + C[2, 3]
+        xc, yc, zc = transform_point(C, ex, ey, ez)
         u[k], v[k], ok = project(xc, yc, zc, K, distortion, max_radius)
         r[k] = math.sqrt(xc * xc + yc * yc + zc * zc)
         in_frame[k] = ok and 0.0 <= u[k] < width and 0.0 <= v[k] < height
@@ -355,9 +353,7 @@ def _lidar_kernel(
     T, E = lidar_from_ego, ego_from_lidar
     for k in range(points.shape[0]):
         ex, ey, ez = points[k, 0], points[k, 1], points[k, 2]
-        x = T[0, 0] * ex + T[0, 1] * ey + T[0, 2] * ez + T[0, 3]
-        y = T[1, 0] * ex + T[1, 1] * ey + T[1, 2] * ez + T[1, 3]
-        z = T[2, 0] * ex + T[2, 1] * ey + T[2, 2] * ez + T[2, 3]
+        x, y, z = transform_point(T, ex, ey, ez)
         row, col = locate(x, y, z, edges, origin, sign, step, width)
         if row < 0:
             continue
@@ -369,9 +365,7 @@ def _lidar_kernel(
         tol = tolerance + tolerance_per_metre * r
         seen = ranges[row, col] >= r - tol
         if not seen:
-            qx = E[0, 0] * sx[q] + E[0, 1] * sy[q] + E[0, 2] * sz[q] + E[0, 3]
-            qy = E[1, 0] * sx[q] + E[1, 1] * sy[q] + E[1, 2] * sz[q] + E[1, 3]
-            qz = E[2, 0] * sx[q] + E[2, 1] * sy[q] + E[2, 2] * sz[q] + E[2, 3]
+            qx, qy, qz = transform_point(E, sx[q], sy[q], sz[q])
             seen = inside_box(
                 qx, qy, qz, centers[b], half[b], math.cos(yaw[b]), math.sin(yaw[b]), tol
             )
@@ -424,9 +418,7 @@ def _camera_kernel(
         col = min(int(u[k] / cell_width), cols - 1)
         if depth[row, col] < r[k] - tol:
             q = depth_index[row, col]
-            qx = E[0, 0] * sx[q] + E[0, 1] * sy[q] + E[0, 2] * sz[q] + E[0, 3]
-            qy = E[1, 0] * sx[q] + E[1, 1] * sy[q] + E[1, 2] * sz[q] + E[1, 3]
-            qz = E[2, 0] * sx[q] + E[2, 1] * sy[q] + E[2, 2] * sz[q] + E[2, 3]
+            qx, qy, qz = transform_point(E, sx[q], sy[q], sz[q])
             cos_yaw, sin_yaw = math.cos(yaw[b]), math.sin(yaw[b])
             if not inside_box(qx, qy, qz, centers[b], half[b], cos_yaw, sin_yaw, tol):
                 continue
