@@ -9,25 +9,14 @@ within 3x of the floor. Run: .venv/bin/python benchmarks/bench_ld_simulation.py
 from __future__ import annotations
 
 import resource
-import time
-from collections.abc import Callable
 
 import numpy as np
+from timing import median_ms
 
 from gsf_data.counter_rng import uniform_array
 from gsf_data.lidar.ld_simulation import LdScanSimulator, LdSpec, scan_key
 from gsf_data.lidar.pd_map import builtin_ld
 from gsf_data.sim.synthesize import SyntheticLog, SynthSpec
-
-
-def best_ms(fn: Callable[[], object], repeats: int = 50) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
 
 
 def main() -> None:
@@ -53,9 +42,9 @@ def main() -> None:
         keep = np.flatnonzero(mask)[u < p]
         return scan.x[keep], scan.y[keep], scan.z[keep], scan.intensity[keep]
 
-    ours = best_ms(lambda: simulator(scan, key))
-    base = best_ms(floor)
-    numpy_ms = best_ms(plain_numpy)
+    ours = median_ms(lambda: simulator(scan, key), 50)
+    base = median_ms(floor, 50)
+    numpy_ms = median_ms(plain_numpy, 50)
     out = simulator(scan, key).scan
     assert np.array_equal(out.x, plain_numpy()[0]), "the two implementations disagree"
     print(

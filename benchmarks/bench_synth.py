@@ -10,26 +10,15 @@ from __future__ import annotations
 
 import argparse
 import resource
-import time
-from collections.abc import Callable
 
 import numpy as np
 import open3d as o3d
+from timing import median_ms
 
 from gsf_data.counter_rng import stream_key
 from gsf_data.sim.camera import render
 from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, simulate_scan
 from gsf_data.sim.synthesize import SyntheticLog, SynthSpec
-
-
-def median_ms(fn: Callable[[], object], repeats: int) -> float:
-    fn()  # warm-up: numba compilation, caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
 
 
 def main() -> None:

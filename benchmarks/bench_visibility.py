@@ -19,12 +19,12 @@ for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUM
 
 import argparse  # noqa: E402
 import math  # noqa: E402
-import time  # noqa: E402
 import tracemalloc  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
+from timing import median_ms  # noqa: E402
 
 from gsf_data.counter_rng import stream_key  # noqa: E402
 from gsf_data.frame import Boxes, LidarScan, SensorCalibration, Visibility  # noqa: E402
@@ -286,16 +286,6 @@ def _np_camera(scan, image, ego_from_lidar, camera, boxes, config):
 
 
 # ------------------------------------------------------------------------------------ driver
-
-
-def median_ms(fn: Callable[[], object], repeats: int) -> float:
-    fn()  # warm-up: numba compilation / cache load
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
 
 
 def peak_mib(fn: Callable[[], object]) -> float:
