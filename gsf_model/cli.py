@@ -122,3 +122,53 @@ def configs_command(show: str | None) -> None:
         click.echo(json.dumps(load_config(show).raw, indent=2))
     except ConfigError as e:
         raise click.ClickException(str(e)) from None
+
+
+@main.command("ablate")
+@click.argument("sweep_file")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Sweep folder.")
+@click.option(
+    "--data",
+    "data",
+    multiple=True,
+    metavar="NAME=PATH",
+    help="Use PATH for the sweep's dataset NAME (repeatable).",
+)
+@click.option("--epochs", type=int, default=None, help="Override every run's train.epochs.")
+@click.option("--batch-size", type=int, default=None, help="Override train.batch_size.")
+@click.option("--eval-split", default=None, help="Override train.eval_split (predicted).")
+@click.option("--max-steps", type=int, default=None, help="Stop each run after this global step.")
+def ablate_command(
+    sweep_file: str,
+    out: Path,
+    data: tuple[str, ...],
+    epochs: int | None,
+    batch_size: int | None,
+    eval_split: str | None,
+    max_steps: int | None,
+) -> None:
+    """Train, predict and evaluate every run of SWEEP_FILE (a file or shipped sweep name),
+    skipping finished runs; the comparison goes to OUT/compare."""
+    from gsf_eval.errors import EvaluationError
+    from gsf_model.ablate import COMPARE_DIR, SWEEP_TABLE, load_sweep, run_sweep
+
+    paths = {}
+    for item in data:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise click.BadParameter(f"expected NAME=PATH, got {item!r}", param_hint="--data")
+        paths[name] = path
+    overrides = {"epochs": epochs, "batch_size": batch_size, "eval_split": eval_split}
+    try:
+        sweep = load_sweep(sweep_file)
+        run_sweep(
+            sweep,
+            out,
+            data=paths,
+            train_overrides=overrides,
+            max_steps=max_steps,
+            log=click.echo,
+        )
+    except (ConfigError, EvaluationError, ValueError, FileNotFoundError, KeyError) as e:
+        raise click.ClickException(str(e)) from None
+    click.echo(f"comparison: {out / COMPARE_DIR} ({SWEEP_TABLE}, comparison.md, plot)")

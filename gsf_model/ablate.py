@@ -1,0 +1,224 @@
+"""`gsf-model ablate`: train, predict and evaluate every (dataset, config) pair of a sweep,
+then compare all runs in one table and one AP-vs-distance plot.
+
+A sweep is a TOML file (or the name of one shipped in gsf_model/sweeps/):
+
+    name = "panoramic_tiny"
+    [datasets]               # name -> dataset directory (relative: to the working directory)
+    hd = "data/synth_hd"
+    [train]                  # optional overrides of every run's train settings
+    epochs = 2
+    [[runs]]                 # one per (dataset, config); name defaults to CONFIG-DATASET
+    dataset = "hd"
+    config = "hd_lidar_tiny" # a shipped config name or a file (relative: to the sweep file)
+
+Each run trains into OUT/NAME (resuming from its last checkpoint when interrupted) and is
+skipped once finished, so rerunning a sweep only does what is missing; its report goes to
+OUT/NAME/eval and the comparison of all runs to OUT/compare.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from gsf_data.atomic import atomic_write_bytes
+from gsf_eval.compare import ComparedRun, compare_runs, write_comparison
+from gsf_eval.report import report_run
+from gsf_eval.settings import EvalSettings
+from gsf_model.config import ConfigError, ModelConfig, load_config
+from gsf_model.run_dir import read_run_json
+from gsf_model.train import train
+
+COMPARE_DIR = "compare"
+SWEEP_TABLE = "sweep.md"
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    name: str
+    dataset: str
+    config: str
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """datasets: name -> path; train: overrides applied to every run's train settings."""
+
+    name: str
+    source: str
+    datasets: dict[str, str]
+    runs: tuple[SweepRun, ...]
+    train: dict[str, Any] = field(default_factory=dict)
+    base: Path | None = None  # folder of the sweep file, for relative config paths
+
+
+def shipped_sweeps() -> list[str]:
+    folder = resources.files("gsf_model") / "sweeps"
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_sweep(path_or_name: str | Path) -> Sweep:
+    """A sweep file, or a shipped sweep by name (e.g. "panoramic_tiny")."""
+    path = Path(path_or_name)
+    if not path.exists() and path.suffix == "" and str(path_or_name) in shipped_sweeps():
+        source = f"gsf_model/sweeps/{path_or_name}.toml"
+        text = (resources.files("gsf_model") / "sweeps" / f"{path_or_name}.toml").read_text()
+        base = None
+    elif path.is_file():
+        source, text, base = str(path), path.read_text(), path.resolve().parent
+    else:
+        raise ConfigError(
+            f"{path}: no such sweep file, and not a shipped sweep (shipped: {shipped_sweeps()})"
+        )
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{source}: not valid TOML ({e})") from None
+    return _parse(data, source, base)
+
+
+def _parse(data: dict[str, Any], source: str, base: Path | None) -> Sweep:
+    datasets = data.get("datasets")
+    if not isinstance(datasets, dict) or not datasets:
+        raise ConfigError(f"{source}: [datasets] must map names to dataset directories")
+    runs = data.get("runs")
+    if not isinstance(runs, list) or not runs:
+        raise ConfigError(f"{source}: expected at least one [[runs]] with dataset and config")
+    parsed = []
+    for i, run in enumerate(runs):
+        if not isinstance(run, dict) or not {"dataset", "config"} <= run.keys():
+            raise ConfigError(f"{source}: runs[{i}]: expected keys dataset and config")
+        if run["dataset"] not in datasets:
+            raise ConfigError(
+                f"{source}: runs[{i}]: dataset {run['dataset']!r} is not in [datasets] "
+                f"({sorted(datasets)})"
+            )
+        name = str(run.get("name") or f"{run['config']}-{run['dataset']}")
+        parsed.append(SweepRun(name=name, dataset=str(run["dataset"]), config=str(run["config"])))
+    names = [r.name for r in parsed]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{source}: run names must be distinct, got {names}")
+    train = data.get("train", {})
+    if not isinstance(train, dict):
+        raise ConfigError(f"{source}: [train] must be a table of train settings")
+    return Sweep(
+        name=str(data.get("name") or Path(source).stem),
+        source=source,
+        datasets={str(k): str(v) for k, v in datasets.items()},
+        runs=tuple(parsed),
+        train=dict(train),
+        base=base,
+    )
+
+
+def run_config(sweep: Sweep, run: SweepRun, overrides: Mapping[str, Any]) -> ModelConfig:
+    """The run's model config with the sweep's and then the caller's train overrides."""
+    config = run.config
+    if sweep.base is not None and Path(config).suffix and not Path(config).is_absolute():
+        config = str(sweep.base / config)
+    # a None override means "not given", so it must not mask the sweep's own setting
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return load_config(config).with_train(**{**sweep.train, **given})
+
+
+def is_finished(run_dir: Path, max_steps: int | None = None) -> bool:
+    """Trained to the end (or to max_steps) with predictions written."""
+    if not (run_dir / "predictions.parquet").is_file() or not (run_dir / "run.json").is_file():
+        return False
+    info = read_run_json(run_dir)
+    if info.get("status") == "done":
+        return True
+    return max_steps is not None and int(info.get("step") or 0) >= max_steps
+
+
+def run_sweep(
+    sweep: Sweep,
+    out: Path | str,
+    *,
+    data: Mapping[str, str | Path] | None = None,
+    train_overrides: Mapping[str, Any] | None = None,
+    max_steps: int | None = None,
+    settings: EvalSettings | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> list[ComparedRun]:
+    """Train, predict and report every run of `sweep` under `out`, then compare them all.
+
+    data: dataset paths replacing the sweep's, by name. settings: gsf_eval EvalSettings for
+    every report and the comparison (default: car, IoU 0.5, 5 m rings). Returns the
+    comparison's rows.
+    """
+    out = Path(out)
+    paths = {**sweep.datasets, **{k: str(v) for k, v in (data or {}).items()}}
+    unknown = sorted(set(data or {}) - set(sweep.datasets))
+    if unknown:
+        raise ConfigError(f"{sweep.source}: --data names {unknown} not in [datasets]")
+    # every config loads before the first run trains, so a typo fails in seconds
+    configs = {r.name: run_config(sweep, r, train_overrides or {}) for r in sweep.runs}
+    run_dirs = []
+    for run in sweep.runs:
+        run_dir = out / run.name
+        run_dirs.append(run_dir)
+        if is_finished(run_dir, max_steps):
+            log(f"{run.name}: finished, skipped")
+        else:
+            log(f"{run.name}: training {run.config} on {paths[run.dataset]}")
+            train(
+                configs[run.name],
+                paths[run.dataset],
+                run_dir,
+                # resume only what an earlier sweep started; train refuses stray checkpoints
+                resume=any((run_dir / "checkpoints").glob("*.pt")),
+                max_steps=max_steps,
+                progress=progress,
+                predict=True,
+            )
+        _label(run_dir, run.name)
+        report_run(run_dir, settings)
+    compared = compare_runs(run_dirs, settings)
+    write_comparison(compared, out / COMPARE_DIR)
+    (out / COMPARE_DIR / SWEEP_TABLE).write_text(sweep_table(sweep, compared, configs))
+    return compared
+
+
+def _label(run_dir: Path, name: str) -> None:
+    """Name the run after its sweep entry in run.json, which tables and plots label rows by:
+    the config's name alone would not tell one config on two datasets apart."""
+    info = read_run_json(run_dir)
+    if info.get("name") != name:
+        info["name"] = name
+        atomic_write_bytes(run_dir / "run.json", (json.dumps(info, indent=2) + "\n").encode())
+
+
+def sweep_table(
+    sweep: Sweep, compared: list[ComparedRun], configs: Mapping[str, ModelConfig]
+) -> str:
+    """The paper's sensor-configuration table: LiDAR, vision, AP, mean latency (and the
+    device it was measured on, since latencies only compare on one device)."""
+    by_name = {r.name: r for r in sweep.runs}
+    iou = compared[0].evaluation.settings.iou_threshold
+    lines = [
+        f"| run | LiDAR | vision | AP@{iou:g} (%) | latency (ms) | device |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in compared:
+        name = row.run.path.name
+        encoders = configs[name].encoders
+        lidar = by_name[name].dataset if any("sensor" in e for e in encoders) else "-"
+        cameras = sorted({c for e in encoders for c in e.get("cameras", [])})
+        vision = f"{len(cameras)} cameras" if cameras else "-"
+        ap = row.evaluation.headline.ap
+        latency = row.run.latency_ms_mean
+        lines.append(
+            f"| {row.label} | {lidar} | {vision} | "
+            f"{'-' if ap is None else f'{100 * ap:.1f}'} | "
+            f"{'-' if latency is None else f'{latency:.1f}'} | {row.run.device or '-'} |"
+        )
+    return "\n".join(lines) + "\n"

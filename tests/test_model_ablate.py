@@ -1,0 +1,119 @@
+"""gsf-model ablate: a two-run sweep on 1 log x 3 frames (HD and its LD simulation), one
+training step per run; rerunning skips the finished runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+from test_notebooks import NOTEBOOKS, run_notebook
+
+from gsf_model.ablate import COMPARE_DIR, SWEEP_TABLE, load_sweep, run_config, shipped_sweeps
+from gsf_model.cli import main
+from gsf_model.config import ConfigError
+
+# several intra-op threads on a small shared CPU spin against each other
+torch.set_num_threads(1)
+
+SWEEP = """
+name = "test"
+[datasets]
+hd = "missing/hd"
+ld = "missing/ld"
+[train]
+batch_size = 1
+num_workers = 0
+val_every = 0
+[[runs]]
+name = "hd"
+dataset = "hd"
+config = "hd_lidar_tiny"
+[[runs]]
+dataset = "ld"
+config = "ld_lidar_tiny"
+"""
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from gsf_data.lidar.ld_dataset import simulate_lidar
+    from gsf_data.lidar.ld_simulation import LdSpec
+    from gsf_data.sim.synthesize import SynthSpec, synthesize
+
+    root = tmp_path_factory.mktemp("ablate_data")
+    synthesize(root / "hd", SynthSpec(logs=1, frames=3, rig="none", seed=0), progress=False)
+    simulate_lidar(root / "hd", root / "ld", LdSpec(), progress=False)
+    return {"hd": root / "hd", "ld": root / "ld"}
+
+
+def _ablate(sweep: Path, out: Path, data: dict[str, Path], steps: int = 1) -> str:
+    args = ["ablate", str(sweep), "--out", str(out), "--eval-split", "train"]
+    args += ["--max-steps", str(steps)]
+    for name, path in data.items():
+        args += ["--data", f"{name}={path}"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    return result.output
+
+
+def test_sweep_trains_evaluates_compares_and_skips(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    out = tmp_path / "runs"
+    _ablate(sweep, out, datasets)
+    names = ["hd", "ld_lidar_tiny-ld"]
+    for name in names:
+        run = out / name
+        assert (run / "predictions.parquet").is_file()
+        metrics = json.loads((run / "eval" / "metrics.json").read_text())
+        assert "ap_by_distance" in metrics
+        info = json.loads((run / "run.json").read_text())
+        assert info["step"] == 1
+    assert Path(json.loads((out / "hd" / "run.json").read_text())["dataset"]).samefile(
+        datasets["hd"]
+    )
+    compared = (out / COMPARE_DIR / "comparison.csv").read_text()
+    assert all(name in compared for name in names)
+    assert (out / COMPARE_DIR / "ap_vs_distance.png").is_file()
+    table = (out / COMPARE_DIR / SWEEP_TABLE).read_text()
+    assert "| hd | hd | - |" in table and "| ld_lidar_tiny-ld | ld | - |" in table
+
+    # the notebook made for a sweep's folder draws this one
+    run_notebook(NOTEBOOKS / "sensor_ablation.ipynb", {"SWEEP_DIR": str(out)}, tmp_path)
+
+    checkpoint = out / "hd" / "checkpoints" / "last.pt"
+    before = checkpoint.stat().st_mtime_ns
+    again = _ablate(sweep, out, datasets)
+    assert again.count("finished, skipped") == 2, again
+    assert checkpoint.stat().st_mtime_ns == before
+
+    # a run short of its steps resumes from its checkpoint rather than starting over
+    more = _ablate(sweep, out, datasets, steps=2)
+    assert "skipped" not in more, more
+    for name in names:
+        assert json.loads((out / name / "run.json").read_text())["step"] == 2
+        steps = [json.loads(line)["step"] for line in (out / name / "metrics.jsonl").open()]
+        assert steps == [1, 2]
+
+
+def test_shipped_sweeps_load_with_their_configs() -> None:
+    assert "panoramic_tiny" in shipped_sweeps()
+    for name in shipped_sweeps():
+        sweep = load_sweep(name)
+        assert sweep.runs
+        for run in sweep.runs:
+            run_config(sweep, run, {})  # raises on a config that does not load
+
+
+def test_bad_sweep_is_one_error(tmp_path: Path) -> None:
+    sweep = tmp_path / "bad.toml"
+    sweep.write_text(SWEEP.replace('dataset = "ld"', 'dataset = "lx"'))
+    with pytest.raises(ConfigError, match="lx"):
+        load_sweep(sweep)
+    result = CliRunner().invoke(main, ["ablate", str(sweep), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 1 and "lx" in result.output

@@ -1,0 +1,122 @@
+"""The notebooks in notebooks/ run top to bottom on tiny generated data, and are committed
+without outputs.
+
+Each notebook reads its inputs from variables in its first cell; the test inserts a cell of
+assignments right after it (so the notebook's own defaults stay as they are on disk) and
+executes the whole notebook with nbclient, which raises on the first cell error.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import nbformat
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from nbclient import NotebookClient
+
+from gsf_data.dataset import Dataset
+from gsf_data.tables import boxes_from_table
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+NAMES = ("ap_vs_distance", "lidar_density", "sensor_ablation")
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """1 log x 3 frames with 64x36 cameras, its LD simulation, and one fake run per dataset."""
+    from gsf_data.lidar.ld_dataset import simulate_lidar
+    from gsf_data.lidar.ld_simulation import LdSpec
+    from gsf_data.sim.synthesize import SynthSpec, synthesize
+
+    root = tmp_path_factory.mktemp("notebook_data")
+    hd, ld = root / "hd", root / "ld"
+    synthesize(
+        hd,
+        SynthSpec(logs=1, frames=3, rig="panoramic", image_width=64, image_height=36),
+        progress=False,
+    )
+    simulate_lidar(hd, ld, LdSpec(), progress=False)
+    sweep = root / "sweep"
+    for i, (name, data) in enumerate((("hd_lidar", hd), ("ld_lidar", ld))):
+        _fake_run(sweep / name, data, seed=i, latency_ms=10.0 + i)
+    return {"hd": hd, "ld": ld, "sweep": sweep}
+
+
+def _fake_run(run: Path, data: Path, *, seed: int, latency_ms: float) -> None:
+    """A run dir whose detections are the ground truth, jittered and some dropped: the
+    notebooks only read the run-dir contract, so no model needs training here."""
+    rng = np.random.default_rng(seed)
+    boxes = boxes_from_table(Dataset.open(data).read_component("boxes"))
+    keys = Dataset.open(data).read_component("boxes", columns=["log_id", "frame_id"])
+    kept = rng.random(len(boxes)) < 0.8
+    n = int(kept.sum())
+    columns: dict[str, Any] = {
+        "log_id": keys.column("log_id").to_numpy(zero_copy_only=False)[kept].astype(str),
+        "frame_id": keys.column("frame_id").to_numpy()[kept].astype(np.int64),
+        "category": boxes.category[kept].astype(str),
+    }
+    for name in ("x", "y", "z", "length", "width", "height", "yaw"):
+        columns[name] = getattr(boxes, name)[kept].astype(np.float64)
+    columns["x"] = columns["x"] + rng.normal(0, 0.2, n)
+    columns["score"] = rng.random(n)
+    run.mkdir(parents=True)
+    pq.write_table(pa.table(columns), run / "predictions.parquet")
+    info = {
+        "format": "gsf-run",
+        "version": 1,
+        "kind": "predict",
+        "name": run.name,
+        "dataset": str(data),
+        "split": None,
+        "config": {"encoders": [{"name": "lidar", "type": "pointnet", "sensor": "lidar_top"}]},
+        "latency_ms": {"mean": latency_ms, "p95": latency_ms * 1.2, "device": "cpu"},
+    }
+    (run / "run.json").write_text(json.dumps(info))
+
+
+def _inputs(name: str, data: dict[str, Path]) -> dict[str, Any]:
+    sweep = data["sweep"]
+    return {
+        "ap_vs_distance": {"RUN_DIRS": [str(sweep / "hd_lidar"), str(sweep / "ld_lidar")]},
+        "lidar_density": {"HD_DATASET": str(data["hd"]), "LD_DATASET": str(data["ld"])},
+        "sensor_ablation": {"SWEEP_DIR": str(sweep)},
+    }[name]
+
+
+def run_notebook(path: Path, inputs: dict[str, Any], cwd: Path) -> nbformat.NotebookNode:
+    """Execute `path` with `inputs` assigned after its first cell; raises on a cell error."""
+    book = nbformat.read(path, as_version=4)
+    source = "\n".join(f"{key} = {value!r}" for key, value in inputs.items())
+    injected = nbformat.v4.new_code_cell(source)
+    injected.id = "injected-inputs"
+    book.cells.insert(1, injected)
+    client = NotebookClient(
+        book, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}
+    )
+    client.execute()
+    return book
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_notebook_runs(name: str, tiny_data: dict[str, Path], tmp_path: Path) -> None:
+    book = run_notebook(NOTEBOOKS / f"{name}.ipynb", _inputs(name, tiny_data), tmp_path)
+    outputs = [o for cell in book.cells if cell.cell_type == "code" for o in cell.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    # every notebook draws at least one figure
+    assert any("image/png" in o.get("data", {}) for o in outputs), name
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_notebook_committed_without_outputs(name: str) -> None:
+    book = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
+    nbformat.validate(book)
+    assert book.cells[0].cell_type == "code", "inputs must be the first cell"
+    for i, cell in enumerate(book.cells):
+        if cell.cell_type == "code":
+            assert cell.outputs == [], f"{name}: cell {i} has outputs; clear them"
+            assert cell.execution_count is None, f"{name}: cell {i} has an execution count"
