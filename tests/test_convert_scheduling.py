@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from mcap_ros2.reader import read_ros2_messages
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from real_data import real_file
 
 from gsf_data.convert.convert import convert, plan_inputs
@@ -62,7 +63,12 @@ def test_export_writes_predictions_as_markers(tmp_path: Path) -> None:
     )
     out = tmp_path / "log.mcap"
     assert export_mcap(data, out, predictions=run, progress=False) == 2
-    markers = [m.ros_msg.markers for m in read_ros2_messages(str(out), topics=[PREDICTIONS_TOPIC])]
+    with out.open("rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        markers = [
+            message.markers
+            for _, _, _, message in reader.iter_decoded_messages(topics=[PREDICTIONS_TOPIC])
+        ]
     cubes = [cube for frame_markers in markers for cube in frame_markers if cube.action == 0]
     assert len(cubes) == 3
     centres = sorted((round(c.pose.position.x, 3), round(c.pose.position.y, 3)) for c in cubes)
