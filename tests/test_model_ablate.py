@@ -101,11 +101,33 @@ def test_sweep_trains_evaluates_compares_and_skips(
         assert steps == [1, 2]
 
 
+SHIPPED_SWEEP_CONFIGS = {
+    "panoramic_tiny": {
+        "hd_lidar_tiny",
+        "hd_lidar_vision_tiny",
+        "ld_lidar_tiny",
+        "ld_lidar_vision_tiny",
+        "vision_tiny",
+        "vision_hd_occupancy_tiny",
+    },
+    "multiview_tiny": {"mono_nfov_tiny", "multiview_tiny"},
+    "stereo_tiny": {
+        "stereo_cv_supervised_tiny",
+        "stereo_cv_unsupervised_tiny",
+        "raycast_stereo_tiny",
+        "raycast_stereo_occupancy_tiny",
+        "raycast_mono_occupancy_tiny",
+    },
+}
+
+
 def test_shipped_sweeps_load_with_their_configs() -> None:
-    assert "panoramic_tiny" in shipped_sweeps()
+    assert set(SHIPPED_SWEEP_CONFIGS) <= set(shipped_sweeps())
     for name in shipped_sweeps():
         sweep = load_sweep(name)
         assert sweep.runs
+        if name in SHIPPED_SWEEP_CONFIGS:
+            assert {run.config for run in sweep.runs} == SHIPPED_SWEEP_CONFIGS[name], name
         for run in sweep.runs:
             run_config(sweep, run, {})  # raises on a config that does not load
 
