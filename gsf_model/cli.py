@@ -138,6 +138,18 @@ def configs_command(show: str | None) -> None:
 @click.option("--batch-size", type=int, default=None, help="Override train.batch_size.")
 @click.option("--eval-split", default=None, help="Override train.eval_split (predicted).")
 @click.option("--max-steps", type=int, default=None, help="Stop each run after this global step.")
+@click.option(
+    "--max-range",
+    type=float,
+    default=None,
+    help="Score only within this ground range (m), e.g. the models' 51.2 m.",
+)
+@click.option(
+    "--visible-in",
+    default=None,
+    metavar="CAM,CAM",
+    help="Score only objects visible in every named camera (e.g. both frustums).",
+)
 def ablate_command(
     sweep_file: str,
     out: Path,
@@ -146,10 +158,13 @@ def ablate_command(
     batch_size: int | None,
     eval_split: str | None,
     max_steps: int | None,
+    max_range: float | None,
+    visible_in: str | None,
 ) -> None:
     """Train, predict and evaluate every run of SWEEP_FILE (a file or shipped sweep name),
     skipping finished runs; the comparison goes to OUT/compare."""
     from gsf_eval.errors import EvaluationError
+    from gsf_eval.settings import EvalSettings
     from gsf_model.ablate import COMPARE_DIR, SWEEP_TABLE, load_sweep, run_sweep
 
     paths = {}
@@ -160,6 +175,8 @@ def ablate_command(
         paths[name] = path
     overrides = {"epochs": epochs, "batch_size": batch_size, "eval_split": eval_split}
     try:
+        cameras = tuple(c for c in (visible_in or "").split(",") if c)
+        settings = EvalSettings(max_range=max_range, visible_in=cameras)
         sweep = load_sweep(sweep_file)
         run_sweep(
             sweep,
@@ -167,6 +184,7 @@ def ablate_command(
             data=paths,
             train_overrides=overrides,
             max_steps=max_steps,
+            settings=settings,
             log=click.echo,
         )
     except (ConfigError, EvaluationError, ValueError, FileNotFoundError, KeyError) as e:

@@ -49,9 +49,11 @@ def datasets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"hd": root / "hd", "ld": root / "ld"}
 
 
-def _ablate(sweep: Path, out: Path, data: dict[str, Path], steps: int = 1) -> str:
+def _ablate(
+    sweep: Path, out: Path, data: dict[str, Path], steps: int = 1, extra: tuple[str, ...] = ()
+) -> str:
     args = ["ablate", str(sweep), "--out", str(out), "--eval-split", "train"]
-    args += ["--max-steps", str(steps)]
+    args += ["--max-steps", str(steps), *extra]
     for name, path in data.items():
         args += ["--data", f"{name}={path}"]
     result = CliRunner().invoke(main, args)
@@ -88,9 +90,12 @@ def test_sweep_trains_evaluates_compares_and_skips(
 
     checkpoint = out / "hd" / "checkpoints" / "last.pt"
     before = checkpoint.stat().st_mtime_ns
-    again = _ablate(sweep, out, datasets)
+    again = _ablate(sweep, out, datasets, extra=("--max-range", "51.2"))
     assert again.count("finished, skipped") == 2, again
     assert checkpoint.stat().st_mtime_ns == before
+    # finished runs are re-scored with the new region, not retrained
+    metrics = json.loads((out / "hd" / "eval" / "metrics.json").read_text())
+    assert metrics["settings"]["max_range"] == 51.2
 
     # a run short of its steps resumes from its checkpoint rather than starting over
     more = _ablate(sweep, out, datasets, steps=2)
