@@ -90,15 +90,28 @@ def train_command(
 )
 @click.option("--checkpoint", default="best", show_default=True, help="best or last.")
 @click.option("--workers", type=int, default=1, show_default=True, help="DataLoader workers.")
+@click.option(
+    "--warmup",
+    type=click.IntRange(min=0),
+    default=3,
+    show_default=True,
+    help="Untimed passes on the first frame before latency is measured.",
+)
 def predict_command(
-    run_dir: Path, data: Path, out: Path, split: str, checkpoint: str, workers: int
+    run_dir: Path, data: Path, out: Path, split: str, checkpoint: str, workers: int, warmup: int
 ) -> None:
     """Run a trained model on DATA's split; writes predictions.parquet and run.json."""
     from gsf_model.predict import predict
 
     try:
         content = predict(
-            run_dir, data, out, None if split == "all" else split, checkpoint, workers
+            run_dir,
+            data,
+            out,
+            None if split == "all" else split,
+            checkpoint,
+            workers,
+            warmup=warmup,
         )
     except (ConfigError, ValueError, FileNotFoundError, KeyError) as e:
         raise click.ClickException(str(e)) from None
@@ -106,7 +119,7 @@ def predict_command(
     click.echo(
         f"{t['frames']} frames -> {out / 'predictions.parquet'}; latency per frame "
         f"{t['latency_ms_mean']:.1f} ms mean, {t['latency_ms_p95']:.1f} ms p95 "
-        f"({t['latency_device']})"
+        f"after {t['latency_warmup_passes']} warm-up passes ({t['latency_device']})"
     )
 
 

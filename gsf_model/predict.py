@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -29,13 +30,20 @@ def run_inference(
     device: torch.device,
     num_workers: int = 1,
     progress: bool = True,
-) -> tuple[Any, dict[str, float]]:
+    warmup: int = 3,
+) -> tuple[Any, dict[str, Any]]:
     """Detections of every frame of `split`, one frame per forward pass.
 
+    Before the first frame is timed the model runs `warmup` untimed passes on it: the first
+    calls pay for allocator growth, lazy kernel selection (cuDNN autotuning, numba dispatch)
+    and cold caches, which are not what a deployed model costs per frame.
+
     Returns the predictions table and timings: latency_ms_mean / latency_ms_p95 per frame
-    (forward + decode, data loading excluded; the first frame, a warm-up, left out when there
-    are more) and total seconds.
+    (forward + decode, data loading excluded; every frame timed after the warm-up),
+    latency_warmup_passes, latency_device (a readable device name) and total seconds.
     """
+    if warmup < 0:
+        raise ValueError(f"warmup must be >= 0 passes, got {warmup}")
     indices = dataset.frame_indices(split)
     samples = FrameSamples(dataset, indices, model.encoder_inputs())
     loader = make_loader(samples, 1, EpochSampler(len(samples), 0, False), num_workers, False)
@@ -45,22 +53,51 @@ def run_inference(
     with torch.no_grad():
         for batch in tqdm(loader, desc=f"predict {split}", disable=not progress, unit="frame"):
             inputs = to_device(batch["inputs"], device)
+            for _ in range(warmup if not latencies else 0):
+                model.detect(model(inputs))
+            _synchronize(device)
             t = time.perf_counter()
             dets = model.detect(model(inputs))
-            if device.type == "cuda":
-                torch.cuda.synchronize(device)
+            _synchronize(device)
             latencies.append((time.perf_counter() - t) * 1e3)
             keys += batch["keys"]
             detections += dets
-    lat = np.asarray(latencies[1:] if len(latencies) > 1 else latencies)
+    lat = np.asarray(latencies)
     timings = {
         "frames": len(keys),
         "predict_s": time.perf_counter() - start,
         "latency_ms_mean": float(lat.mean()) if len(lat) else float("nan"),
         "latency_ms_p95": float(np.percentile(lat, 95)) if len(lat) else float("nan"),
-        "latency_device": str(device),
+        "latency_warmup_passes": warmup,
+        "latency_device": device_label(device),
     }
     return predictions_table(keys, detections, model.classes), timings
+
+
+def _synchronize(device: torch.device) -> None:
+    # CUDA launches are asynchronous: without this the timer stops before the kernels do.
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def device_label(device: torch.device) -> str:
+    """A readable name of what runs inference, e.g. "cuda:0 (NVIDIA H100 80GB HBM3)" or
+    "cpu (AMD EPYC 7B13, 1 thread)": latency means little without it."""
+    if device.type == "cuda":
+        index = device.index if device.index is not None else torch.cuda.current_device()
+        return f"cuda:{index} ({torch.cuda.get_device_name(index)})"
+    threads = torch.get_num_threads()
+    return f"cpu ({_cpu_model()}, {threads} thread{'s' if threads != 1 else ''})"
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown CPU"
 
 
 def load_trained(run: Path, checkpoint: str = "best") -> tuple[GSFModel, dict[str, Any]]:
@@ -87,8 +124,10 @@ def predict(
     checkpoint: str = "best",
     num_workers: int = 1,
     progress: bool = True,
+    warmup: int = 3,
 ) -> dict[str, Any]:
-    """Run the model trained in `run` on `data` and write the run-dir layout to `out`."""
+    """Run the model trained in `run` on `data` and write the run-dir layout to `out`;
+    `warmup` untimed passes precede the latency measurement (see `run_inference`)."""
     model, info = load_trained(run, checkpoint)
     threads = int(info.get("train_settings", {}).get("threads", 1))
     if threads > 0:
@@ -96,7 +135,7 @@ def predict(
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     model.to(device)
     dataset = Dataset.open(data)
-    table, timings = run_inference(model, dataset, split, device, num_workers, progress)
+    table, timings = run_inference(model, dataset, split, device, num_workers, progress, warmup)
     write_predictions(out, table)
     content = {
         "kind": "predict",

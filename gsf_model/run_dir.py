@@ -87,7 +87,8 @@ def versions() -> dict[str, str]:
 
 def write_run_json(run: Path, content: dict[str, Any]) -> Path:
     """run.json with the format header, versions and creation time added; when timings hold
-    a latency, also "latency_ms": {"mean", "p95", "device"} (what gsf-eval reads)."""
+    a latency, also "latency_ms": {"mean", "p95", "device", "warmup"} (what gsf-eval reads;
+    warmup: untimed passes before the first timed frame)."""
     body = {
         "format": RUN_FORMAT,
         "version": RUN_VERSION,
@@ -101,6 +102,7 @@ def write_run_json(run: Path, content: dict[str, Any]) -> Path:
             "mean": timings["latency_ms_mean"],
             "p95": timings["latency_ms_p95"],
             "device": timings.get("latency_device"),
+            "warmup": timings.get("latency_warmup_passes"),
         }
     path = run / "run.json"
     atomic_write_bytes(path, (json.dumps(body, indent=2) + "\n").encode())

@@ -183,11 +183,15 @@ def test_cli_train_and_predict_write_the_run_dir(tiny_dataset: Path, tmp_path: P
             "all",
             "--workers",
             "0",
+            "--warmup",
+            "2",
         ],
     )
     assert result.exit_code == 0, result.output
     again = json.loads((tmp_path / "again" / "run.json").read_text())
     assert again["timings"]["frames"] == 4
+    assert again["latency_ms"]["warmup"] == 2
+    assert again["latency_ms"]["device"].startswith("cpu (")
     assert again["timings"]["latency_ms_p95"] >= again["timings"]["latency_ms_mean"] * 0.5
     assert set(pd.read_parquet(tmp_path / "again" / "predictions.parquet").frame_id) <= {0, 1}
     result = runner.invoke(
