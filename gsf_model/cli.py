@@ -152,6 +152,12 @@ def configs_command(show: str | None) -> None:
 @click.option("--eval-split", default=None, help="Override train.eval_split (predicted).")
 @click.option("--max-steps", type=int, default=None, help="Stop each run after this global step.")
 @click.option(
+    "--seed",
+    type=int,
+    default=None,
+    help="Override every run's train.seed (repeat a sweep over seeds into separate --out).",
+)
+@click.option(
     "--max-range",
     type=float,
     default=None,
@@ -171,6 +177,7 @@ def ablate_command(
     batch_size: int | None,
     eval_split: str | None,
     max_steps: int | None,
+    seed: int | None,
     max_range: float | None,
     visible_in: str | None,
 ) -> None:
@@ -186,7 +193,12 @@ def ablate_command(
         if not sep or not name or not path:
             raise click.BadParameter(f"expected NAME=PATH, got {item!r}", param_hint="--data")
         paths[name] = path
-    overrides = {"epochs": epochs, "batch_size": batch_size, "eval_split": eval_split}
+    overrides = {
+        "epochs": epochs,
+        "batch_size": batch_size,
+        "eval_split": eval_split,
+        "seed": seed,
+    }
     try:
         cameras = tuple(c for c in (visible_in or "").split(",") if c)
         settings = EvalSettings(max_range=max_range, visible_in=cameras)

@@ -97,6 +97,12 @@ def test_sweep_trains_evaluates_compares_and_skips(
     metrics = json.loads((out / "hd" / "eval" / "metrics.json").read_text())
     assert metrics["settings"]["max_range"] == 51.2
 
+    # --seed reaches every run's training settings
+    seeded = tmp_path / "seeded"
+    _ablate(sweep, seeded, datasets, extra=("--seed", "7"))
+    for name in names:
+        assert json.loads((seeded / name / "run.json").read_text())["seed"] == 7
+
     # a run short of its steps resumes from its checkpoint rather than starting over
     more = _ablate(sweep, out, datasets, steps=2)
     assert "skipped" not in more, more
