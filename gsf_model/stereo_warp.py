@@ -25,7 +25,9 @@ def stereo_baseline(ego_from_left: torch.Tensor, ego_from_right: torch.Tensor) -
     baseline = offset[:, 0]
     if (
         torch.any((rotation - eye).abs() > _RECTIFIED_TOLERANCE)
-        or torch.any(offset[:, 1:].abs() > _RECTIFIED_TOLERANCE * baseline.abs().clamp(min=1.0))
+        or torch.any(
+            offset[:, 1:].abs() > _RECTIFIED_TOLERANCE * baseline.abs().clamp(min=1.0)[:, None]
+        )
         or torch.any(baseline <= 0)
     ):
         raise ValueError(

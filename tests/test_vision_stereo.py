@@ -74,6 +74,10 @@ def test_cost_volume_encoder_on_a_synthetic_pair(stereo_dataset: Path) -> None: 
     assert stereo_baseline(poses[None, 0], poses[None, 1]).item() == pytest.approx(0.356)
     with pytest.raises(ValueError, match="rectified"):
         stereo_baseline(poses[None, 1], poses[None, 0])
+    # a batch of any size (a batch of 4 once failed to broadcast against the (N, 2) offsets)
+    for n in (3, 4):
+        batch = stereo_baseline(poses[0].expand(n, 4, 4), poses[1].expand(n, 4, 4))
+        assert batch.shape == (n,) and torch.allclose(batch, batch[:1].expand(n))
     space = CartesianSpace((0.0, -9.6, -1.0), (19.2, 9.6, 3.0), (0.6, 0.6, 1.0))
     features = ImageFeatureNet((8, 8), (1, 1), out_channels=8)
     for loss in ("supervised", "unsupervised"):
