@@ -210,7 +210,9 @@ def _np_project(pc: np.ndarray, camera: CameraProjection):
     ad = a * radial + 2 * p1 * a * b + p2 * (r2 + 2 * a * a)
     bd = b * radial + p1 * (r2 + 2 * b * b) + 2 * p2 * a * b
     K = camera.K
-    return K[0, 0] * ad + K[0, 1] * bd + K[0, 2], K[1, 1] * bd + K[1, 2], ok, a, b
+    # image-area coordinates (OpenCV's plus half a pixel), as gsf_data.lidar.camera_depth
+    u = K[0, 0] * ad + K[0, 1] * bd + K[0, 2] + 0.5
+    return u, K[1, 1] * bd + K[1, 2] + 0.5, ok, a, b
 
 
 def _np_camera(scan, image, ego_from_lidar, camera, boxes, config):

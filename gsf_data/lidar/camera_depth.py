@@ -101,8 +101,9 @@ class SparseDepth:
 
     range: (Hc, Wc) float32 metres from the camera centre, inf where no return covers the
     cell; point_index: (Hc, Wc) int32 index into the scan, -1 where none; cell_width,
-    cell_height: pixels per cell (fractions of a pixel for fine LiDARs); image point (u, v)
-    (pixels) lies in cell (floor(v / cell_height), floor(u / cell_width)).
+    cell_height: pixels per cell (fractions of a pixel for fine LiDARs); an image point at
+    OpenCV pixel (u, v) lies in cell (floor((v + 0.5) / cell_height),
+    floor((u + 0.5) / cell_width)): the cells tile the image area [-0.5, W - 0.5).
     """
 
     range: np.ndarray
@@ -240,8 +241,12 @@ def sparse_depth(
 
 @numba.njit(cache=True, inline="always")
 def project(xc, yc, zc, K, distortion, max_radius):
-    """Pixel (u, v) of camera-frame point (xc, yc, zc), and whether it projects at all (in
-    front of the camera and within the trusted radius)."""
+    """Image-area position (u, v) of camera-frame point (xc, yc, zc), and whether it projects
+    at all (in front of the camera and within the trusted radius).
+
+    K follows OpenCV's convention (pixel centres at integers, so the image spans
+    [-0.5, W - 0.5)); (u, v) are shifted by half a pixel from it, so that the image area is
+    [0, W) x [0, H) and pixel or cell indices are plain floors."""
     if zc < MIN_DEPTH:
         return 0.0, 0.0, False
     a, b = xc / zc, yc / zc
@@ -252,8 +257,8 @@ def project(xc, yc, zc, K, distortion, max_radius):
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     ad = a * radial + 2.0 * p1 * a * b + p2 * (r2 + 2.0 * a * a)
     bd = b * radial + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b
-    u = K[0, 0] * ad + K[0, 1] * bd + K[0, 2]
-    v = K[1, 1] * bd + K[1, 2]
+    u = K[0, 0] * ad + K[0, 1] * bd + K[0, 2] + 0.5
+    v = K[1, 1] * bd + K[1, 2] + 0.5
     return u, v, True
 
 

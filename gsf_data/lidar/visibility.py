@@ -281,8 +281,8 @@ def _ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _project_samples(points, camera_from_ego, K, distortion, width, height, max_radius):
-    """(S,) pixel u, v, distance from the camera centre r (metres) and whether each sample
-    projects inside the image."""
+    """(S,) image-area u, v (pixels; OpenCV's plus half a pixel, see `project`), distance from
+    the camera centre r (metres) and whether each sample projects inside the image."""
     n = points.shape[0]
     u = np.empty(n, np.float64)
     v = np.empty(n, np.float64)
