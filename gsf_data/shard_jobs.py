@@ -9,9 +9,11 @@ unit, so the bytes never depend on the executor or the worker count.
 
 from __future__ import annotations
 
+import queue as queue_module
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
+from functools import partial
 from multiprocessing import get_context
 from typing import Any, TypeVar
 
@@ -22,6 +24,10 @@ from gsf_data.errors import DatasetError
 
 T = TypeVar("T")
 EXECUTORS = ("local", "ray")
+# reports that a job has finished this many more items (frames) of its unit
+Tick = Callable[[int], None]
+# how often the driver looks for item reports while worker processes run (seconds)
+_POLL_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -59,13 +65,32 @@ class ShardJobError(DatasetError):
     """A job failed (after its retries); nothing of its unit was published."""
 
 
-def _single_threaded() -> None:
+_worker_reports: Any = None  # a worker process's queue of (unit, items) reports
+
+
+def _init_worker(reports: Any = None) -> None:
     # jobs already run side by side; nested numba threads would only contend for cores
+    numba.set_num_threads(1)
+    global _worker_reports
+    _worker_reports = reports
+
+
+def _single_threaded() -> None:
     numba.set_num_threads(1)
 
 
+def _report(unit: int, items: int) -> None:
+    """A worker's Tick: the queue was handed over when its process started (pool
+    initializer), since a multiprocessing queue cannot travel with each submitted job."""
+    _worker_reports.put((unit, items))
+
+
+def _no_report(items: int) -> None:
+    """Tick of a Ray task: its bar moves when the task returns."""
+
+
 def run_shard_jobs(
-    job: Callable[[int], T],
+    job: Callable[..., T],
     units: Sequence[int],
     *,
     executor: Executor | None = None,
@@ -73,6 +98,8 @@ def run_shard_jobs(
     names: Callable[[int], str] = str,
     desc: str = "shards",
     progress: bool = True,
+    items: Callable[[int], int] | None = None,
+    item_unit: str = "frame",
 ) -> dict[int, T]:
     """Call `job(unit)` for every unit index and return each unit's result.
 
@@ -81,30 +108,81 @@ def run_shard_jobs(
     names: a unit's name for messages (e.g. its log). The first unit that fails stops the run;
     locally its own exception propagates, on Ray a ShardJobError naming the unit and the
     task's error once its retries are spent. Units already committed stay committed.
+    items: when given, the progress bar counts items (`item_unit`, e.g. frames) instead of
+    units, `items(unit)` being a unit's total, and `job` is called as `job(unit, tick)`:
+    `tick(n)` reports n more items done, so one long unit still shows progress (in this
+    process and in local workers; on Ray the bar moves as tasks finish).
     """
     if executor is None:
         executor = Executor(workers=workers or 1)
-    bar = tqdm(total=len(units), unit="shard", desc=desc, disable=not progress)
+    sizes = {unit: items(unit) for unit in units} if items is not None else None
+    total = sum(sizes.values()) if sizes is not None else len(units)
+    bar = tqdm(total=total, unit=item_unit if sizes else "shard", desc=desc, disable=not progress)
+    shown = dict.fromkeys(units, 0)
+
+    def advance(unit: int, n: int) -> None:
+        # clamped: a worker's last reports may arrive after its result
+        size = 1 if sizes is None else sizes[unit]
+        step = min(n, size - shown[unit])
+        shown[unit] += step
+        bar.update(step)
+
+    def finished(unit: int) -> None:
+        # top up whatever the job did not report (all of it for jobs that do not tick)
+        advance(unit, (1 if sizes is None else sizes[unit]) - shown[unit])
+
     with bar:
         if executor.kind == "ray":
-            return _run_on_ray(job, units, executor, names, bar)
+            ray_job = job if sizes is None else partial(_call_with_tick, job)
+            return _run_on_ray(ray_job, units, executor, names, finished)
         results: dict[int, T] = {}
         if executor.workers <= 1 or len(units) <= 1:
             for unit in units:
-                results[unit] = job(unit)
-                bar.update(1)
+                results[unit] = job(unit) if sizes is None else job(unit, partial(advance, unit))
+                finished(unit)
             return results
         # open3d and numba hold threads and native state that must not be forked
         context = get_context("spawn")
+        reports = context.Queue() if sizes is not None else None
         with ProcessPoolExecutor(
-            min(executor.workers, len(units)), mp_context=context, initializer=_single_threaded
+            min(executor.workers, len(units)),
+            mp_context=context,
+            initializer=_init_worker,
+            initargs=(reports,),
         ) as pool:
-            futures = {pool.submit(job, unit): unit for unit in units}
-            for future in as_completed(futures):
-                # a job's own error (naming its file) comes back as it was raised
-                results[futures[future]] = future.result()
-                bar.update(1)
+            futures = {
+                (
+                    pool.submit(job, unit)
+                    if sizes is None
+                    else pool.submit(job, unit, partial(_report, unit))
+                ): unit
+                for unit in units
+            }
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+                _drain(reports, advance)
+                for future in done:
+                    # a job's own error (naming its file) comes back as it was raised
+                    results[futures[future]] = future.result()
+                    finished(futures[future])
         return results
+
+
+def _drain(reports: Any, advance: Callable[[int, int], None]) -> None:
+    """Apply every item report waiting in the workers' queue (None: no queue)."""
+    if reports is None:
+        return
+    while True:
+        try:
+            unit, n = reports.get_nowait()
+        except queue_module.Empty:
+            return
+        advance(unit, n)
+
+
+def _call_with_tick(job: Callable[..., T], unit: int) -> T:
+    return job(unit, _no_report)
 
 
 def _run_on_ray(
@@ -112,7 +190,7 @@ def _run_on_ray(
     units: Sequence[int],
     executor: Executor,
     names: Callable[[int], str],
-    bar: tqdm,
+    finished: Callable[[int], None],
 ) -> dict[int, T]:
     try:
         import ray
@@ -137,7 +215,7 @@ def _run_on_ray(
             raise ShardJobError(
                 f"{names(unit)}: failed after {executor.retries} retries: {cause}"
             ) from None
-        bar.update(1)
+        finished(unit)
     return results
 
 

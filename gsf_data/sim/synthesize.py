@@ -22,7 +22,7 @@ from gsf_data.job_output import as_json, claim_output
 from gsf_data.manifest import Manifest
 from gsf_data.points_in_boxes import count_points_in_boxes
 from gsf_data.se3 import inverse, transform_points, yaw_of
-from gsf_data.shard_jobs import Executor, run_shard_jobs
+from gsf_data.shard_jobs import Executor, Tick, run_shard_jobs
 from gsf_data.sim.camera import CameraModel, camera_rig, render
 from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, LIDAR_PRESETS, LidarModel, simulate_scan
 from gsf_data.sim.scene import Scene, SurfaceSet, generate_scene
@@ -209,10 +209,16 @@ class SyntheticLog:
             yield self.frame(frame_id)
 
 
-def write_log(root: Path, spec: SynthSpec, index: int) -> ShardRecord:
-    """Generate log `index` of `spec` and commit it as shard `index` of the dataset at `root`."""
+def write_log(root: Path, spec: SynthSpec, index: int, tick: Tick | None = None) -> ShardRecord:
+    """Generate log `index` of `spec` and commit it as shard `index` of the dataset at `root`;
+    `tick(1)` is called after each frame is rendered."""
     log = SyntheticLog(spec, index)
-    components = frame_tables(list(log.frames()))
+    frames = []
+    for frame in log.frames():
+        frames.append(frame)
+        if tick is not None:
+            tick(1)
+    components = frame_tables(frames)
     components["calibration"] = calibration_table(log.log_id, log.calibration())
     return write_shard(root, shard_name(index), components)
 
@@ -267,8 +273,9 @@ def synthesize(
         todo,
         executor=executor,
         names=spec.log_id,
-        desc="synth logs",
+        desc="synth",
         progress=progress,
+        items=lambda _: spec.frames,
     )
     return finalize(
         root,

@@ -1,0 +1,48 @@
+"""Progress of shard jobs counted in items (frames): in this process, in local worker
+processes (reports through a queue) and for jobs that under- or over-report."""
+
+from __future__ import annotations
+
+import re
+from functools import partial
+from pathlib import Path
+
+import pytest
+
+from gsf_data.shard_jobs import Tick, run_shard_jobs
+from gsf_data.sim.synthesize import SynthSpec, synthesize
+
+
+def _ticking_job(reports: int, unit: int, tick: Tick) -> int:
+    for _ in range(reports + unit):
+        tick(1)
+    return unit * 10
+
+
+def _final_count(stderr: str) -> str:
+    counts = re.findall(r"(\d+/\d+) \[", stderr)
+    assert counts, stderr
+    return counts[-1]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("reports", [0, 1, 3])  # none, exactly items(unit), too many
+def test_bar_counts_items(capsys: pytest.CaptureFixture[str], workers: int, reports: int) -> None:
+    results = run_shard_jobs(
+        partial(_ticking_job, reports),
+        [0, 1, 2],
+        workers=workers,
+        desc="jobs",
+        items=lambda unit: 1 + unit,
+    )
+    assert results == {0: 0, 1: 10, 2: 20}
+    err = capsys.readouterr().err
+    assert _final_count(err) == "6/6" and "frame" in err
+
+
+def test_synth_progress_is_per_frame(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    synthesize(tmp_path / "ds", SynthSpec(logs=1, frames=3, rig="none"), progress=True)
+    err = capsys.readouterr().err
+    # one log, yet the bar moves before it ends (tqdm may skip redraws within 0.1 s)
+    shown = set(re.findall(r"(\d+/3) \[", err))
+    assert "3/3" in shown and shown & {"1/3", "2/3"}, err
