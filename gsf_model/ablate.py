@@ -213,7 +213,7 @@ def sweep_table(
         encoders = configs[name].encoders
         lidar = by_name[name].dataset if any("sensor" in e for e in encoders) else "-"
         cameras = sorted({c for e in encoders for c in e.get("cameras", [])})
-        vision = f"{len(cameras)} cameras" if cameras else "-"
+        vision = f"{len(cameras)} camera{'s' if len(cameras) != 1 else ''}" if cameras else "-"
         ap = row.evaluation.headline.ap
         latency = row.run.latency_ms_mean
         lines.append(
