@@ -200,13 +200,13 @@ def _label(run_dir: Path, name: str) -> None:
 def sweep_table(
     sweep: Sweep, compared: list[ComparedRun], configs: Mapping[str, ModelConfig]
 ) -> str:
-    """The paper's sensor-configuration table: LiDAR, vision, AP, mean latency (and the
-    device it was measured on, since latencies only compare on one device)."""
+    """The paper's sensor-configuration table: LiDAR, vision, AP, mean and p95 latency (and
+    the device it was measured on, since latencies only compare on one device)."""
     by_name = {r.name: r for r in sweep.runs}
     iou = compared[0].evaluation.settings.iou_threshold
     lines = [
-        f"| run | LiDAR | vision | AP@{iou:g} (%) | latency (ms) | device |",
-        "|---|---|---|---|---|---|",
+        f"| run | LiDAR | vision | AP@{iou:g} (%) | latency (ms) | latency p95 (ms) | device |",
+        "|---|---|---|---|---|---|---|",
     ]
     for row in compared:
         name = row.run.path.name
@@ -215,10 +215,14 @@ def sweep_table(
         cameras = sorted({c for e in encoders for c in e.get("cameras", [])})
         vision = f"{len(cameras)} camera{'s' if len(cameras) != 1 else ''}" if cameras else "-"
         ap = row.evaluation.headline.ap
-        latency = row.run.latency_ms_mean
         lines.append(
             f"| {row.label} | {lidar} | {vision} | "
             f"{'-' if ap is None else f'{100 * ap:.1f}'} | "
-            f"{'-' if latency is None else f'{latency:.1f}'} | {row.run.device or '-'} |"
+            f"{_ms(row.run.latency_ms_mean)} | {_ms(row.run.latency_ms_p95)} | "
+            f"{row.run.device or '-'} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _ms(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
