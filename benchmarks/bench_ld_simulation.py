@@ -3,11 +3,16 @@
 The floor reads and copies the same columns (x, y, z, intensity, ring, azimuth_idx) once,
 which any implementation must at least do. The plain numpy version computes the same result
 with whole-array operations (beam mask, column mask, detection map, drops). Target: ours
-within 3x of the floor. Run: .venv/bin/python benchmarks/bench_ld_simulation.py
+within 3x of the floor. Run: .venv/bin/python benchmarks/bench_ld_simulation.py [--repeats 500]
+
+The three are timed in interleaved rounds (each round: ours, floor, numpy, each the median of
+`repeats` calls), and the figures are the medians over rounds, so a burst of load on a shared
+machine moves all three alike.
 """
 
 from __future__ import annotations
 
+import argparse
 import resource
 
 import numpy as np
@@ -20,6 +25,10 @@ from gsf_data.sim.synthesize import SyntheticLog, SynthSpec
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=200, help="calls per timing")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    args = parser.parse_args()
     log = SyntheticLog(SynthSpec(logs=1, frames=1, rig="none", seed=0), 0)
     scan = log.frame(0).lidar["lidar_top"]
     calibration = log.calibration()[0]
@@ -42,9 +51,16 @@ def main() -> None:
         keep = np.flatnonzero(mask)[u < p]
         return scan.x[keep], scan.y[keep], scan.z[keep], scan.intensity[keep]
 
-    ours = median_ms(lambda: simulator(scan, key), 50)
-    base = median_ms(floor, 50)
-    numpy_ms = median_ms(plain_numpy, 50)
+    rounds = [
+        (
+            median_ms(lambda: simulator(scan, key), args.repeats),
+            median_ms(floor, args.repeats),
+            median_ms(plain_numpy, args.repeats),
+        )
+        for _ in range(args.rounds)
+    ]
+    ours, base, numpy_ms = (float(np.median(column)) for column in zip(*rounds, strict=True))
+    spread = [r[0] / r[1] for r in rounds]
     out = simulator(scan, key).scan
     assert np.array_equal(out.x, plain_numpy()[0]), "the two implementations disagree"
     print(
@@ -55,7 +71,11 @@ def main() -> None:
     print(f"{'ours (gsf LdScanSimulator)':<28}{ours:>8.3f}{1.0:>15.2f}")
     print(f"{'floor: read+copy columns':<28}{base:>8.3f}{base / ours:>15.2f}")
     print(f"{'plain numpy':<28}{numpy_ms:>8.3f}{numpy_ms / ours:>15.2f}")
-    print(f"ours / floor = {ours / base:.2f} (target <= 3); numpy / ours = {numpy_ms / ours:.1f}x")
+    print(
+        f"ours / floor = {ours / base:.2f} (target <= 3; per round {min(spread):.2f}-"
+        f"{max(spread):.2f}); numpy / ours = {numpy_ms / ours:.1f}x; {args.rounds} rounds x "
+        f"{args.repeats} calls"
+    )
     print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

@@ -3,9 +3,12 @@ torch (unique + scatter) and spconv's CPU PointToVoxel, on one HD LiDAR scan.
 
 Two lattices: the paper's pillars ([0.32, 0.32, 14] m) and [0.4, 0.4, 1.0] m 3D voxels, both on
 x, y in [-51.2, 51.2] m, z in [-2, 12] m (ego frame). Prints ms per scan, Mpoints/s, the ratio
-to spconv (the established baseline) and to a memory-bound floor (a kernel that only reads the
-points and writes them to a voxel-sized buffer), with one and two threads, and checks that
-every implementation gives exactly the voxels, points per voxel and features of the reference.
+to spconv (the established baseline) and to two memory-bound floors, with one and two
+threads, and checks that every implementation gives exactly the voxels, points per voxel and
+features of the reference. The floors are kernels that only move memory: "copy" reads the
+points and writes them once (N x F floats, the bytes any voxelizer must read and at most
+write as features); "output" reads the points and writes a buffer the size of the hard
+voxelization's output (V x P x F floats, padding included, V the voxels made).
 
     .venv/bin/python benchmarks/bench_voxelize.py [--data DATASET] [--repeats 50]
 
@@ -40,6 +43,8 @@ LATTICES = {
     "3d": ((0.4, 0.4, 1.0), 8, 60000),
 }
 RANGE_MIN, RANGE_MAX = (-51.2, -51.2, -2.0), (51.2, 51.2, 12.0)
+COPY_FLOOR = "floor: copy points (N x F)"
+OUTPUT_FLOOR = "floor: points -> V x P x F buffer"
 
 
 def load_scans(data: str | None) -> list[np.ndarray]:
@@ -99,9 +104,17 @@ def voxelize_torch(
 
 @numba.njit(cache=True, nogil=True)
 def _floor_kernel(points: np.ndarray, out: np.ndarray) -> None:
-    for i in range(points.shape[0]):
-        for f in range(points.shape[1]):
-            out[i, f] = points[i, f]
+    """Copy the (N, F) points into the (R, F) buffer `out` (again from its start when R < N)
+    and zero the rows past N: reads every point and writes max(N, R) rows, no more, in
+    contiguous loops that run at memory speed."""
+    src, dst = points.ravel(), out.ravel()
+    n, m = src.size, dst.size
+    for start in range(0, n, m):
+        stop = min(n, start + m)
+        for j in range(stop - start):
+            dst[j] = src[start + j]
+    for j in range(n, m):
+        dst[j] = 0.0
 
 
 def timed(
@@ -182,7 +195,14 @@ def bench_lattice(
             max_num_voxels=max_voxels,
             max_num_points_per_voxel=max_points,
         )
-    floor_out = np.empty((max(len(x) for x in scans), 4), np.float32)
+    copy_out = np.empty((min(len(x) for x in scans), 4), np.float32)
+    # as many rows as the output (V x P slots) of the scan that makes more voxels
+    refs = [
+        voxelize_reference(s, space.range_min, space.resolution, space.shape, 1, max_voxels)
+        for s in scans
+    ]
+    made = max(len(r["coordinates"]) for r in refs)
+    output_out = np.empty((made * max_points, 4), np.float32)
     # the layout a LidarScan has (and LidarVoxelInput builds); the transpose is not timed
     columns = [np.ascontiguousarray(x.T) for x in scans]
     rows = []
@@ -190,9 +210,8 @@ def bench_lattice(
         numba.set_num_threads(threads)
         torch.set_num_threads(threads)
         results: dict[str, float] = {}
-        results["floor (read points, write buffer)"] = timed(
-            lambda p, _: _floor_kernel(p, floor_out), scans, repeats
-        )
+        results[COPY_FLOOR] = timed(lambda p, _: _floor_kernel(p, copy_out), scans, repeats)
+        results[OUTPUT_FLOOR] = timed(lambda p, _: _floor_kernel(p, output_out), scans, repeats)
         results["gsf numba Voxelizer, (N, 4) rows"] = timed(
             lambda p, _: voxelizer(p, copy=False), scans, repeats
         )
@@ -251,10 +270,9 @@ def bench_lattice(
         ),
     }
     spconv_ms = {t: r.get("spconv PointToVoxel") for t, r in rows}
-    floor_ms = {t: r["floor (read points, write buffer)"] for t, r in rows}
     print(
         f"{'method':36s} {'thr':>3s} {'ms':>8s} {'Mpts/s':>8s} {'vs spconv':>10s} "
-        f"{'x floor':>8s} {'peak MB':>8s}  same as reference"
+        f"{'x copy':>7s} {'x output':>8s} {'peak MB':>8s}  same as reference"
     )
     for threads, results in rows:
         for name, ms in results.items():
@@ -262,7 +280,8 @@ def bench_lattice(
             mem = f"{memory[name]:8.1f}" if name in memory else "       -"
             print(
                 f"{name:36s} {threads:3d} {ms:8.3f} {n / ms / 1e3:8.1f} {ratio:>10s} "
-                f"{ms / floor_ms[threads]:8.1f} {mem}  {same.get(name, '')}"
+                f"{ms / results[COPY_FLOOR]:7.1f} {ms / results[OUTPUT_FLOOR]:8.1f} {mem}  "
+                f"{same.get(name, '')}"
             )
 
 

@@ -43,6 +43,12 @@ class Voxels:
         return len(self.coordinates)
 
 
+# Every kernel indexes with unsigned integers where the index is known to be >= 0: numba
+# wraps negative signed indices around (a compare and a select per access), which in the
+# per-point loop below costs more than the work itself.
+_U = np.uint64
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cells(
     x: np.ndarray,
@@ -55,77 +61,115 @@ def _cells(
     ny: int,
     cell: np.ndarray,
 ) -> None:
-    """cell[i]: linear (z * X + x) * Y + y cell of point i, or -1 outside (NaN included).
+    """cell[i]: linear (z * X + x) * Y + y cell of point i, or the sentinel Z * X * Y when the
+    point is outside the lattice (NaN included).
 
     Branch-free over contiguous columns so that LLVM vectorizes the divisions; the same loop
     over (N, F) rows stays scalar and takes 6x longer.
     """
     lo0, lo1, lo2 = lo[0], lo[1], lo[2]
     r0, r1, r2 = res[0], res[1], res[2]
+    outside = nz * nx * ny
     for i in range(x.shape[0]):
         fx = (x[i] - lo0) / r0
         fy = (y[i] - lo1) / r1
         fz = (z[i] - lo2) / r2
         inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny) & (fz >= 0) & (fz < nz)
         linear = (np.int32(fz) * nx + np.int32(fx)) * ny + np.int32(fy)
-        cell[i] = linear if inside else -1
+        cell[i] = linear if inside else outside
 
 
-# error_model="numpy": no Python zero-division checks in the integer div/mod below
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _assign(
     columns: np.ndarray,
     cell: np.ndarray,
+    max_points: int,
+    table: np.ndarray,
+    flat: np.ndarray,
+    voxel_cell: np.ndarray,
+    counts: np.ndarray,
+    point_voxel: np.ndarray,
+) -> int:
+    """Voxel ids in first-appearance order, point slots and feature stores; returns the
+    number of voxels made.
+
+    Branch-free: which points start a voxel, overflow a full one or fall outside follows no
+    pattern a branch predictor can learn, and the mispredictions cost more than doing every
+    store unconditionally. So the lattice has a sentinel cell (outside points) that maps to a
+    trash voxel (index max_voxels, one past the last real one), a new cell met once
+    max_voxels exist maps to the trash voxel too, and a point that finds its voxel full
+    writes its features to the trash voxel's first slot. The trash voxel's slots are never
+    returned.
+    """
+    num_features = columns.shape[0]
+    trash = voxel_cell.shape[0] - 1
+    trash_slot = trash * max_points
+    num_voxels = 0
+    for i in range(cell.shape[0]):
+        c = _U(cell[i])
+        t = table[c]
+        new = t < 0
+        v = num_voxels if new else t  # == trash when new and max_voxels are made
+        kept = v != trash
+        num_voxels += new & kept
+        # a capped new cell stays -1 (so the end-of-call reset need not know it)
+        table[c] = v if kept else t
+        voxel_cell[_U(v)] = c  # the same value again for an existing voxel
+        # counts[v] is stale for a new voxel: masked off (t >> 31 is all ones when t < 0),
+        # not selected, as LLVM turns the select into a branch around the load
+        k = counts[_U(v)] & ~(t >> 31)
+        room = k < max_points
+        counts[_U(v)] = k + room
+        point_voxel[i] = v if kept else -1
+        slot = _U(v * max_points + k if room else trash_slot)
+        if num_features == 4:  # the common x, y, z, intensity: unrolled stores
+            d = slot * _U(4)
+            flat[d] = columns[0, i]
+            flat[d + _U(1)] = columns[1, i]
+            flat[d + _U(2)] = columns[2, i]
+            flat[d + _U(3)] = columns[3, i]
+        else:
+            d = slot * _U(num_features)
+            for f in range(num_features):
+                flat[d + _U(f)] = columns[f, i]
+    return num_voxels
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _finish(
+    num_voxels: int,
+    max_points: int,
+    num_features: int,
     nx: int,
     ny: int,
     table: np.ndarray,
-    features: np.ndarray,
-    coordinates: np.ndarray,
+    flat: np.ndarray,
+    voxel_cell: np.ndarray,
     counts: np.ndarray,
     written: np.ndarray,
-    point_voxel: np.ndarray,
-) -> int:
-    """Voxel ids in first-appearance order, point slots, features; returns the voxel count."""
-    max_voxels, max_points, num_features = features.shape
-    num_voxels = 0
-    for i in range(cell.shape[0]):
-        c = cell[i]
-        if c < 0:
-            point_voxel[i] = -1
-            continue
-        v = table[c]
-        if v < 0:
-            if num_voxels >= max_voxels:
-                point_voxel[i] = -1
-                continue
-            v = num_voxels
-            num_voxels += 1
-            table[c] = v
-            counts[v] = 0
-            coordinates[v, 0] = c // (nx * ny)
-            coordinates[v, 1] = (c // ny) % nx
-            coordinates[v, 2] = c % ny
-        point_voxel[i] = v
-        k = counts[v]
-        if k < max_points:
-            if num_features == 4:  # the common x, y, z, intensity: unrolled stores
-                features[v, k, 0] = columns[0, i]
-                features[v, k, 1] = columns[1, i]
-                features[v, k, 2] = columns[2, i]
-                features[v, k, 3] = columns[3, i]
-            else:
-                for f in range(num_features):
-                    features[v, k, f] = columns[f, i]
-            counts[v] = k + 1
+    coordinates: np.ndarray,
+) -> None:
+    """Per made voxel: its (z, x, y) coordinates, zeroed stale slots, and its table entry
+    reset to -1 for the next call (touching only what this call set)."""
+    # unsigned 32-bit division: signed 64-bit // and % (with their floor fix-ups) made this
+    # loop cost a tenth of the whole call
+    nxy = np.uint32(nx * ny)
+    uny = np.uint32(ny)
     for v in range(num_voxels):
+        c = np.uint32(voxel_cell[v])
+        z = c // nxy
+        xy = c - z * nxy
+        x = xy // uny
+        coordinates[v, 0] = z
+        coordinates[v, 1] = x
+        coordinates[v, 2] = xy - x * uny
+        table[_U(c)] = -1
         # slots past `written` are still zero from before, so only stale ones are cleared
-        for k in range(counts[v], written[v]):
-            for f in range(num_features):
-                features[v, k, f] = 0.0
-        written[v] = counts[v]
-        # leave the table all -1 for the next call, touching only what this call set
-        table[(coordinates[v, 0] * nx + coordinates[v, 1]) * ny + coordinates[v, 2]] = -1
-    return num_voxels
+        k = counts[v]
+        base = v * max_points
+        for j in range((base + k) * num_features, (base + written[v]) * num_features):
+            flat[_U(j)] = 0.0
+        written[v] = k
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -136,19 +180,55 @@ def _voxelize_columns(
     nz: int,
     nx: int,
     ny: int,
+    max_points: int,
     table: np.ndarray,
-    features: np.ndarray,
-    coordinates: np.ndarray,
+    flat: np.ndarray,
+    voxel_cell: np.ndarray,
     counts: np.ndarray,
     written: np.ndarray,
+    coordinates: np.ndarray,
     cell: np.ndarray,
     point_voxel: np.ndarray,
 ) -> int:
     # one compiled entry point: a numba call costs microseconds of argument checks
     _cells(columns[0], columns[1], columns[2], lo, res, nz, nx, ny, cell)
-    return _assign(
-        columns, cell, nx, ny, table, features, coordinates, counts, written, point_voxel
+    v = _assign(columns, cell, max_points, table, flat, voxel_cell, counts, point_voxel)
+    _finish(
+        v,
+        max_points,
+        columns.shape[0],
+        nx,
+        ny,
+        table,
+        flat,
+        voxel_cell,
+        counts,
+        written,
+        coordinates,
     )
+    return v
+
+
+@dataclass
+class _Buffers:
+    """A Voxelizer's reused memory; V = max_voxels, P = max_points_per_voxel, F features, and
+    index V of the per-voxel arrays is the trash voxel (see _assign).
+
+    table: (Z * X * Y + 1,) int32 voxel of each cell, -1 between calls; the last entry is the
+    outside sentinel and holds V for good. flat: ((V + 1) * P * F,) float32 features, of which
+    the first V * P * F are returned as (V, P, F). voxel_cell: (V + 1,) int32 linear cell of
+    each voxel made. counts: (V + 1,) int32 points stored per voxel. written: (V,) int32 slots
+    of each voxel that may hold non-zero features. coordinates: (V, 3) int32. cell: (capacity,)
+    int32 per-point scratch, grown on demand.
+    """
+
+    table: np.ndarray
+    flat: np.ndarray
+    voxel_cell: np.ndarray
+    counts: np.ndarray
+    written: np.ndarray
+    coordinates: np.ndarray
+    cell: np.ndarray
 
 
 class Voxelizer:
@@ -174,32 +254,44 @@ class Voxelizer:
                 f"num_features >= 3 (x, y, z first), got {max_points_per_voxel}, {max_voxels}, "
                 f"{num_features}"
             )
+        nz, nx, ny = space.shape
+        if nz * nx * ny >= 2**31 - 1 or max_voxels >= 2**31 - 1:
+            raise ValueError(
+                f"Voxelizer: lattice {space.shape} or max_voxels {max_voxels} too large for "
+                "int32 cell and voxel ids"
+            )
         self.space = space
         self.max_points_per_voxel = int(max_points_per_voxel)
         self.max_voxels = int(max_voxels)
         self.num_features = int(num_features)
         self._lo = np.asarray(space.range_min, dtype=np.float32)
         self._res = np.asarray(space.resolution, dtype=np.float32)
-        self._buffers: tuple[np.ndarray, ...] | None = None
+        self._buffers: _Buffers | None = None
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_buffers"] = None
         return state
 
-    def _ensure_buffers(self) -> tuple[np.ndarray, ...]:
-        if self._buffers is None:
+    def _ensure_buffers(self, num_points: int) -> _Buffers:
+        b = self._buffers
+        if b is None:
             nz, nx, ny = self.space.shape
-            self._buffers = (
-                np.full(nz * nx * ny, -1, dtype=np.int32),
-                np.zeros(
-                    (self.max_voxels, self.max_points_per_voxel, self.num_features), np.float32
-                ),
-                np.zeros((self.max_voxels, 3), dtype=np.int32),
-                np.zeros(self.max_voxels, dtype=np.int32),
-                np.zeros(self.max_voxels, dtype=np.int32),
+            v, p, f = self.max_voxels, self.max_points_per_voxel, self.num_features
+            table = np.full(nz * nx * ny + 1, -1, dtype=np.int32)
+            table[-1] = v
+            b = self._buffers = _Buffers(
+                table=table,
+                flat=np.zeros((v + 1) * p * f, np.float32),
+                voxel_cell=np.zeros(v + 1, np.int32),
+                counts=np.zeros(v + 1, np.int32),
+                written=np.zeros(v, np.int32),
+                coordinates=np.zeros((v, 3), np.int32),
+                cell=np.empty(0, np.int32),
             )
-        return self._buffers
+        if len(b.cell) < num_points:
+            b.cell = np.empty(max(num_points, 2 * len(b.cell)), np.int32)
+        return b
 
     def __call__(self, points: np.ndarray, copy: bool = True) -> Voxels:
         """Voxelize (N, F) points (x, y, z in metres in the Space's frame, then other features).
@@ -215,18 +307,21 @@ class Voxelizer:
 
     def voxelize_columns(self, columns: np.ndarray, copy: bool = True) -> Voxels:
         """Voxelize points given as (F, N) columns (x, y, z, then other features), the layout
-        a LidarScan already has; faster than (N, F) rows, which need a transpose."""
+        a LidarScan already has; faster than (N, F) rows, which need a transpose.
+
+        copy=False returns views into the reused buffers (point_voxel is always new).
+        """
         columns = np.asarray(columns)
         if columns.ndim != 2 or columns.shape[0] != self.num_features:
             raise ValueError(
                 f"Voxelizer: expected ({self.num_features}, N) columns, got {columns.shape}"
             )
         columns = np.ascontiguousarray(columns, dtype=np.float32)
-        table, features, coordinates, counts, written = self._ensure_buffers()
         n = columns.shape[1]
-        cell = np.empty(n, dtype=np.int32)
+        b = self._ensure_buffers(n)
         point_voxel = np.empty(n, dtype=np.int32)
         nz, nx, ny = self.space.shape
+        p, f = self.max_points_per_voxel, self.num_features
         v = _voxelize_columns(
             columns,
             self._lo,
@@ -234,15 +329,17 @@ class Voxelizer:
             nz,
             nx,
             ny,
-            table,
-            features,
-            coordinates,
-            counts,
-            written,
-            cell,
+            p,
+            b.table,
+            b.flat,
+            b.voxel_cell,
+            b.counts,
+            b.written,
+            b.coordinates,
+            b.cell[:n],
             point_voxel,
         )
-        out = (features[:v], coordinates[:v], counts[:v])
+        out = (b.flat[: v * p * f].reshape(v, p, f), b.coordinates[:v], b.counts[:v])
         if copy:
             out = tuple(a.copy() for a in out)
         return Voxels(*out, point_voxel=point_voxel)

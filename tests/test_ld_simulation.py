@@ -303,3 +303,57 @@ def test_uncalibrated_step_is_estimated_on_the_source_scan(hd_frame) -> None:
     assert np.isclose(np.rad2deg(sim.source_step), 0.2, atol=1e-3)
     ld = _ld_calibration(sim, {"scans": [result.scan], "beams": [result.kept_elevations]})
     assert np.isclose(np.rad2deg(ld.azimuth_step), 0.4, atol=2e-3)  # k times the source's
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 7, 10, 16])
+def test_column_and_ring_tests_match_their_definition(k: int) -> None:
+    """The kernel's branch-free tests (column: multiply-based divisibility; ring: clamped
+    table) keep exactly the finite points with kept ring and azimuth_idx % k == phase inside
+    the sweep, for every phase, with rings and columns outside the tables and NaNs about."""
+    rng = np.random.default_rng(k)
+    n = 5000
+    ring = rng.integers(-3, 70, n).astype(np.int16)  # the table has 64 beams
+    columns = rng.integers(-20, 2000, n).astype(np.int32)  # the sweep has 1800 columns
+    xyz = rng.uniform(-50, 50, (3, n)).astype(np.float32)
+    xyz[0, rng.random(n) < 0.02] = np.nan
+    scan = LidarScan(*xyz, np.ones(n, np.float32), ring, columns, 0)
+    calibration = SyntheticLog(SynthSpec(logs=1, frames=1, rig="none"), 0).calibration()[0]
+    kept = select_beams(calibration.beam_elevations, num_beams=13)
+    for phase in sorted({0, 1 % k, k // 2, k - 1}):
+        spec = LdSpec(beams=13, azimuth_subsample=k, azimuth_phase=phase, pd_map="none")
+        out = LdScanSimulator(spec, calibration, None)(scan, np.uint64(0)).scan
+        expected = (
+            np.isin(ring, kept)
+            & (columns >= 0)
+            & (columns < 1800)
+            & (columns % k == phase)
+            & np.isfinite(xyz[0])
+        )
+        np.testing.assert_array_equal(out.x, xyz[0][expected])
+        np.testing.assert_array_equal(kept[out.ring], ring[expected])
+        np.testing.assert_array_equal(out.azimuth_idx, columns[expected] // k)
+        assert out.num_invalid_dropped == int(np.isnan(xyz[0]).sum())
+
+
+def test_fused_detection_map_is_the_maps_own_arithmetic(hd_frame) -> None:
+    """The kernel evaluates the map inline; its survivors are exactly those of the map's own
+    evaluation and the same draws, ranges and intensities beyond the outer bins included."""
+    from gsf_data.counter_rng import uniform_array
+
+    ld = builtin_ld()
+    odd = DetectionProbabilityMap(
+        "odd",
+        np.array([0.0, 3.0, 4.0, 30.0, 31.0, 90.0]),
+        np.array([0.1, 0.2, 0.7]),
+        np.array([[0.9, 0.1], [0.2, 0.8], [1.0, 0.0], [0.5, 0.5], [0.3, 0.95]]),
+    )
+    frame, calibration = hd_frame
+    scan = frame.lidar["lidar_top"]
+    for table in (ld, odd):
+        spec = LdSpec(beams=64, azimuth_subsample=1, pd_map=table.name)
+        key = scan_key(7, "l", 0, "s")
+        out = LdScanSimulator(spec, calibration, table)(scan, key).scan
+        x, y, z = (c.astype(np.float64) for c in (scan.x, scan.y, scan.z))
+        r = np.sqrt(x**2 + y**2 + z**2)  # as the kernel: float64 throughout
+        keep = uniform_array(key, len(scan)) < table(r, scan.intensity)
+        np.testing.assert_array_equal(out.x, scan.x[keep])

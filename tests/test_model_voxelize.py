@@ -3,6 +3,8 @@ from __future__ import annotations
 import pickle
 
 import numpy as np
+import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from model_fixtures import voxelize_reference
@@ -100,3 +102,49 @@ def test_nan_points_are_outside_and_buffers_are_reused() -> None:
     np.testing.assert_array_equal(second.features[0, :, 3], [7, 0, 0])
     clone = pickle.loads(pickle.dumps(voxelizer))
     np.testing.assert_array_equal(clone(points).coordinates, first.coordinates)
+
+
+def test_matches_spconv_point_to_voxel() -> None:
+    """spconv's CPU PointToVoxel (the benchmark's baseline) makes exactly our voxels: same
+    cells, points per voxel and features, matched by cell (its voxel order is its own)."""
+    utils = pytest.importorskip("spconv.pytorch.utils", reason="spconv is a bench extra")
+
+    rng = np.random.default_rng(3)
+    for resolution, max_points, max_voxels in (
+        ((0.32, 0.32, 14.0), 6, 500),
+        ((0.4, 0.4, 1.0), 3, 400),
+    ):
+        space = CartesianSpace((-6.4, -6.4, -2.0), (6.4, 6.4, 12.0), resolution)
+        points = rng.uniform((-7, -7, -3, 0), (7, 7, 13, 1), (3000, 4)).astype(np.float32)
+        # points on cell faces, where float rounding decides the side
+        on_face = rng.random(len(points)) < 0.2
+        faces = rng.integers(0, 40, (on_face.sum(), 2)).astype(np.float32)
+        points[on_face, :2] = np.float32(-6.4) + faces * np.float32(resolution[0])
+        got = Voxelizer(space, max_points, max_voxels)(points)
+        generator = utils.PointToVoxel(
+            vsize_xyz=list(resolution),
+            coors_range_xyz=[*space.range_min, *space.range_max],
+            num_point_features=4,
+            max_num_voxels=max_voxels,
+            max_num_points_per_voxel=max_points,
+        )
+        features, coordinates, counts = (t.numpy() for t in generator(torch.from_numpy(points)))
+        coordinates = coordinates[:, [0, 2, 1]]  # spconv's (z, y, x) -> our (z, x, y)
+        ours, theirs = np.lexsort(got.coordinates.T[::-1]), np.lexsort(coordinates.T[::-1])
+        np.testing.assert_array_equal(got.coordinates[ours], coordinates[theirs])
+        np.testing.assert_array_equal(got.points_per_voxel[ours], counts[theirs])
+        np.testing.assert_array_equal(got.features[ours], features[theirs])
+
+
+def test_reused_voxelizer_other_feature_count_and_growing_inputs() -> None:
+    """F != 4 takes the generic store loop; inputs larger than any before regrow the scratch;
+    each call still equals the reference (caps hit, points outside, stale slots cleared)."""
+    space = CartesianSpace((-2, -2, -1), (2, 2, 1), (0.5, 0.5, 1.0))
+    voxelizer = Voxelizer(space, 3, 20, num_features=5)
+    rng = np.random.default_rng(5)
+    for n in (10, 500, 50, 2000, 0, 300):
+        points = rng.uniform(-2.5, 2.5, (n, 5)).astype(np.float32)
+        got = voxelizer(points)
+        want = voxelize_reference(points, space.range_min, space.resolution, space.shape, 3, 20)
+        for name in ("features", "coordinates", "points_per_voxel", "point_voxel"):
+            np.testing.assert_array_equal(getattr(got, name), want[name], err_msg=f"{n}: {name}")

@@ -19,7 +19,7 @@ from gsf_data.counter_rng import stream_key, uniform
 from gsf_data.frame import LidarScan, SensorCalibration
 from gsf_data.lidar.beams import select_beams
 from gsf_data.lidar.geometry import azimuth_columns, estimate_azimuth_step
-from gsf_data.lidar.pd_map import DetectionProbabilityMap, bilinear_at
+from gsf_data.lidar.pd_map import DetectionProbabilityMap, locate_centre
 from gsf_data.lidar.ring_recovery import RingRecovery, recover_rings
 
 
@@ -74,8 +74,19 @@ class LdScanSimulator:
         self.table = calibration.beam_elevations
         self.kept = None if self.table is None else self._select(self.table)
         self.source_step: float | None = calibration.azimuth_step
+        # per-log constants, so that a call only prepares what its scan changes
+        step = calibration.azimuth_step
+        self._width: int | None = round(2 * np.pi / step) if step else None
+        self._kept_elevations = None if self.table is None else np.asarray(self.table)[self.kept]
+        # the column test of _simulate: column c is kept when d = c - phase is in [0, width -
+        # phase) and k divides d, i.e. (d * M) mod 2^64 <= M - 1 for M = ceil(2^64 / k)
+        # (Lemire, Kaser & Kurz 2019; exact for d < 2^32): a multiply that vectorizes, where
+        # a table lookup needs a gather and % a division
+        k = spec.azimuth_subsample
+        self._phase = np.int64(spec.azimuth_phase)
+        self._multiple = np.uint64(-(-(2**64) // k) % 2**64)
         self._layout: tuple | None = None
-        self._tables: tuple[np.ndarray, np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
+        self._tables: tuple[np.ndarray, np.ndarray] = ()  # type: ignore[assignment]
 
     def _select(self, elevations: np.ndarray) -> np.ndarray:
         s = self.spec
@@ -132,16 +143,15 @@ class LdScanSimulator:
         columns = scan.azimuth_idx
         if columns is None:
             columns = azimuth_columns(scan.x, scan.y, self.azimuth_step(scan))
-        k = self.spec.azimuth_subsample
         step = self.calibration.azimuth_step
         if step is None and len(scan.x) > 2:
             self.azimuth_step(scan)  # the LD calibration needs the source's step
-        width = round(2 * np.pi / step) if step else (int(columns.max()) + 1 if len(columns) else 1)
-        new_ring_of, ring_kept, column_kept = self._lookups(len(table), kept, width)
+        width = self._width or (int(columns.max()) + 1 if len(columns) else 1)
+        new_ring_of, ring_kept = self._ring_lookups(len(table), kept)
         pd_map = self.pd_map
         # the incidence-aware map needs whole-scan normals first; the others run fused
         fused = pd_map if pd_map is not None and not pd_map.uses_incidence else None
-        index, skipped = _subsample(
+        index, *out_columns, skipped = _simulate(
             scan.x,
             scan.y,
             scan.z,
@@ -149,7 +159,11 @@ class LdScanSimulator:
             ring,
             columns,
             ring_kept,
-            column_kept,
+            new_ring_of,
+            self.spec.azimuth_subsample,
+            self._phase,
+            np.uint64(max(width - self.spec.azimuth_phase, 0)),
+            self._multiple,
             fused is not None,
             _NO_TABLE if fused is None else fused.range_centres,
             _NO_TABLE if fused is None else fused.intensity_centres,
@@ -158,15 +172,13 @@ class LdScanSimulator:
         )
         invalid += skipped
         if pd_map is not None and pd_map.uses_incidence and len(index):
-            distance = np.sqrt(
-                scan.x[index].astype(np.float64) ** 2 + scan.y[index] ** 2 + scan.z[index] ** 2
-            )
+            x, y, z = out_columns[:3]
+            distance = np.sqrt(x.astype(np.float64) ** 2 + y**2 + z**2)
             incidence = _incidence_deg(scan, ring, columns)[index]
-            probability = pd_map(distance, scan.intensity[index], incidence)
-            index = index[_survivors(index, probability, key)]
-        x, y, z, intensity, new_ring, new_column = _gather(
-            index, scan.x, scan.y, scan.z, scan.intensity, ring, columns, new_ring_of, k
-        )
+            probability = pd_map(distance, out_columns[3], incidence)
+            survive = _survivors(index, probability, key)
+            out_columns = [c[survive] for c in out_columns]
+        x, y, z, intensity, new_ring, new_column = out_columns
         out = LidarScan(
             x=x,
             y=y,
@@ -177,23 +189,24 @@ class LdScanSimulator:
             timestamp_ns=scan.timestamp_ns,
             num_invalid_dropped=scan.num_invalid_dropped + invalid,
         )
-        return SimulatedScan(out, source, confidence, np.asarray(table)[kept])
+        elevations = self._kept_elevations if table is self.table else np.asarray(table)[kept]
+        return SimulatedScan(out, source, confidence, elevations)
 
-    def _lookups(
-        self, rings: int, kept: np.ndarray, columns: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(new ring of each source ring or -1, ring kept, column kept), cached per layout.
+    def _ring_lookups(self, rings: int, kept: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(new ring of each source ring, ring kept), cached per beam layout.
 
-        Rings beyond the table and columns beyond the sweep are never kept (checked per point).
+        new_ring_of: (R,) int16, -1 for a dropped ring. ring_kept: (R + 1,) uint8 0/1, whose
+        last entry (0) is where _simulate clamps rings beyond the table (and negative ones),
+        so no point needs a range check.
         """
-        layout = (rings, tuple(int(r) for r in kept), columns)
+        layout = (rings, kept.tobytes())
         if self._layout != layout:
-            new_ring_of = np.full(rings, -1, np.int64)
+            new_ring_of = np.full(rings, -1, np.int16)
             new_ring_of[kept] = np.arange(len(kept))
-            column_kept = np.zeros(columns, np.bool_)
-            column_kept[self.spec.azimuth_phase :: self.spec.azimuth_subsample] = True
+            ring_kept = np.zeros(rings + 1, np.uint8)
+            ring_kept[:rings] = new_ring_of >= 0
             self._layout = layout
-            self._tables = (new_ring_of, new_ring_of >= 0, column_kept)
+            self._tables = (new_ring_of, ring_kept)
         return self._tables
 
 
@@ -206,8 +219,8 @@ _NO_TABLE = np.zeros(1)
 _NO_TABLE_2D = np.zeros((1, 1))
 
 
-@numba.njit(cache=True)
-def _subsample(
+@numba.njit(cache=True, nogil=True)
+def _simulate(
     x: np.ndarray,
     y: np.ndarray,
     z: np.ndarray,
@@ -215,59 +228,92 @@ def _subsample(
     ring: np.ndarray,
     columns: np.ndarray,
     ring_kept: np.ndarray,
-    column_kept: np.ndarray,
+    new_ring_of: np.ndarray,
+    k: int,
+    phase: np.int64,
+    span: np.uint64,
+    multiple: np.uint64,
     use_map: bool,
     range_centres: np.ndarray,
     intensity_centres: np.ndarray,
     probability: np.ndarray,
     key: np.uint64,
-) -> tuple[np.ndarray, int]:
-    """(K,) int64 indices, in scan order, of the finite points on a kept ring and a kept column
-    that (with use_map) survive the detection map, and how many non-finite points were seen.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The LD scan of the finite points on a kept ring and a kept column that (with use_map)
+    survive the detection map, in scan order.
 
-    One pass over the scan; the map is evaluated only for the few points that are kept, and
-    each survival draw is indexed by the source point, as `_survivors` does.
+    x, y, z, intensity: (N,) float32 (metres); ring, columns: (N,) integers; ring_kept,
+    new_ring_of: the tables of LdScanSimulator._ring_lookups; k, phase: the azimuth subsample
+    and phase, span: width - phase (width: columns in the sweep), multiple: ceil(2^64 / k)
+    mod 2^64 (see LdScanSimulator.__init__). Returns (index, x, y, z, intensity, ring,
+    column, invalid): the (K,) int64 source index of each LD point, its float32 columns,
+    int16 renumbered ring and int32 column (source column // k), and how many non-finite
+    points the whole scan has. Each survival draw is indexed by the source point, as
+    `_survivors` does, so the result is the same whatever the split.
+
+    Passes in the cheapest form of their job: a vectorized count of non-finite points; a
+    vectorized column test into 0/1 bytes; a count of those, skipping eight-byte words of
+    zeros (1/k of the scan is on a kept column); their indices where the ring is kept
+    too, branch-free (which points of a word are kept has no pattern a branch predictor
+    learns); and, only for those few, the finite test, the map, the draw and the stores.
     """
     n = ring.shape[0]
-    keep = np.empty(n, np.int64)
-    count = 0
     invalid = 0
     for i in range(n):
         # x - x is 0 for finite x and NaN otherwise: one test covers NaN and inf
-        if (x[i] - x[i]) + (y[i] - y[i]) + (z[i] - z[i]) + (intensity[i] - intensity[i]) != 0:
-            invalid += 1
+        nan_if_any = (x[i] - x[i]) + (y[i] - y[i]) + (z[i] - z[i]) + (intensity[i] - intensity[i])
+        invalid += nan_if_any != 0
+    on = np.empty(n, np.uint8)
+    for i in range(n):
+        d = np.uint64(np.int64(columns[i]) - phase)  # columns below phase wrap past span
+        on[i] = (d < span) & (d * multiple <= multiple - np.uint64(1))
+    words = n // 8
+    on_words = on[: 8 * words].view(np.uint64)
+    on_column = 0
+    for w in range(words):
+        if on_words[w] != 0:
+            for i in range(8 * w, 8 * w + 8):
+                on_column += on[i]
+    for i in range(8 * words, n):
+        on_column += on[i]
+    # negative rings wrap to huge unsigned values and clamp to the table's last entry (0)
+    last_ring = np.uint64(ring_kept.shape[0] - 1)
+    # one slot of slack: each point is stored before its flag says whether it stays
+    index = np.empty(on_column + 1, np.int64)
+    candidates = 0
+    for w in range(words + 1):
+        if w < words and on_words[w] == 0:
             continue
-        r_i, c_i = ring[i], columns[i]
-        if not (
-            0 <= r_i < ring_kept.shape[0]
-            and ring_kept[r_i]
-            and 0 <= c_i < column_kept.shape[0]
-            and column_kept[c_i]
-        ):
+        for i in range(8 * w, min(8 * w + 8, n)):
+            index[candidates] = i
+            candidates += on[i] & ring_kept[min(np.uint64(np.int64(ring[i])), last_ring)]
+    ox, oy = np.empty(candidates, np.float32), np.empty(candidates, np.float32)
+    oz, oi = np.empty(candidates, np.float32), np.empty(candidates, np.float32)
+    oring, ocolumn = np.empty(candidates, np.int16), np.empty(candidates, np.int32)
+    m = 0
+    for j in range(candidates):
+        i = index[j]
+        if (x[i] - x[i]) + (y[i] - y[i]) + (z[i] - z[i]) + (intensity[i] - intensity[i]) != 0:
             continue
         if use_map:
+            # pd_map.bilinear_at spelled out (same locate_centre, same arithmetic): called, it
+            # is not inlined, and the per-point call with its array arguments costs 3x the maths
             r = np.sqrt(np.float64(x[i]) ** 2 + np.float64(y[i]) ** 2 + np.float64(z[i]) ** 2)
-            p = bilinear_at(range_centres, intensity_centres, probability, r, intensity[i])
+            a, fx = locate_centre(range_centres, r)
+            b, fy = locate_centre(intensity_centres, np.float64(intensity[i]))
+            a1 = min(a + 1, range_centres.shape[0] - 1)
+            b1 = min(b + 1, intensity_centres.shape[0] - 1)
+            p = (probability[a, b] * (1 - fy) + probability[a, b1] * fy) * (1 - fx) + (
+                probability[a1, b] * (1 - fy) + probability[a1, b1] * fy
+            ) * fx
             if not uniform(key, np.uint64(i)) < p:
                 continue
-        keep[count] = i
-        count += 1
-    return keep[:count], invalid
-
-
-@numba.njit(cache=True)
-def _gather(index, x, y, z, intensity, ring, columns, new_ring_of, k):
-    """The LD scan's columns for the kept source points `index`, rings and columns renumbered."""
-    n = index.shape[0]
-    ox, oy, oz = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
-    oi = np.empty(n, np.float32)
-    oring, ocolumn = np.empty(n, np.int16), np.empty(n, np.int32)
-    for j in range(n):
-        i = index[j]
-        ox[j], oy[j], oz[j], oi[j] = x[i], y[i], z[i], intensity[i]
-        oring[j] = new_ring_of[ring[i]]
-        ocolumn[j] = columns[i] // k
-    return ox, oy, oz, oi, oring, ocolumn
+        index[m] = i  # m <= j: overwrites only entries already read
+        ox[m], oy[m], oz[m], oi[m] = x[i], y[i], z[i], intensity[i]
+        oring[m] = new_ring_of[ring[i]]
+        ocolumn[m] = columns[i] // k
+        m += 1
+    return index[:m], ox[:m], oy[:m], oz[:m], oi[:m], oring[:m], ocolumn[:m], invalid
 
 
 @numba.njit(cache=True)

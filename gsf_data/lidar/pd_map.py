@@ -129,8 +129,8 @@ def _bilinear(
 def bilinear_at(xc: np.ndarray, yc: np.ndarray, table: np.ndarray, x: float, y: float) -> float:
     """The table read at (x, y): bilinear between bin centres xc (rows) and yc (columns),
     clamped beyond the outermost centres. For numba kernels that evaluate a map per point."""
-    i, fx = _locate(xc, x)
-    j, fy = _locate(yc, y)
+    i, fx = locate_centre(xc, x)
+    j, fy = locate_centre(yc, y)
     i1, j1 = min(i + 1, xc.shape[0] - 1), min(j + 1, yc.shape[0] - 1)
     return (table[i, j] * (1 - fy) + table[i, j1] * fy) * (1 - fx) + (
         table[i1, j] * (1 - fy) + table[i1, j1] * fy
@@ -138,7 +138,7 @@ def bilinear_at(xc: np.ndarray, yc: np.ndarray, table: np.ndarray, x: float, y: 
 
 
 @numba.njit(cache=True, inline="always")
-def _locate(centres: np.ndarray, v: float) -> tuple[int, float]:
+def locate_centre(centres: np.ndarray, v: float) -> tuple[int, float]:
     """Lower centre index and fraction towards the next, clamped to the table."""
     if v <= centres[0] or centres.shape[0] == 1:
         return 0, 0.0
