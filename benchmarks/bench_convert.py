@@ -6,7 +6,9 @@ its frames with fresh timestamps until it reaches --mb megabytes (so building st
 then, each in its own process so peak RSS and CPU time are its own, (a) the floor: every
 message read and CDR-decoded with mcap + mcap-ros2-support, and (b) `gsf_data.convert.convert`
 of the file. Each is run --repeat times, alternating, and the medians are reported; with
-several --mb sizes, one result per size (memory should be flat in log size).
+several --mb sizes, one result per size (memory should be flat in log size). The floor reads
+with the mcap library's defaults (no CRC checks); convert checks the chunk and data-section
+CRCs as it always does. Where the time goes: docs/convert.md, "Speed and memory".
 
     .venv/bin/python benchmarks/bench_convert.py [--mb 100 300] [--repeat 3] [--work DIR]
 """

@@ -14,7 +14,6 @@ import contextlib
 import datetime
 import hashlib
 import importlib.metadata
-import io
 import itertools
 import json
 import os
@@ -23,7 +22,7 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -58,6 +57,10 @@ FRAMES_PER_OBJECT_ROW_GROUP = 64
 BOX_ROWS_PER_ROW_GROUP = 1024
 STAGING_DIR = "_staging"
 COMPRESSION = "zstd"
+# One page per column chunk of a LiDAR row group (4 sweeps of ~100k points are ~1.7 MB a
+# column) rather than Parquet's default 1 MiB: fewer page headers and level runs to write, and
+# readers decode whole row groups anyway.
+DATA_PAGE_BYTES = 8 * 2**20
 
 
 @dataclass(frozen=True)
@@ -513,26 +516,39 @@ def write_parquet(
     return record
 
 
-class _HashingSink(io.RawIOBase):
-    """A binary file that hashes what goes through it, so a written file is never re-read."""
+class _ReadBackHash:
+    """sha256 of a file being written natively, read back from the page cache as it grows.
 
-    def __init__(self, raw: BinaryIO) -> None:
-        super().__init__()
-        self.raw = raw
-        self.digest = hashlib.sha256()
+    Parquet writes go to a native Arrow file, so the writer thread never needs the GIL while
+    it encodes and compresses (a Python sink took the GIL for every page, and each handover
+    from a busy main thread can wait a switch interval: the writer spent most of its time
+    queueing for the GIL). What reached the file is hashed after each row group, in 8 MiB
+    reads that release the GIL, so the file is never re-read once closed.
+    """
+
+    BLOCK = 8 * 2**20
+
+    def __init__(self, path: Path) -> None:
+        self._file = open(path, "rb", buffering=0)  # noqa: SIM115 (closed in close)
+        self._digest = hashlib.sha256()
+        self._buffer = bytearray(self.BLOCK)
         self.size = 0
 
-    def writable(self) -> bool:
-        return True
+    def update(self) -> None:
+        """Hash every byte written since the last call."""
+        view = memoryview(self._buffer)
+        while True:
+            n = self._file.readinto(view)
+            if not n:
+                return
+            self._digest.update(view[:n])
+            self.size += n
 
-    def write(self, data: Any) -> int:
-        self.digest.update(data)
-        written = self.raw.write(data)
-        self.size += written
-        return written
+    def hexdigest(self) -> str:
+        return self._digest.hexdigest()
 
-    def tell(self) -> int:
-        return self.size
+    def close(self) -> None:
+        self._file.close()
 
 
 class ParquetFile:
@@ -540,7 +556,10 @@ class ParquetFile:
 
     `close` finishes it (fsynced) and returns its record; `publish` then renames it to its
     final name, atomically as `atomic_path` does; `discard` removes it instead. Columns are
-    zstd compressed; floating point columns are not dictionary-encoded (`dictionary_columns`).
+    zstd compressed; floating point columns are not dictionary-encoded, and values inside lists
+    (per-point columns) are neither dictionary-encoded nor given statistics
+    (`dictionary_columns`, `statistics_columns`). Every column is PLAIN or dictionary encoded,
+    which every Parquet reader (Spark's vectorized one included) reads.
     """
 
     def __init__(self, root: Path, relative: str, schema: pa.Schema) -> None:
@@ -548,13 +567,15 @@ class ParquetFile:
         self.path = Path(root) / relative
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = temporary_sibling(self.path)
-        self._raw = open(self.tmp, "wb")  # noqa: SIM115 (closed in close or discard)
-        self._sink = _HashingSink(self._raw)
+        self._raw = pa.OSFile(str(self.tmp), "wb")
+        self._hash = _ReadBackHash(self.tmp)
         self._writer: pq.ParquetWriter | None = pq.ParquetWriter(
-            self._sink,
+            self._raw,
             schema,
             compression=COMPRESSION,
             use_dictionary=dictionary_columns(schema),
+            write_statistics=statistics_columns(schema),
+            data_page_size=DATA_PAGE_BYTES,
         )
         self.rows = 0
 
@@ -564,18 +585,22 @@ class ParquetFile:
         if table.num_rows:
             self._writer.write_table(table, row_group_size=table.num_rows)
             self.rows += table.num_rows
+            # a finished row group is in the file (an OSFile does not buffer)
+            self._hash.update()
 
     def close(self) -> FileRecord:
         assert self._writer is not None
         self._writer.close()
         self._writer = None
         self._raw.close()
+        self._hash.update()
+        self._hash.close()
         atomic.fsync_file(self.tmp)
         return FileRecord(
             path=self.relative,
             rows=self.rows,
-            bytes=self._sink.size,
-            sha256=self._sink.digest.hexdigest(),
+            bytes=self._hash.size,
+            sha256=self._hash.hexdigest(),
         )
 
     def publish(self) -> None:
@@ -589,34 +614,60 @@ class ParquetFile:
         self._writer = None
         with contextlib.suppress(Exception):
             self._raw.close()
+        with contextlib.suppress(Exception):
+            self._hash.close()
         with contextlib.suppress(FileNotFoundError):
             self.tmp.unlink()
 
 
 def dictionary_columns(schema: pa.Schema) -> list[str]:
-    """Parquet paths of the leaf columns to dictionary-encode: all but floating point ones.
+    """Parquet paths of the leaf columns to dictionary-encode: the per-row integer, string and
+    binary ones.
 
-    Point coordinates and other measured floats hardly ever repeat, so a dictionary only costs
-    the writer a hash table per page before it falls back to plain encoding (4x the write
-    time of a LiDAR component, and larger files); ids, strings and small integers keep theirs.
+    Floating point columns (point coordinates and other measured floats) hardly ever repeat, so
+    a dictionary only costs the writer a hash table per page before it falls back to plain
+    encoding (4x the write time of a LiDAR component, and larger files). Values inside lists
+    (per-point ring and azimuth_idx) are hundreds of thousands a row group: a dictionary
+    attempt there costs ~15 % of a LiDAR write and saves nothing once zstd has seen them.
     """
-    paths: list[str] = []
+    return [path for path, kind, in_list in _leaves(schema) if not in_list and not _is_float(kind)]
 
-    def walk(path: str, kind: pa.DataType) -> None:
+
+def statistics_columns(schema: pa.Schema) -> list[str]:
+    """Parquet paths of the leaf columns given min/max statistics: all but values in lists.
+
+    Per-row columns (keys, timestamps, box fields) keep theirs for predicate push-down; the
+    min and max of a row group's LiDAR points filter nothing and cost ~10 % of its write.
+    """
+    return [path for path, _, in_list in _leaves(schema) if not in_list]
+
+
+def _is_float(kind: pa.DataType) -> bool:
+    return pa.types.is_floating(kind)
+
+
+def _leaves(schema: pa.Schema) -> list[tuple[str, pa.DataType, bool]]:
+    """(Parquet path, Arrow type, whether inside a variable-length list) of every leaf."""
+    leaves: list[tuple[str, pa.DataType, bool]] = []
+
+    def walk(path: str, kind: pa.DataType, in_list: bool) -> None:
         if pa.types.is_struct(kind):
             for i in range(kind.num_fields):
-                walk(f"{path}.{kind.field(i).name}", kind.field(i).type)
+                walk(f"{path}.{kind.field(i).name}", kind.field(i).type, in_list)
         elif pa.types.is_map(kind):
-            walk(f"{path}.key_value.key", kind.key_type)
-            walk(f"{path}.key_value.value", kind.item_type)
-        elif isinstance(kind, pa.ListType | pa.LargeListType | pa.FixedSizeListType):
-            walk(f"{path}.list.element", kind.value_type)
-        elif not pa.types.is_floating(kind):
-            paths.append(path)
+            walk(f"{path}.key_value.key", kind.key_type, in_list)
+            walk(f"{path}.key_value.value", kind.item_type, in_list)
+        elif isinstance(kind, pa.ListType | pa.LargeListType):
+            walk(f"{path}.list.element", kind.value_type, True)
+        elif isinstance(kind, pa.FixedSizeListType):
+            # a pose or matrix: a few values of one row, not a row's worth of points
+            walk(f"{path}.list.element", kind.value_type, in_list)
+        else:
+            leaves.append((path, kind, in_list))
 
     for f in schema:
-        walk(f.name, f.type)
-    return paths
+        walk(f.name, f.type, False)
+    return leaves
 
 
 def _group_bounds(num_rows: int, groups: np.ndarray | None) -> list[tuple[int, int]]:
@@ -629,13 +680,31 @@ def _group_bounds(num_rows: int, groups: np.ndarray | None) -> list[tuple[int, i
     return list(itertools.pairwise(edges))
 
 
+def _batch_positions(reference: FrameKeys, keys: FrameKeys, where: str, against: str) -> np.ndarray:
+    """`frame_positions` without pandas for the usual batch: one log, distinct frame ids.
+
+    A pandas MultiIndex lookup costs ~5 ms a call, paid for every streamed row group of boxes;
+    a sorted search over the frame ids gives the same rows. Anything else (several logs, a
+    repeated or missing frame) goes to `frame_positions`, which also words the errors.
+    """
+    logs, ids = reference.log_id, reference.frame_id
+    if len(keys) and len(ids) and (logs == logs[0]).all() and (keys.log_id == logs[0]).all():
+        order = np.argsort(ids, kind="stable")
+        ordered = ids[order]
+        if (np.diff(ordered) > 0).all():
+            at = np.minimum(np.searchsorted(ordered, keys.frame_id), len(ordered) - 1)
+            if (ordered[at] == keys.frame_id).all():
+                return order[at].astype(np.int64)
+    return frame_positions(reference, keys, where, against)
+
+
 def _grouped_objects(
     table: pa.Table, frame_keys: FrameKeys | None, where: str, against: str
 ) -> tuple[pa.Table, np.ndarray]:
     """Per-object rows sorted stably into frame order, and each row's row-group id."""
     keys = FrameKeys.of(table)
     if frame_keys is not None:
-        positions = frame_positions(frame_keys, keys, where, against)
+        positions = _batch_positions(frame_keys, keys, where, against)
         if np.any(np.diff(positions) < 0):
             order = np.argsort(positions, kind="stable")
             table = table.take(pa.array(order))

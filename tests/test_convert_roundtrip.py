@@ -65,6 +65,28 @@ def test_round_trip_reproduces_the_dataset(exported, tmp_path):
         np.testing.assert_array_equal(ba.num_lidar_points, bb.num_lidar_points)
 
 
+def test_converted_lidar_encodings_are_those_format_md_documents(exported, tmp_path):
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    convert(plan_inputs([exported / "log.mcap"], None, None), tmp_path / "ds", progress=False)
+    path = next((tmp_path / "ds" / "lidar").glob("*/part-*.parquet"))
+    meta = pq.ParquetFile(path).metadata
+    columns = {meta.row_group(0).column(i).path_in_schema: meta.row_group(0).column(i) for i in
+               range(meta.num_columns)}  # fmt: skip
+    for name in ("x", "y", "z", "intensity"):
+        column = columns[f"{name}.list.element"]
+        # PLAIN, not BYTE_STREAM_SPLIT, which Spark's vectorized reader cannot read
+        assert "PLAIN" in column.encodings and "BYTE_STREAM_SPLIT" not in column.encodings
+        assert "RLE_DICTIONARY" not in column.encodings and column.compression == "ZSTD"
+        assert not column.is_stats_set  # per-point values carry no min/max
+    for name in ("ring", "azimuth_idx"):
+        assert "RLE_DICTIONARY" not in columns[f"{name}.list.element"].encodings
+    assert "RLE_DICTIONARY" in columns["log_id"].encodings and columns["frame_id"].is_stats_set
+    # pandas reads the shard as it is
+    assert len(pd.read_parquet(path)) == meta.num_rows
+
+
 def test_rerun_does_nothing_and_resume_skips_done_inputs(exported, tmp_path):
     out = tmp_path / "ds"
     plans = plan_inputs([exported / "log.mcap"], None, None)

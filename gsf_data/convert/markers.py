@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from gsf_data.convert.tf_tree import quaternion_to_matrix
+from gsf_data.convert.tf_tree import quaternions_to_matrices
 
 CUBE, DELETEALL = 1, 3
 
@@ -37,27 +37,30 @@ class MarkerBoxes:
     score: np.ndarray
 
 
+def _cube_values(m: Any) -> tuple[float, ...]:
+    """position x y z, orientation x y z w, scale x y z, colour alpha of one marker."""
+    p, q, s = m.pose.position, m.pose.orientation, m.scale
+    return (p.x, p.y, p.z, q.x, q.y, q.z, q.w, s.x, s.y, s.z, m.color.a)
+
+
 def boxes_from_marker_array(message: Any, stamp_ns: int) -> MarkerBoxes:
     """The cube markers of a decoded MarkerArray (other marker types are ignored)."""
     from gsf_data.convert.messages import frame_id
 
     cubes = [m for m in message.markers if int(m.type) == CUBE and int(m.action) != DELETEALL]
     frame = frame_id(cubes[0]) if cubes else ""
-    centers = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in cubes])
-    quats = [
-        [m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w]
-        for m in cubes
-    ]
-    rotations = np.array(
-        [quaternion_to_matrix(np.array(q)) if any(q) else np.eye(3) for q in quats]
-    )
+    # one (N, 11) float64 array, then whole-column arithmetic: no per-box numpy calls
+    values = np.array([_cube_values(m) for m in cubes], dtype=np.float64).reshape(-1, 11)
+    quats = values[:, 3:7]
+    rotations = quaternions_to_matrices(quats)
+    rotations[~(quats != 0).any(axis=1)] = np.eye(3)  # an unset orientation is no rotation
     return MarkerBoxes(
         frame=frame,
         stamp_ns=stamp_ns,
-        centers=centers.reshape(-1, 3),
-        rotations=rotations.reshape(-1, 3, 3),
-        dims=np.array([[m.scale.x, m.scale.y, m.scale.z] for m in cubes]).reshape(-1, 3),
+        centers=values[:, 0:3].copy(),
+        rotations=rotations,
+        dims=values[:, 7:10].copy(),
         category=np.array([str(m.ns) or "unknown" for m in cubes], dtype=object),
         track_id=np.array([str(m.text) or f"{m.ns}/{m.id}" for m in cubes], dtype=object),
-        score=np.array([float(m.color.a) for m in cubes]),
+        score=values[:, 10].copy(),
     )

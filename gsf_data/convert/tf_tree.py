@@ -29,6 +29,30 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations of (N, 4) quaternions (x, y, z, w), each normalised first.
+
+    The same arithmetic as `quaternion_to_matrix`, row by row (the norm as a per-row dot
+    product, as np.linalg.norm takes it), so the results are bit for bit the same; a zero
+    quaternion gives NaNs, as there.
+    """
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = q / np.sqrt((q[:, None, :] @ q[:, :, None]).reshape(-1, 1))
+    x, y, z, w = unit.T
+    out = np.empty((len(q), 3, 3))
+    out[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    out[:, 0, 1] = 2 * (x * y - z * w)
+    out[:, 0, 2] = 2 * (x * z + y * w)
+    out[:, 1, 0] = 2 * (x * y + z * w)
+    out[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    out[:, 1, 2] = 2 * (y * z - x * w)
+    out[:, 2, 0] = 2 * (x * z - y * w)
+    out[:, 2, 1] = 2 * (y * z + x * w)
+    out[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
 def matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
     """(4,) unit quaternion (x, y, z, w), w >= 0, of a (3, 3) rotation matrix."""
     m = np.asarray(rotation, dtype=np.float64)

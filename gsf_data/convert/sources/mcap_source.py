@@ -1,21 +1,29 @@
 """MCAP files (ROS 2 CDR via mcap-ros2-support, ROS 1 via mcap-ros1-support), streamed record
 by record in file order with CRCs checked, so a corrupt chunk is reported with its byte offset
-after every message before it has been delivered."""
+after every message before it has been delivered.
+
+Chunks are read, decompressed and CRC-checked on a thread ahead of decoding (`mcap_read_ahead`);
+ROS 2 PointCloud2, Image, CompressedImage, MarkerArray and TFMessage messages whose schema has
+the standard layout are decoded by the hand-written readers of `ros2_cdr` (same values, no
+per-field Python objects, no copy of the point bytes), everything else by the generic decoder.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import struct
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Message, Schema
 
 from gsf_data.convert.errors import ConversionError, CorruptInputError
 from gsf_data.convert.messages import LogMessage, TopicInfo, normalize_type
+from gsf_data.convert.ros2_cdr import reader_for
+from gsf_data.convert.sources.mcap_read_ahead import ReadError, read_ahead
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -27,7 +35,7 @@ class McapSource:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self._decoders: dict[int, Callable[[bytes], Any] | None] = {}
+        self._decoders: dict[int, Callable[[bytes | memoryview], Any] | None] = {}
         self._factories: list[Any] = []
         with contextlib.suppress(ImportError):
             from mcap_ros2.decoder import DecoderFactory as Ros2Factory
@@ -62,7 +70,9 @@ class McapSource:
                 seen.setdefault(message.topic, TopicInfo(message.topic, message.msgtype))
         return [TopicInfo(t.topic, t.msgtype, counts_by_topic.get(t.topic)) for t in seen.values()]
 
-    def _decoder(self, schema: Schema | None, channel: Channel) -> Callable[[bytes], Any] | None:
+    def _decoder(
+        self, schema: Schema | None, channel: Channel
+    ) -> Callable[[bytes | memoryview], Any] | None:
         key = channel.id
         if key not in self._decoders:
             decoder = None
@@ -70,6 +80,8 @@ class McapSource:
                 decoder = factory.decoder_for(channel.message_encoding, schema)
                 if decoder is not None:
                     break
+            if decoder is not None:
+                decoder = _with_fast_path(decoder, schema, channel.message_encoding)
             self._decoders[key] = decoder
         return self._decoders[key]
 
@@ -81,22 +93,8 @@ class McapSource:
         """
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        with open(self.path, "rb") as stream:
-            reader = StreamReader(stream, emit_chunks=True, validate_crcs=True)
-            records = reader.records
-            position = 0
-            while True:
-                try:
-                    record = next(records)
-                    inner = (
-                        breakup_chunk(record, validate_crc=True)
-                        if isinstance(record, Chunk)
-                        else [record]
-                    )
-                except StopIteration:
-                    return
-                except Exception as e:  # the mcap library raises many kinds; all mean corrupt
-                    raise CorruptInputError(str(self.path), position, _reason(e)) from None
+        try:
+            for position, inner in read_ahead(self.path):
                 for item in inner:
                     if isinstance(item, Schema):
                         schemas[item.id] = item
@@ -104,7 +102,8 @@ class McapSource:
                         channels[item.id] = item
                     elif isinstance(item, Message):
                         yield self._message(item, schemas, channels, wanted, position)
-                position = reader._stream.count  # start of the next record
+        except ReadError as e:
+            raise CorruptInputError(str(self.path), e.position, _reason(e.cause)) from None
 
     def _message(
         self,
@@ -144,6 +143,33 @@ class McapSource:
                 raise RuntimeError(f"{topic} was not requested")
 
         return LogMessage(topic, msgtype, item.log_time, decode, position)
+
+
+def _with_fast_path(
+    generic: Callable[[bytes], Any], schema: Schema | None, encoding: str
+) -> Callable[[bytes | memoryview], Any]:
+    """The decoder of a channel's messages (whose data are memoryviews on their chunk).
+
+    `generic` gets bytes; a ROS 2 schema with a hand-written reader (`ros2_cdr`) goes to that
+    reader first, and a message the reader does not take (not plain CDR, or malformed) to
+    `generic`, so what comes out, or the error raised, is the generic decoder's.
+    """
+    fast = None
+    if encoding == "cdr" and schema is not None and schema.encoding == "ros2msg":
+        try:
+            fast = reader_for(schema.name, schema.data.decode())
+        except UnicodeDecodeError:
+            fast = None
+    if fast is None:
+        return lambda data: generic(bytes(data))
+
+    def decode(data: bytes | memoryview) -> Any:
+        try:
+            return fast(data)
+        except (ValueError, struct.error, IndexError):
+            return generic(bytes(data))
+
+    return decode
 
 
 def _reason(error: Exception) -> str:

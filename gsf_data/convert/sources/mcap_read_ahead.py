@@ -1,0 +1,151 @@
+"""An MCAP file's records read, CRC-checked and unchunked on a thread ahead of their use.
+
+Decompressing a chunk (zstd) and checking its CRCs (zlib) release the GIL, so on a thread
+they overlap the decoding and frame assembly that consume the records; a bounded queue keeps
+at most `depth` chunks ahead. Records and errors arrive in file order, each with the byte
+offset of the record (or chunk) that held it, exactly as a reading loop on the calling thread
+would give them.
+
+A chunk's records are those mcap's `breakup_chunk` gives, except that each message's `data`
+is a memoryview on the decompressed chunk rather than a copy of its bytes (a chunk is mostly
+one or two big messages, so the copy was a second pass over every byte read). A chunk whose
+records do not parse that way is handed to `breakup_chunk`, which reports it as it would.
+"""
+
+from __future__ import annotations
+
+import queue
+import struct
+import threading
+import zlib
+from collections.abc import Iterator
+from io import BytesIO
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import UnsupportedCompressionError
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+
+try:  # as mcap imports them: a compression whose library is missing is an error when met
+    import zstandard
+except ImportError:  # pragma: no cover
+    zstandard = None  # type: ignore[assignment]
+try:
+    import lz4.frame as lz4_frame
+except ImportError:  # pragma: no cover
+    lz4_frame = None  # type: ignore[assignment]
+
+_END = object()
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length of the record's content
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _decompressed(chunk: Chunk) -> bytes:
+    """A chunk's records, decompressed and CRC-checked as mcap's `breakup_chunk` does."""
+    if chunk.compression == "zstd":
+        if zstandard is None:
+            raise UnsupportedCompressionError("zstandard")
+        data: bytes = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        if lz4_frame is None:
+            raise UnsupportedCompressionError("lz4")
+        data = lz4_frame.decompress(chunk.data)
+    else:
+        data = chunk.data
+    if chunk.uncompressed_crc != 0:
+        crc = zlib.crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    return data
+
+
+def chunk_records(chunk: Chunk) -> list[Any]:
+    """Schema, Channel and Message records of a chunk (messages' data as memoryviews)."""
+    data = _decompressed(chunk)
+    view = memoryview(data)
+    records: list[Any] = []
+    at, end = 0, len(data)
+    while at < end:
+        if at + _RECORD_HEAD.size > end:
+            return breakup_chunk(chunk, validate_crc=True)
+        opcode, length = _RECORD_HEAD.unpack_from(data, at)
+        start, at = at + _RECORD_HEAD.size, at + _RECORD_HEAD.size + length
+        if at > end:
+            return breakup_chunk(chunk, validate_crc=True)
+        if opcode == Opcode.MESSAGE:
+            if length < _MESSAGE_HEAD.size:
+                return breakup_chunk(chunk, validate_crc=True)
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
+            message: Any = view[start + _MESSAGE_HEAD.size : at]  # a view where mcap has bytes
+            records.append(Message(channel_id, log_time, message, publish_time, sequence))
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            kind = Schema if opcode == Opcode.SCHEMA else Channel
+            records.append(kind.read(ReadDataStream(BytesIO(data[start:at]))))
+    return records
+
+
+class ReadError(Exception):
+    """The mcap library failed at `position` (the start of the record): `cause` says how."""
+
+    def __init__(self, position: int, cause: Exception) -> None:
+        super().__init__(str(cause))
+        self.position = position
+        self.cause = cause
+
+
+def read_ahead(path: Path, depth: int = 4) -> Iterator[tuple[int, list[Any]]]:
+    """(position, records) for each top-level record of the file, a chunk as its records.
+
+    Raises ReadError at the first record the library cannot read (after yielding every one
+    before it). Stopping early (closing the iterator) stops the thread.
+    """
+    items: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: Any) -> bool:
+        while not stop.is_set():
+            try:
+                items.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce(stream: BinaryIO) -> None:
+        reader = StreamReader(stream, emit_chunks=True, validate_crcs=True)
+        records = reader.records
+        position = 0
+        while True:
+            try:
+                record = next(records)
+                inner = chunk_records(record) if isinstance(record, Chunk) else [record]
+            except StopIteration:
+                break
+            except Exception as e:  # the mcap library raises many kinds
+                put(ReadError(position, e))
+                return
+            if not put((position, inner)):
+                return
+            position = reader._stream.count  # start of the next record
+        put(_END)
+
+    stream = open(path, "rb")  # noqa: SIM115 (closed below, once the thread is done with it)
+    thread = threading.Thread(
+        target=produce, args=(stream,), name="gsf-mcap-read-ahead", daemon=True
+    )
+    thread.start()
+    try:
+        while True:
+            item = items.get()
+            if item is _END:
+                return
+            if isinstance(item, ReadError):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join()
+        stream.close()
