@@ -3,22 +3,28 @@ then compare all runs in one table and one AP-vs-distance plot.
 
 A sweep is a TOML file (or the name of one shipped in gsf_model/sweeps/):
 
-    name = "panoramic_tiny"
+    name = "panoramic"
     [datasets]               # name -> dataset directory (relative: to the working directory)
     hd = "data/synth_hd"
     [train]                  # optional overrides of every run's train settings
     epochs = 2
+    [eval]                   # optional scoring region of every report and the comparison
+    max_range = 51.2         # metres
+    visible_in = []          # cameras every scored object must be visible in
     [[runs]]                 # one per (dataset, config); name defaults to CONFIG-DATASET
     dataset = "hd"
-    config = "hd_lidar_tiny" # a shipped config name or a file (relative: to the sweep file)
+    config = "hd_lidar"      # a shipped config name or a file (relative: to the sweep file)
 
 Each run trains into OUT/NAME (resuming from its last checkpoint when interrupted) and is
 skipped once finished, so rerunning a sweep only does what is missing; its report goes to
-OUT/NAME/eval and the comparison of all runs to OUT/compare.
+OUT/NAME/eval and the comparison of all runs to OUT/compare. `Sweep.tiny` swaps every
+shipped config for its `*_tiny` variant (`gsf-model ablate SWEEP --tiny`), the scale a CPU
+finishes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -32,12 +38,14 @@ from gsf_data.atomic import atomic_write_bytes
 from gsf_eval.compare import ComparedRun, compare_runs, write_comparison
 from gsf_eval.report import report_run
 from gsf_eval.settings import EvalSettings
-from gsf_model.config import ConfigError, ModelConfig, load_config
+from gsf_model.config import ConfigError, ModelConfig, load_config, shipped_configs
 from gsf_model.run_dir import read_run_json
 from gsf_model.train import train
 
 COMPARE_DIR = "compare"
 SWEEP_TABLE = "sweep.md"
+TINY_SUFFIX = "_tiny"
+EVAL_KEYS = ("max_range", "visible_in")
 
 
 @dataclass(frozen=True)
@@ -49,7 +57,8 @@ class SweepRun:
 
 @dataclass(frozen=True)
 class Sweep:
-    """datasets: name -> path; train: overrides applied to every run's train settings."""
+    """datasets: name -> path; train: overrides applied to every run's train settings;
+    evaluation: the scoring region (keys of EVAL_KEYS) unless the caller chooses another."""
 
     name: str
     source: str
@@ -57,6 +66,36 @@ class Sweep:
     runs: tuple[SweepRun, ...]
     train: dict[str, Any] = field(default_factory=dict)
     base: Path | None = None  # folder of the sweep file, for relative config paths
+    evaluation: dict[str, Any] = field(default_factory=dict)
+
+    def tiny(self) -> Sweep:
+        """The same sweep with every shipped config replaced by its `*_tiny` variant (narrow
+        layers, coarse voxels, small images); a config file, or a config without a shipped
+        tiny variant, is an error rather than a silent full-size run."""
+        shipped = set(shipped_configs())
+        runs = []
+        for run in self.runs:
+            config = run.config
+            if not config.endswith(TINY_SUFFIX):
+                config += TINY_SUFFIX
+            if config not in shipped:
+                raise ConfigError(
+                    f"{self.source}: run {run.name!r}: --tiny needs a shipped config with a "
+                    f"{TINY_SUFFIX} variant; {run.config!r} has none"
+                )
+            runs.append(dataclasses.replace(run, config=config))
+        return dataclasses.replace(self, name=self.name + TINY_SUFFIX, runs=tuple(runs))
+
+    def eval_settings(
+        self, max_range: float | None = None, visible_in: tuple[str, ...] | None = None
+    ) -> EvalSettings:
+        """EvalSettings for the sweep: the caller's max_range / visible_in where given, else
+        the sweep's [eval], else gsf_eval's defaults (every box, no camera filter)."""
+        if max_range is None:
+            max_range = self.evaluation.get("max_range")
+        if visible_in is None:
+            visible_in = tuple(self.evaluation.get("visible_in", ()))
+        return EvalSettings(max_range=max_range, visible_in=visible_in)
 
 
 def shipped_sweeps() -> list[str]:
@@ -65,7 +104,7 @@ def shipped_sweeps() -> list[str]:
 
 
 def load_sweep(path_or_name: str | Path) -> Sweep:
-    """A sweep file, or a shipped sweep by name (e.g. "panoramic_tiny")."""
+    """A sweep file, or a shipped sweep by name (e.g. "panoramic")."""
     path = Path(path_or_name)
     if not path.exists() and path.suffix == "" and str(path_or_name) in shipped_sweeps():
         source = f"gsf_model/sweeps/{path_or_name}.toml"
@@ -108,6 +147,17 @@ def _parse(data: dict[str, Any], source: str, base: Path | None) -> Sweep:
     train = data.get("train", {})
     if not isinstance(train, dict):
         raise ConfigError(f"{source}: [train] must be a table of train settings")
+    evaluation = data.get("eval", {})
+    if not isinstance(evaluation, dict) or not set(evaluation) <= set(EVAL_KEYS):
+        raise ConfigError(f"{source}: [eval] may only set {list(EVAL_KEYS)}")
+    max_range = evaluation.get("max_range")
+    if max_range is not None and (
+        not isinstance(max_range, int | float) or isinstance(max_range, bool) or max_range <= 0
+    ):
+        raise ConfigError(f"{source}: [eval] max_range must be a positive number of metres")
+    cameras = evaluation.get("visible_in", [])
+    if not isinstance(cameras, list) or not all(isinstance(c, str) and c for c in cameras):
+        raise ConfigError(f"{source}: [eval] visible_in must be a list of camera names")
     return Sweep(
         name=str(data.get("name") or Path(source).stem),
         source=source,
@@ -115,6 +165,7 @@ def _parse(data: dict[str, Any], source: str, base: Path | None) -> Sweep:
         runs=tuple(parsed),
         train=dict(train),
         base=base,
+        evaluation=dict(evaluation),
     )
 
 
@@ -152,9 +203,10 @@ def run_sweep(
     """Train, predict and report every run of `sweep` under `out`, then compare them all.
 
     data: dataset paths replacing the sweep's, by name. settings: gsf_eval EvalSettings for
-    every report and the comparison (default: car, IoU 0.5, 5 m rings). Returns the
-    comparison's rows.
+    every report and the comparison (default: the sweep's `eval_settings()`: car, IoU 0.5,
+    5 m rings in its [eval] region). Returns the comparison's rows.
     """
+    settings = settings or sweep.eval_settings()
     out = Path(out)
     paths = {**sweep.datasets, **{k: str(v) for k, v in (data or {}).items()}}
     unknown = sorted(set(data or {}) - set(sweep.datasets))

@@ -147,6 +147,11 @@ def configs_command(show: str | None) -> None:
     metavar="NAME=PATH",
     help="Use PATH for the sweep's dataset NAME (repeatable).",
 )
+@click.option(
+    "--tiny",
+    is_flag=True,
+    help="Train every run's *_tiny config variant (the scale a CPU finishes).",
+)
 @click.option("--epochs", type=int, default=None, help="Override every run's train.epochs.")
 @click.option("--batch-size", type=int, default=None, help="Override train.batch_size.")
 @click.option("--eval-split", default=None, help="Override train.eval_split (predicted).")
@@ -161,18 +166,21 @@ def configs_command(show: str | None) -> None:
     "--max-range",
     type=float,
     default=None,
-    help="Score only within this ground range (m), e.g. the models' 51.2 m.",
+    help="Score only within this ground range (m), e.g. the models' 51.2 m "
+    "(default: the sweep's [eval] max_range, else every box).",
 )
 @click.option(
     "--visible-in",
     default=None,
     metavar="CAM,CAM",
-    help="Score only objects visible in every named camera (e.g. both frustums).",
+    help="Score only objects visible in every named camera, e.g. both frustums (default: the "
+    "sweep's [eval] visible_in; '' for none).",
 )
 def ablate_command(
     sweep_file: str,
     out: Path,
     data: tuple[str, ...],
+    tiny: bool,
     epochs: int | None,
     batch_size: int | None,
     eval_split: str | None,
@@ -184,7 +192,6 @@ def ablate_command(
     """Train, predict and evaluate every run of SWEEP_FILE (a file or shipped sweep name),
     skipping finished runs; the comparison goes to OUT/compare."""
     from gsf_eval.errors import EvaluationError
-    from gsf_eval.settings import EvalSettings
     from gsf_model.ablate import COMPARE_DIR, SWEEP_TABLE, load_sweep, run_sweep
 
     paths = {}
@@ -200,9 +207,11 @@ def ablate_command(
         "seed": seed,
     }
     try:
-        cameras = tuple(c for c in (visible_in or "").split(",") if c)
-        settings = EvalSettings(max_range=max_range, visible_in=cameras)
         sweep = load_sweep(sweep_file)
+        if tiny:
+            sweep = sweep.tiny()
+        cameras = None if visible_in is None else tuple(c for c in visible_in.split(",") if c)
+        settings = sweep.eval_settings(max_range, cameras)
         run_sweep(
             sweep,
             out,

@@ -27,6 +27,8 @@ ld = "missing/ld"
 batch_size = 1
 num_workers = 0
 val_every = 0
+[eval]
+max_range = 60.0
 [[runs]]
 name = "hd"
 dataset = "hd"
@@ -74,6 +76,7 @@ def test_sweep_trains_evaluates_compares_and_skips(
         assert (run / "predictions.parquet").is_file()
         metrics = json.loads((run / "eval" / "metrics.json").read_text())
         assert "ap_by_distance" in metrics
+        assert metrics["settings"]["max_range"] == 60.0  # the sweep's [eval]
         info = json.loads((run / "run.json").read_text())
         assert info["step"] == 1
     assert Path(json.loads((out / "hd" / "run.json").read_text())["dataset"]).samefile(
@@ -113,34 +116,66 @@ def test_sweep_trains_evaluates_compares_and_skips(
 
 
 SHIPPED_SWEEP_CONFIGS = {
-    "panoramic_tiny": {
-        "hd_lidar_tiny",
-        "hd_lidar_vision_tiny",
-        "ld_lidar_tiny",
-        "ld_lidar_vision_tiny",
-        "vision_tiny",
-        "vision_hd_occupancy_tiny",
+    "panoramic": {
+        "hd_lidar",
+        "hd_lidar_vision",
+        "ld_lidar",
+        "ld_lidar_vision",
+        "vision",
+        "vision_hd_occupancy",
     },
-    "multiview_tiny": {"mono_nfov_tiny", "multiview_tiny"},
-    "stereo_tiny": {
-        "stereo_cv_supervised_tiny",
-        "stereo_cv_unsupervised_tiny",
-        "raycast_stereo_tiny",
-        "raycast_stereo_occupancy_tiny",
-        "raycast_mono_occupancy_tiny",
+    "multiview": {"mono_nfov", "multiview"},
+    "stereo": {
+        "stereo_cv_supervised",
+        "stereo_cv_unsupervised",
+        "raycast_stereo",
+        "raycast_stereo_occupancy",
+        "raycast_mono_occupancy",
     },
 }
 
 
-def test_shipped_sweeps_load_with_their_configs() -> None:
-    assert set(SHIPPED_SWEEP_CONFIGS) <= set(shipped_sweeps())
+def test_shipped_sweeps_load_with_their_configs_at_both_scales() -> None:
+    assert set(shipped_sweeps()) == set(SHIPPED_SWEEP_CONFIGS)
     for name in shipped_sweeps():
         sweep = load_sweep(name)
-        assert sweep.runs
-        if name in SHIPPED_SWEEP_CONFIGS:
-            assert {run.config for run in sweep.runs} == SHIPPED_SWEEP_CONFIGS[name], name
-        for run in sweep.runs:
+        assert {run.config for run in sweep.runs} == SHIPPED_SWEEP_CONFIGS[name], name
+        tiny = sweep.tiny()
+        assert tiny.name == f"{name}_tiny"
+        assert [r.config for r in tiny.runs] == [f"{r.config}_tiny" for r in sweep.runs]
+        assert [r.name for r in tiny.runs] == [r.name for r in sweep.runs]
+        for run in sweep.runs + tiny.runs:
             run_config(sweep, run, {})  # raises on a config that does not load
+
+
+def test_sweep_eval_region_and_its_overrides(tmp_path: Path) -> None:
+    multiview = load_sweep("multiview")
+    settings = multiview.eval_settings()
+    assert settings.max_range == 50.0
+    assert settings.visible_in == ("cam_front_narrow", "cam_front")
+    # the caller's choice wins, and an empty camera list means no camera filter
+    settings = multiview.eval_settings(max_range=30.0, visible_in=())
+    assert settings.max_range == 30.0 and settings.visible_in == ()
+    assert load_sweep("stereo").eval_settings().max_range is None
+
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP.replace("max_range = 60.0", "max_range = 60.0\nmin_range = 5"))
+    with pytest.raises(ConfigError, match=r"\[eval\] may only set"):
+        load_sweep(sweep)
+    sweep.write_text(SWEEP.replace("max_range = 60.0", "max_range = -1"))
+    with pytest.raises(ConfigError, match="max_range"):
+        load_sweep(sweep)
+
+
+def test_tiny_refuses_a_config_without_a_tiny_variant(tmp_path: Path) -> None:
+    (tmp_path / "mine.toml").write_text("[train]\nepochs = 1\n")
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP.replace('config = "ld_lidar_tiny"', 'config = "mine.toml"'))
+    with pytest.raises(ConfigError, match=r"mine\.toml"):
+        load_sweep(sweep).tiny()
+    # a config that already is a tiny variant stays as it is
+    sweep.write_text(SWEEP)
+    assert [r.config for r in load_sweep(sweep).tiny().runs] == ["hd_lidar_tiny", "ld_lidar_tiny"]
 
 
 def test_bad_sweep_is_one_error(tmp_path: Path) -> None:
