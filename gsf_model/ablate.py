@@ -5,7 +5,7 @@ A sweep is a TOML file (or the name of one shipped in gsf_model/sweeps/):
 
     name = "panoramic"
     [datasets]               # name -> dataset directory (relative: to the working directory)
-    hd = "data/synth_hd"
+    hd = "data/synth_hd_vis"
     [train]                  # optional overrides of every run's train settings
     epochs = 2
     [eval]                   # optional scoring region of every report and the comparison
