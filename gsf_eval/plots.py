@@ -69,7 +69,12 @@ def plot_ap_vs_distance(
     if edges:
         axis.set_xlim(edges[0], edges[-1])
         if len(edges) <= 25:
-            axis.set_xticks(edges)
+            ticks = list(edges)
+            # a last ring cut short by max_range (50 -> 51.2 m) would print its two labels
+            # on top of each other: label the range's end only
+            if len(ticks) > 2 and ticks[-1] - ticks[-2] < 0.5 * (ticks[-2] - ticks[-3]):
+                del ticks[-2]
+            axis.set_xticks(ticks)
     axis.set_xlabel("distance from the ego vehicle, ground plane (m)")
     _save(figure, path)
     return path
