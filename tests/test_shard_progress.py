@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from gsf_data.shard_jobs import Tick, run_shard_jobs
-from gsf_data.sim.synthesize import SynthSpec, synthesize
+from gsf_data.sim.synthesize import SynthSpec, synthesize, write_log
 
 
 def _ticking_job(reports: int, unit: int, tick: Tick) -> int:
@@ -40,9 +40,12 @@ def test_bar_counts_items(capsys: pytest.CaptureFixture[str], workers: int, repo
     assert _final_count(err) == "6/6" and "frame" in err
 
 
-def test_synth_progress_is_per_frame(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    synthesize(tmp_path / "ds", SynthSpec(logs=1, frames=3, rig="none"), progress=True)
+def test_synth_reports_every_frame(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    spec = SynthSpec(logs=1, frames=3, rig="none")
+    ticks: list[int] = []
+    write_log(tmp_path / "one", spec, 0, ticks.append)
+    assert ticks == [1, 1, 1]  # one report per rendered frame, before the log is written
+    synthesize(tmp_path / "ds", spec, progress=True)
     err = capsys.readouterr().err
-    # one log, yet the bar moves before it ends (tqdm may skip redraws within 0.1 s)
-    shown = set(re.findall(r"(\d+/3) \[", err))
-    assert "3/3" in shown and shown & {"1/3", "2/3"}, err
+    # the bar counts frames, not logs (tqdm may skip redraws within 0.1 s, so only the end)
+    assert _final_count(err) == "3/3" and "frame" in err
