@@ -68,15 +68,15 @@ class ShardJobError(DatasetError):
 _worker_reports: Any = None  # a worker process's queue of (unit, items) reports
 
 
-def _init_worker(reports: Any = None) -> None:
+def _single_threaded() -> None:
     # jobs already run side by side; nested numba threads would only contend for cores
     numba.set_num_threads(1)
+
+
+def _init_worker(reports: Any = None) -> None:
+    _single_threaded()
     global _worker_reports
     _worker_reports = reports
-
-
-def _single_threaded() -> None:
-    numba.set_num_threads(1)
 
 
 def _report(unit: int, items: int) -> None:
