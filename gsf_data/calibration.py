@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 import pyarrow as pa
 
+from gsf_data import arrays
 from gsf_data.errors import DatasetError
 from gsf_data.schema import CALIBRATION
 
@@ -56,11 +57,11 @@ def merge_staged(tables: Sequence[pa.Table], where: str) -> pa.Table:
                 f"{where}: shards disagree on the calibration of (log_id, sensor) {key}; "
                 "expected every shard holding a log to stage the same rows"
             )
-    return table.take(pa.array(keep, pa.int64()))
+    return table.take(arrays.numeric(np.array(keep, dtype=np.int64), pa.int64()))
 
 
 def override(base: pa.Table, child: pa.Table) -> pa.Table:
     """`base` rows not replaced by a (log_id, sensor) of `child`, followed by `child`'s rows."""
     replaced = set(calibration_keys(child))
     kept = np.array([key not in replaced for key in calibration_keys(base)], dtype=bool)
-    return pa.concat_tables([base.filter(pa.array(kept, pa.bool_())), child])
+    return pa.concat_tables([base.filter(arrays.booleans(kept)), child])

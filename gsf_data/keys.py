@@ -8,14 +8,11 @@ the writer, the reader and `validate`, so all three agree on what aligned means.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
 
-if TYPE_CHECKING:
-    import pandas as pd
-
+from gsf_data import arrays
 from gsf_data.errors import DatasetError
 from gsf_data.schema import FRAME_KEY
 
@@ -35,8 +32,8 @@ class FrameKeys:
         """Keys of a table holding the FRAME_KEY columns."""
         log_id, frame_id = (table.column(name) for name in FRAME_KEY)
         return FrameKeys(
-            log_id=np.asarray(log_id.to_numpy(zero_copy_only=False), dtype=object),
-            frame_id=np.asarray(frame_id.to_numpy(), dtype=np.int64),
+            log_id=arrays.to_objects(log_id),
+            frame_id=arrays.to_numpy(frame_id).astype(np.int64, copy=False),
         )
 
     def key(self, row: int) -> tuple[str, int]:
@@ -53,22 +50,41 @@ class FrameKeys:
             and bool(np.array_equal(self.log_id, other.log_id))
         )
 
-    def index(self) -> pd.MultiIndex:
-        # pandas loads only where an index is asked for: it costs every worker process ~0.2 s
-        import pandas as pd
 
-        return pd.MultiIndex.from_arrays([self.log_id, self.frame_id])
+def _packed(*key_sets: FrameKeys) -> list[np.ndarray]:
+    """Each key set's (R,) int64 codes, equal exactly where (log_id, frame_id) are equal.
+
+    A key is its log's rank among all logs times the number of distinct frame ids, plus its
+    frame id's rank: one sortable integer per key, so lookups are numpy searches.
+    """
+    logs = {log: i for i, log in enumerate(dict.fromkeys(x for k in key_sets for x in k.log_id))}
+    ids, ranks = np.unique(np.concatenate([k.frame_id for k in key_sets]), return_inverse=True)
+    ranks = ranks.reshape(-1)
+    packed, start = [], 0
+    for k in key_sets:
+        codes = np.fromiter((logs[x] for x in k.log_id), dtype=np.int64, count=len(k))
+        packed.append(codes * max(len(ids), 1) + ranks[start : start + len(k)])
+        start += len(k)
+    return packed
 
 
 def check_unique(keys: FrameKeys, where: str) -> None:
     """Raise DatasetError if a (log_id, frame_id) occurs twice."""
-    duplicated = keys.index().duplicated()
-    if duplicated.any():
-        row = int(np.flatnonzero(duplicated)[0])
+    (packed,) = _packed(keys)
+    order = np.argsort(packed, kind="stable")
+    repeats = order[1:][packed[order[1:]] == packed[order[:-1]]]
+    if len(repeats):
+        row = int(repeats.min())  # the first row whose key an earlier row already had
         raise DatasetError(
             f"{where}: frame {keys.key(row)} appears more than once; expected unique "
             "(log_id, frame_id)"
         )
+
+
+def count_distinct(keys: FrameKeys) -> int:
+    """How many distinct (log_id, frame_id) `keys` holds."""
+    (packed,) = _packed(keys)
+    return len(np.unique(packed))
 
 
 def check_aligned(reference: FrameKeys, keys: FrameKeys, where: str, against: str) -> None:
@@ -96,7 +112,13 @@ def frame_positions(reference: FrameKeys, keys: FrameKeys, where: str, against: 
     """(R,) int64 row in `reference` of each row's frame; DatasetError if one is missing."""
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64)
-    positions = reference.index().get_indexer(keys.index())
+    wanted, have = _packed(keys, reference)
+    order = np.argsort(have, kind="stable")  # the first of repeated frames, as a lookup would
+    at = np.minimum(np.searchsorted(have[order], wanted), len(have) - 1) if len(have) else None
+    positions = np.full(len(keys), -1, dtype=np.int64)
+    if at is not None:
+        found = have[order][at] == wanted
+        positions[found] = order[at][found]
     missing = positions < 0
     if missing.any():
         row = int(np.flatnonzero(missing)[0])

@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable, Sequence
 import numpy as np
 import pyarrow as pa
 
-from gsf_data import schema
+from gsf_data import arrays, schema
 from gsf_data.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration, Visibility
 
 # ---------------------------------------------------------------------------------------------
@@ -43,10 +43,10 @@ def frames_table(
     _check_lengths("frames_table", frame_ids=n, timestamps_ns=len(timestamps), split=len(splits))
     return pa.Table.from_arrays(
         [
-            pa.array([log_id] * n, pa.string()),
-            pa.array(frame_ids),
-            pa.array(timestamps),
-            pa.array(splits, pa.string()),
+            arrays.repeated_string(log_id, n),
+            arrays.numeric(frame_ids, pa.int64()),
+            arrays.numeric(timestamps, pa.int64()),
+            arrays.strings(splits),
             _matrices(poses, schema.POSE),
         ],
         schema=schema.FRAMES,
@@ -73,16 +73,16 @@ def lidar_table(
     n = len(scans)
     return pa.Table.from_arrays(
         [
-            pa.array([log_id] * n, pa.string()),
-            pa.array(frame_ids),
-            pa.array([s.timestamp_ns for s in scans], pa.int64()),
+            arrays.repeated_string(log_id, n),
+            arrays.numeric(frame_ids, pa.int64()),
+            arrays.numeric([s.timestamp_ns for s in scans], pa.int64()),
             *(
                 _lists([getattr(s, name) for s in scans], pa.float32())
                 for name in ("x", "y", "z", "intensity")
             ),
             _lists([s.ring for s in scans], pa.int16()),
             _lists([s.azimuth_idx for s in scans], pa.int32()),
-            pa.array([s.num_invalid_dropped for s in scans], pa.int32()),
+            arrays.numeric([s.num_invalid_dropped for s in scans], pa.int32()),
         ],
         schema=schema.LIDAR,
     )
@@ -97,13 +97,13 @@ def camera_table(
     n = len(images)
     return pa.Table.from_arrays(
         [
-            pa.array([log_id] * n, pa.string()),
-            pa.array(frame_ids),
-            pa.array([im.timestamp_ns for im in images], pa.int64()),
-            pa.array([im.data for im in images], pa.binary()),
-            pa.array([im.encoding for im in images], pa.string()),
-            pa.array([im.width for im in images], pa.int32()),
-            pa.array([im.height for im in images], pa.int32()),
+            arrays.repeated_string(log_id, n),
+            arrays.numeric(frame_ids, pa.int64()),
+            arrays.numeric([im.timestamp_ns for im in images], pa.int64()),
+            arrays.binaries([im.data for im in images]),
+            arrays.strings([im.encoding for im in images]),
+            arrays.numeric([im.width for im in images], pa.int32()),
+            arrays.numeric([im.height for im in images], pa.int32()),
         ],
         schema=schema.CAMERA,
     )
@@ -136,25 +136,25 @@ def boxes_table(
                 by_sensor[start : start + len(b), j] = b.num_lidar_points_by_sensor[sensor]
         start += len(b)
     sensor_map = pa.MapArray.from_arrays(
-        pa.array(np.arange(n + 1, dtype=np.int32) * len(sensors)),
-        pa.array(np.tile(np.array(sensors, dtype=object), n), pa.string()),
-        pa.array(by_sensor.ravel()),
+        arrays.numeric(np.arange(n + 1, dtype=np.int32) * len(sensors), pa.int32()),
+        arrays.strings(sensors * n),
+        arrays.numeric(by_sensor.ravel(), pa.int32()),
     )
     visibility = cat("visibility", np.float32)
     return pa.Table.from_arrays(
         [
-            pa.array([log_id] * n, pa.string()),
-            pa.array(np.repeat(frame_ids, counts)),
-            pa.array(cat("track_id", object), pa.string()),
-            pa.array(cat("category", object), pa.string()),
+            arrays.repeated_string(log_id, n),
+            arrays.numeric(np.repeat(frame_ids, counts), pa.int64()),
+            arrays.strings(cat("track_id", object)),
+            arrays.strings(cat("category", object)),
             *(
-                pa.array(cat(name, np.float64))
+                arrays.numeric(cat(name, np.float64), pa.float64())
                 for name in ("x", "y", "z", "length", "width", "height", "yaw")
             ),
-            pa.array(cat("num_lidar_points", np.int32)),
+            arrays.numeric(cat("num_lidar_points", np.int32), pa.int32()),
             sensor_map.cast(schema.BOXES.field("num_lidar_points_by_sensor").type),
-            pa.array(visibility, mask=np.isnan(visibility)),
-            pa.array(cat("valid", bool)),
+            arrays.numeric(visibility, pa.float32(), valid=~np.isnan(visibility)),
+            arrays.booleans(cat("valid", bool)),
         ],
         schema=schema.BOXES,
     )
@@ -173,13 +173,13 @@ def visibility_table(
     rows = Visibility.concatenate(list(visibilities))
     return pa.Table.from_arrays(
         [
-            pa.array([log_id] * len(rows), pa.string()),
-            pa.array(np.repeat(frame_ids, counts)),
-            pa.array(rows.track_id, pa.string()),
-            pa.array(rows.sensor, pa.string()),
-            pa.array(rows.kind, pa.string()),
-            pa.array(rows.visible_fraction),
-            pa.array(rows.num_samples),
+            arrays.repeated_string(log_id, len(rows)),
+            arrays.numeric(np.repeat(frame_ids, counts), pa.int64()),
+            arrays.strings(rows.track_id),
+            arrays.strings(rows.sensor),
+            arrays.strings(rows.kind),
+            arrays.numeric(rows.visible_fraction, pa.float32()),
+            arrays.numeric(rows.num_samples, pa.int32()),
         ],
         schema=schema.VISIBILITY,
     )
@@ -192,30 +192,23 @@ def calibration_table(log_id: str, calibrations: Iterable[SensorCalibration]) ->
     if len(set(sensors)) != len(sensors):
         raise ValueError(f"calibration_table: sensor names repeat in {sensors}")
 
-    def optional_matrix(values: list[np.ndarray | None]) -> pa.Array:
-        flat = [None if v is None else v.ravel().tolist() for v in values]
-        return pa.array(flat, schema.MATRIX3)
-
-    def optional_list(values: list[np.ndarray | None]) -> pa.Array:
-        return pa.array([None if v is None else v.tolist() for v in values], pa.list_(pa.float64()))
-
     n = len(cals)
     return pa.Table.from_arrays(
         [
-            pa.array([log_id] * n, pa.string()),
-            pa.array(sensors, pa.string()),
-            pa.array([c.kind for c in cals], pa.string()),
-            pa.array([c.model for c in cals], pa.string()),
+            arrays.repeated_string(log_id, n),
+            arrays.strings(sensors),
+            arrays.strings([c.kind for c in cals]),
+            arrays.strings([c.model for c in cals]),
             _matrices(np.array([c.ego_from_sensor for c in cals]).reshape(n, 4, 4), schema.POSE),
-            optional_matrix([c.K for c in cals]),
-            pa.array([c.width for c in cals], pa.int32()),
-            pa.array([c.height for c in cals], pa.int32()),
-            pa.array([c.distortion_model for c in cals], pa.string()),
-            optional_list([c.distortion for c in cals]),
-            optional_list([c.beam_elevations for c in cals]),
-            pa.array([c.azimuth_step for c in cals], pa.float64()),
-            pa.array([c.min_range for c in cals], pa.float64()),
-            pa.array([c.max_range for c in cals], pa.float64()),
+            arrays.fixed_size_lists([c.K for c in cals], schema.MATRIX3),
+            arrays.optional_numbers([c.width for c in cals], pa.int32()),
+            arrays.optional_numbers([c.height for c in cals], pa.int32()),
+            arrays.strings([c.distortion_model for c in cals]),
+            arrays.optional_lists([c.distortion for c in cals], pa.float64()),
+            arrays.optional_lists([c.beam_elevations for c in cals], pa.float64()),
+            arrays.optional_numbers([c.azimuth_step for c in cals], pa.float64()),
+            arrays.optional_numbers([c.min_range for c in cals], pa.float64()),
+            arrays.optional_numbers([c.max_range for c in cals], pa.float64()),
         ],
         schema=schema.CALIBRATION,
     )
@@ -382,29 +375,21 @@ def _check_lengths(what: str, **lengths: int) -> None:
 def _matrices(values: np.ndarray, kind: pa.DataType) -> pa.Array:
     size = kind.list_size
     flat = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-    return pa.FixedSizeListArray.from_arrays(pa.array(flat), size)
+    return pa.FixedSizeListArray.from_arrays(arrays.numeric(flat, pa.float64()), size)
 
 
-def _lists(arrays: Sequence[np.ndarray | None], value_type: pa.DataType) -> pa.Array:
-    """A list<value_type> array with one list per entry, null where the entry is None."""
-    dtype = value_type.to_pandas_dtype()
-    present = [a for a in arrays if a is not None]
-    lengths = np.array([0 if a is None else len(a) for a in arrays], dtype=np.int64)
-    offsets = np.zeros(len(arrays) + 1, dtype=np.int64)
-    np.cumsum(lengths, out=offsets[1:])
-    if offsets[-1] > np.iinfo(np.int32).max:
-        raise ValueError(
-            f"a list column of one table would hold {offsets[-1]} values; expected at most "
-            f"{np.iinfo(np.int32).max}: write fewer frames per shard"
-        )
-    # concatenated by Arrow into its pooled memory: a fresh numpy buffer per table costs page
-    # faults on every call once tables are built a row group at a time
-    parts = [pa.array(np.asarray(a, dtype=dtype), value_type) for a in present]
-    values = pa.concat_arrays(parts) if parts else pa.array(np.zeros(0, dtype=dtype), value_type)
-    mask = None
-    if len(present) != len(arrays):
-        mask = pa.array([a is None for a in arrays], pa.bool_())
-    return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), values, mask=mask)
+def _lists(rows: Sequence[np.ndarray | None], value_type: pa.DataType) -> pa.ChunkedArray:
+    """A list<value_type> column with one list per row, null where the row is None.
+
+    Each row is its own chunk, wrapping the row's array where it is contiguous and of
+    `value_type` already: a scan's points are not copied until Parquet encodes them.
+    """
+    kind = pa.list_(value_type)
+    empty = np.zeros(0, dtype=arrays.numpy_dtype(value_type))
+    chunks = [
+        arrays.list_of(empty if row is None else row, value_type, null=row is None) for row in rows
+    ]
+    return pa.chunked_array(chunks, type=kind)
 
 
 def _single_chunk(column: pa.ChunkedArray | pa.Array) -> pa.Array:

@@ -28,7 +28,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from gsf_data import atomic
+from gsf_data import arrays, atomic
 from gsf_data import component as comp
 from gsf_data.atomic import atomic_write_bytes, temporary_sibling
 from gsf_data.calibration import check_unique as check_calibration_unique
@@ -41,6 +41,7 @@ from gsf_data.keys import (
     check_aligned,
     check_grouped,
     check_unique,
+    count_distinct,
     frame_positions,
 )
 from gsf_data.manifest import FileRecord, Manifest, ShardEntry
@@ -472,7 +473,7 @@ def finalize(
         _check_against_parent(root, records, parent_ds)
 
     components: dict[str, tuple[FileRecord, ...]] = {}
-    staged = [pq.read_table(root / r.calibration.path) for r in records if r.calibration]
+    staged = [_read(root / r.calibration.path) for r in records if r.calibration]
     if staged:
         table = merge_staged(staged, f"{root / STAGING_DIR / 'calibration'}")
         components[comp.CALIBRATION] = (write_parquet(root, comp.CALIBRATION_FILE, table, None),)
@@ -680,48 +681,36 @@ def _group_bounds(num_rows: int, groups: np.ndarray | None) -> list[tuple[int, i
     return list(itertools.pairwise(edges))
 
 
-def _batch_positions(reference: FrameKeys, keys: FrameKeys, where: str, against: str) -> np.ndarray:
-    """`frame_positions` without pandas for the usual batch: one log, distinct frame ids.
-
-    A pandas MultiIndex lookup costs ~5 ms a call, paid for every streamed row group of boxes;
-    a sorted search over the frame ids gives the same rows. Anything else (several logs, a
-    repeated or missing frame) goes to `frame_positions`, which also words the errors.
-    """
-    logs, ids = reference.log_id, reference.frame_id
-    if len(keys) and len(ids) and (logs == logs[0]).all() and (keys.log_id == logs[0]).all():
-        order = np.argsort(ids, kind="stable")
-        ordered = ids[order]
-        if (np.diff(ordered) > 0).all():
-            at = np.minimum(np.searchsorted(ordered, keys.frame_id), len(ordered) - 1)
-            if (ordered[at] == keys.frame_id).all():
-                return order[at].astype(np.int64)
-    return frame_positions(reference, keys, where, against)
-
-
 def _grouped_objects(
     table: pa.Table, frame_keys: FrameKeys | None, where: str, against: str
 ) -> tuple[pa.Table, np.ndarray]:
     """Per-object rows sorted stably into frame order, and each row's row-group id."""
     keys = FrameKeys.of(table)
     if frame_keys is not None:
-        positions = _batch_positions(frame_keys, keys, where, against)
+        positions = frame_positions(frame_keys, keys, where, against)
         if np.any(np.diff(positions) < 0):
             order = np.argsort(positions, kind="stable")
-            table = table.take(pa.array(order))
+            table = table.take(arrays.numeric(order, pa.int64()))
             positions = positions[order]
         return table, positions // FRAMES_PER_OBJECT_ROW_GROUP
     # Without frames the frame order is the parent's, checked in finalize; here the rows must
     # at least come grouped by frame.
     if len(keys) == 0:
         return table, np.zeros(0, dtype=np.int64)
-    index = keys.index()
     changes = np.ones(len(keys), dtype=bool)
     changes[1:] = (keys.log_id[1:] != keys.log_id[:-1]) | (keys.frame_id[1:] != keys.frame_id[:-1])
-    if int(changes.sum()) != index.nunique():
+    if int(changes.sum()) != count_distinct(keys):
         raise DatasetError(
             f"{where}: rows of one frame are not contiguous; expected rows grouped by frame"
         )
     return table, np.arange(len(keys)) // BOX_ROWS_PER_ROW_GROUP
+
+
+def _read(path: Path, columns: list[str] | None = None) -> pa.Table:
+    """A whole Parquet file (or some columns): ParquetFile, not `pq.read_table`, which loads
+    pyarrow.dataset and with it pandas (~0.3 s of every convert or synth process)."""
+    with pq.ParquetFile(path) as parquet:
+        return parquet.read(columns=columns)
 
 
 def _frames_summary(
@@ -732,12 +721,12 @@ def _frames_summary(
     all_keys = []
     for record in records:
         path = root / record.files[comp.FRAMES].path
-        table = pq.read_table(path, columns=["log_id", "frame_id", "split"])
+        table = _read(path, ["log_id", "frame_id", "split"])
         keys = FrameKeys.of(table)
         all_keys.append(keys)
         shards.append(ShardEntry(name=record.name, rows=table.num_rows, log_ids=keys.log_ids()))
         for split, count in zip(
-            *np.unique(table.column("split").to_numpy(zero_copy_only=False), return_counts=True),
+            *np.unique(arrays.to_objects(table.column("split")), return_counts=True),
             strict=True,
         ):
             splits[str(split)] = splits.get(str(split), 0) + int(count)
@@ -755,7 +744,7 @@ def _check_against_parent(root: Path, records: Sequence[ShardRecord], parent: Da
         against = f"the parent's frames shard {record.name!r} ({parent.root})"
         for name, f in record.files.items():
             path = root / f.path
-            keys = FrameKeys.of(pq.read_table(path, columns=["log_id", "frame_id"]))
+            keys = FrameKeys.of(_read(path, ["log_id", "frame_id"]))
             if comp.is_per_frame(name):
                 check_aligned(reference, keys, str(path), against)
             else:

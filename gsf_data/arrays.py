@@ -1,0 +1,169 @@
+"""Arrow arrays built straight from numpy buffers and Python values: the one way gsf makes them.
+
+`pyarrow.array` imports pandas on its first call (to ask whether its argument is a pandas
+object), ~0.2 s in every process that builds a table; a conversion worker otherwise never
+needs pandas. These builders wrap numpy memory with `Array.from_buffers` instead: numeric
+arrays share the numpy buffer (no copy), strings and validity bitmaps are packed once.
+`empty` hands out numpy arrays in Arrow's memory pool, which recycles its blocks, so buffers
+filled once per frame do not page-fault afresh each time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pyarrow as pa
+
+# numpy dtype of each fixed-width Arrow type the schemas use
+_NUMPY: dict[pa.DataType, np.dtype] = {
+    pa.int8(): np.dtype(np.int8),
+    pa.int16(): np.dtype(np.int16),
+    pa.int32(): np.dtype(np.int32),
+    pa.int64(): np.dtype(np.int64),
+    pa.uint8(): np.dtype(np.uint8),
+    pa.uint16(): np.dtype(np.uint16),
+    pa.uint32(): np.dtype(np.uint32),
+    pa.uint64(): np.dtype(np.uint64),
+    pa.float32(): np.dtype(np.float32),
+    pa.float64(): np.dtype(np.float64),
+}
+
+
+def numpy_dtype(kind: pa.DataType) -> np.dtype:
+    """The numpy dtype holding values of the fixed-width Arrow type `kind`."""
+    try:
+        return _NUMPY[kind]
+    except KeyError:
+        raise TypeError(f"no numpy dtype for Arrow type {kind}") from None
+
+
+def empty(shape: int | tuple[int, ...], dtype: np.dtype | type) -> np.ndarray:
+    """An uninitialised, writable, C-contiguous array whose memory is Arrow's (pooled)."""
+    dtype = np.dtype(dtype)
+    dims = (shape,) if isinstance(shape, int) else tuple(shape)
+    count = int(np.prod(dims, dtype=np.int64))
+    buffer = pa.allocate_buffer(max(count * dtype.itemsize, 1))
+    return np.frombuffer(buffer, dtype=np.uint8)[: count * dtype.itemsize].view(dtype).reshape(dims)
+
+
+def validity(valid: np.ndarray | None) -> pa.Buffer | None:
+    """Arrow's validity bitmap of (N,) bool `valid` (True = present); None when all are."""
+    if valid is None or bool(np.all(valid)):
+        return None
+    return pa.py_buffer(np.packbits(np.asarray(valid, dtype=bool), bitorder="little"))
+
+
+def numeric(
+    values: np.ndarray | Sequence[float], kind: pa.DataType, valid: np.ndarray | None = None
+) -> pa.Array:
+    """(N,) numbers as an Arrow array of `kind`; shares `values`' memory when it is already
+    a contiguous array of that type. valid: (N,) bool, False where the value is null."""
+    array = np.ascontiguousarray(values, dtype=numpy_dtype(kind))
+    if array.ndim != 1:
+        raise ValueError(f"expected a 1-D array for {kind}, got shape {array.shape}")
+    return pa.Array.from_buffers(kind, len(array), [validity(valid), pa.py_buffer(array)])
+
+
+def optional_numbers(values: Sequence[float | None], kind: pa.DataType) -> pa.Array:
+    """(N,) numbers or None (null) as an Arrow array of `kind`."""
+    valid = np.array([v is not None for v in values], dtype=bool)
+    filled = np.array([0 if v is None else v for v in values], dtype=numpy_dtype(kind))
+    return numeric(filled, kind, valid=valid)
+
+
+def booleans(values: np.ndarray | Sequence[bool]) -> pa.Array:
+    """(N,) bools as an Arrow bool array (bit-packed)."""
+    array = np.asarray(values, dtype=bool).reshape(-1)
+    bits = pa.py_buffer(np.packbits(array, bitorder="little"))
+    return pa.Array.from_buffers(pa.bool_(), len(array), [None, bits])
+
+
+def strings(values: Sequence[str | None] | np.ndarray) -> pa.Array:
+    """(N,) Python strings (None = null) as an Arrow string array."""
+    encoded = [b"" if v is None else str(v).encode() for v in values]
+    offsets = np.zeros(len(encoded) + 1, dtype=np.int32)
+    np.cumsum([len(e) for e in encoded], out=offsets[1:])
+    valid = np.array([v is not None for v in values], dtype=bool)
+    return pa.StringArray.from_buffers(
+        len(encoded), pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded)), validity(valid)
+    )
+
+
+def repeated_string(value: str, count: int) -> pa.Array:
+    """`value` `count` times, as an Arrow string array."""
+    data = value.encode()
+    offsets = np.arange(count + 1, dtype=np.int32) * len(data)
+    return pa.StringArray.from_buffers(count, pa.py_buffer(offsets), pa.py_buffer(data * count))
+
+
+def binaries(values: Sequence[bytes]) -> pa.Array:
+    """(N,) byte strings as an Arrow binary array (one copy into a joined buffer)."""
+    offsets = np.zeros(len(values) + 1, dtype=np.int32)
+    np.cumsum([len(v) for v in values], out=offsets[1:])
+    return pa.Array.from_buffers(
+        pa.binary(), len(values), [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(values))]
+    )
+
+
+def list_of(values: np.ndarray, value_type: pa.DataType, null: bool = False) -> pa.Array:
+    """A one-row list array holding every value of (N,) `values`, sharing its memory where
+    it can (or, with `null`, a null row)."""
+    return pa.ListArray.from_arrays(
+        numeric(np.array([0, len(values)], dtype=np.int32), pa.int32()),
+        numeric(values, value_type),
+        mask=booleans([True]) if null else None,
+    )
+
+
+def optional_lists(rows: Sequence[np.ndarray | None], value_type: pa.DataType) -> pa.Array:
+    """A list<value_type> array of one list per row, null where the row is None."""
+    present = [
+        np.asarray(r, dtype=numpy_dtype(value_type)).reshape(-1) for r in rows if r is not None
+    ]
+    offsets = np.zeros(len(rows) + 1, dtype=np.int32)
+    np.cumsum([0 if r is None else np.size(r) for r in rows], out=offsets[1:])
+    flat = np.concatenate(present) if present else np.zeros(0, numpy_dtype(value_type))
+    valid = np.array([r is not None for r in rows], dtype=bool)
+    mask = None if valid.all() else booleans(~valid)
+    return pa.ListArray.from_arrays(
+        numeric(offsets, pa.int32()), numeric(flat, value_type), mask=mask
+    )
+
+
+def fixed_size_lists(rows: Sequence[np.ndarray | None], kind: pa.FixedSizeListType) -> pa.Array:
+    """A fixed_size_list array of `kind` (e.g. flattened matrices), null where a row is None."""
+    size, value_type = kind.list_size, kind.value_type
+    dtype = numpy_dtype(value_type)
+    flat = np.zeros((len(rows), size), dtype=dtype)
+    for i, row in enumerate(rows):
+        if row is not None:
+            flat[i] = np.asarray(row, dtype=dtype).reshape(-1)
+    valid = np.array([r is not None for r in rows], dtype=bool)
+    return pa.FixedSizeListArray.from_arrays(
+        numeric(flat.reshape(-1), value_type), size, mask=None if valid.all() else booleans(~valid)
+    )
+
+
+def to_numpy(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """(N,) values of a fixed-width column without nulls (a view where it is one chunk)."""
+    chunks = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
+    dtype = numpy_dtype(column.type)
+    parts = []
+    for chunk in chunks:
+        if chunk.null_count:
+            raise ValueError(f"to_numpy: a {chunk.type} column with nulls")
+        data = chunk.buffers()[1]
+        values = np.frombuffer(data, dtype=dtype) if data is not None else np.zeros(0, dtype)
+        parts.append(values[chunk.offset : chunk.offset + len(chunk)])
+    if len(parts) == 1:
+        return parts[0]
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
+
+
+def to_objects(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """(N,) object array of a column's Python values (str for strings, None for nulls)."""
+    values = column.to_pylist()
+    array = np.empty(len(values), dtype=object)
+    array[:] = values
+    return array
