@@ -107,7 +107,9 @@ def test_frame_positions_and_uniqueness_agree_with_a_dict(reference, wanted) -> 
     assert count_distinct(ref) == len(first)
     repeats = [row for row, key in enumerate(reference) if first[key] != row]
     if repeats:
-        with pytest.raises(DatasetError, match=re.escape(f"frame {ref.key(repeats[0])!r} appears more")):
+        with pytest.raises(
+            DatasetError, match=re.escape(f"frame {ref.key(repeats[0])!r} appears more")
+        ):
             check_unique(ref, "here")
     else:
         check_unique(ref, "here")

@@ -92,7 +92,7 @@ def test_a_bad_chunk_crc_is_mcaps_error(tmp_path):
 def test_read_ahead_thread_stops_when_reading_stops(tmp_path):
     path = _write(tmp_path / "log.mcap", CompressionType.ZSTD)
     before = threading.active_count()
-    records = read_ahead(path, depth=2)
+    records = read_ahead(path, max_bytes=2**20)
     next(records)
     assert threading.active_count() == before + 1
     records.close()

@@ -129,8 +129,11 @@ def test_interrupted_synth_resumes_from_committed_logs(
 
     # the interrupted job resumes only with its own settings: no dataset mixed of two seeds
     with pytest.raises(DatasetError, match="an interrupted job"):
-        synthesize(out, SynthSpec(logs=2, frames=2, seed=12, image_width=64, image_height=36),
-                   progress=False)
+        synthesize(
+            out,
+            SynthSpec(logs=2, frames=2, seed=12, image_width=64, image_height=36),
+            progress=False,
+        )
 
     calls.clear()
     power["cut"] = False

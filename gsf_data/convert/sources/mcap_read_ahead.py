@@ -1,10 +1,11 @@
 """An MCAP file's records read, CRC-checked and unchunked on a thread ahead of their use.
 
 Decompressing a chunk (zstd) and checking its CRCs (zlib) release the GIL, so on a thread
-they overlap the decoding and frame assembly that consume the records; a bounded queue keeps
-at most `depth` chunks ahead. Records and errors arrive in file order, each with the byte
-offset of the record (or chunk) that held it, exactly as a reading loop on the calling thread
-would give them.
+they overlap the decoding and frame assembly that consume the records; a byte budget keeps
+at most ~48 MB of decompressed chunks ahead (counting chunks, not bytes, kept the thread less
+than a frame ahead: a sweep's chunk is followed by a handful of tiny index records). Records
+and errors arrive in file order, each with the byte offset of the record (or chunk) that held
+it, exactly as a reading loop on the calling thread would give them.
 
 A chunk's records are those mcap's `breakup_chunk` gives, except that each message's `data`
 is a memoryview on the decompressed chunk rather than a copy of its bytes (a chunk is mostly
@@ -96,23 +97,27 @@ class ReadError(Exception):
         self.cause = cause
 
 
-def read_ahead(path: Path, depth: int = 4) -> Iterator[tuple[int, list[Any]]]:
-    """(position, records) for each top-level record of the file, a chunk as its records.
+def read_ahead(path: Path, max_bytes: int = 48 * 2**20) -> Iterator[tuple[int, list[Any]]]:
+    """(position, records) for each chunk and each top-level Schema, Channel or Message record
+    of the file, a chunk as its records; index, statistics and other summary records, which
+    carry no messages, are read (and CRC-checked) but not passed on.
 
-    Raises ReadError at the first record the library cannot read (after yielding every one
-    before it). Stopping early (closing the iterator) stops the thread.
+    At most about `max_bytes` of decompressed chunks wait to be used, however they are split
+    into records (a LiDAR sweep is one chunk, an index record a few bytes). Raises ReadError
+    at the first record the library cannot read (after yielding every one before it).
+    Stopping early (closing the iterator) stops the thread.
     """
-    items: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    items: queue.Queue[Any] = queue.Queue()
+    total = max(1, max_bytes // _BUDGET_UNIT)
+    budget = threading.BoundedSemaphore(total)
     stop = threading.Event()
 
-    def put(item: Any) -> bool:
-        while not stop.is_set():
-            try:
-                items.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+    def acquire(units: int) -> bool:
+        for _ in range(units):
+            while not budget.acquire(timeout=0.1):
+                if stop.is_set():
+                    return False
+        return True
 
     def produce(stream: BinaryIO) -> None:
         reader = StreamReader(stream, emit_chunks=True, validate_crcs=True)
@@ -121,16 +126,26 @@ def read_ahead(path: Path, depth: int = 4) -> Iterator[tuple[int, list[Any]]]:
         while True:
             try:
                 record = next(records)
-                inner = chunk_records(record) if isinstance(record, Chunk) else [record]
+                if isinstance(record, Chunk):
+                    inner = chunk_records(record)
+                    units = min(_units(record.uncompressed_size), total)
+                elif isinstance(record, _PASSED_ON):
+                    inner, units = [record], 1
+                else:
+                    inner = []
             except StopIteration:
                 break
             except Exception as e:  # the mcap library raises many kinds
-                put(ReadError(position, e))
+                items.put(ReadError(position, e))
                 return
-            if not put((position, inner)):
-                return
+            if inner:
+                if not acquire(units):
+                    return
+                items.put((position, inner, units))
             position = reader._stream.count  # start of the next record
-        put(_END)
+            if stop.is_set():
+                return
+        items.put(_END)
 
     stream = open(path, "rb")  # noqa: SIM115 (closed below, once the thread is done with it)
     thread = threading.Thread(
@@ -144,8 +159,20 @@ def read_ahead(path: Path, depth: int = 4) -> Iterator[tuple[int, list[Any]]]:
                 return
             if isinstance(item, ReadError):
                 raise item
-            yield item
+            position, inner, units = item
+            for _ in range(units):
+                budget.release()
+            yield position, inner
     finally:
         stop.set()
         thread.join()
         stream.close()
+
+
+# the read-ahead budget is counted in units of this many decompressed bytes
+_BUDGET_UNIT = 2**20
+_PASSED_ON = (Schema, Channel, Message)
+
+
+def _units(size: int) -> int:
+    return max(1, -(-size // _BUDGET_UNIT))
