@@ -19,7 +19,7 @@ import json
 import os
 import shutil
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -222,9 +222,10 @@ class ShardStream:
     batch), each per-frame table becoming one row group at once and per-object rows waiting
     for their FRAMES_PER_OBJECT_ROW_GROUP frames; `commit` finishes the files, renames them
     into place, stages the calibration and writes the commit record last; `abort` removes the
-    temporary files instead. Parquet encoding, compression and hashing run on one background
-    thread (they release the GIL) while the caller produces the next batch; at most
-    `max_pending` batches wait for it.
+    temporary files instead. Parquet encoding, compression and hashing run on background
+    threads, one per file (they release the GIL), while the caller produces the next batch; at
+    most `max_pending` batches wait for them. One thread per file keeps each file's row groups
+    in order and lets the small files' writes run beside the LiDAR file's, the longest.
     """
 
     def __init__(
@@ -239,8 +240,10 @@ class ShardStream:
         self._frames = 0
         self._short = False
         self._objects: dict[str, list[pa.Table]] = {}
-        self._pool = ThreadPoolExecutor(1, "gsf-shard-writer") if background else None
-        self._pending: collections.deque[Future[None]] = collections.deque()
+        self._background = background
+        self._lanes: dict[str, ThreadPoolExecutor] = {}
+        self._hasher = ThreadPoolExecutor(1, "gsf-shard-hash") if background else None
+        self._pending: collections.deque[list[Future[None]]] = collections.deque()
         self._max_pending = max(1, max_pending)
         self._done = False
         (self.root / STAGING_DIR).mkdir(parents=True, exist_ok=True)
@@ -294,35 +297,44 @@ class ShardStream:
         for name in tables:
             if name not in self._files:
                 self._files[name] = ParquetFile(
-                    self.root, comp.shard_file(name, self.name), tables[name].schema
+                    self.root, comp.shard_file(name, self.name), tables[name].schema, self._hasher
                 )
         self._keys.append(keys)
         self._frames += len(keys)
+        self._pending.append([])
         for name in per_frame:
-            self._submit(self._files[name].write, tables[name])
+            self._submit(name, tables[name])
         if self._frames % FRAMES_PER_OBJECT_ROW_GROUP == 0:
             self._flush_objects()
+        while len(self._pending) > self._max_pending:
+            for future in self._pending.popleft():
+                future.result()
 
     def _flush_objects(self) -> None:
         for name, parts in self._objects.items():
             if parts:
                 # one chunk, as a slice of write_shard's table is, so the bytes are the same
-                self._submit(self._files[name].write, pa.concat_tables(parts).combine_chunks())
+                self._submit(name, pa.concat_tables(parts).combine_chunks())
         self._objects = {name: [] for name in self._objects}
 
-    def _submit(self, write: Any, table: pa.Table) -> None:
-        if self._pool is None:
+    def _lane(self, name: str) -> ThreadPoolExecutor:
+        if name not in self._lanes:
+            self._lanes[name] = ThreadPoolExecutor(1, f"gsf-shard-writer-{len(self._lanes)}")
+        return self._lanes[name]
+
+    def _submit(self, name: str, table: pa.Table) -> None:
+        write = self._files[name].write
+        if not self._background:
             write(table)
             return
-        while self._pending and (
-            len(self._pending) >= self._max_pending or self._pending[0].done()
-        ):
-            self._pending.popleft().result()
-        self._pending.append(self._pool.submit(write, table))
+        if not self._pending:
+            self._pending.append([])
+        self._pending[-1].append(self._lane(name).submit(write, table))
 
     def _drain(self) -> None:
         while self._pending:
-            self._pending.popleft().result()
+            for future in self._pending.popleft():
+                future.result()
 
     def commit(self, calibration: pa.Table | None = None) -> ShardRecord:
         """Finish and publish the shard (see the class docstring); `calibration` holds the rows
@@ -346,8 +358,8 @@ class ShardStream:
                 check_calibration_unique(staged_table, self._where(comp.CALIBRATION))
             self._drain()
             closing = {name: f.close for name, f in self._files.items()}
-            if self._pool is not None:
-                futures = {name: self._pool.submit(close) for name, close in closing.items()}
+            if self._background:
+                futures = {name: self._lane(name).submit(close) for name, close in closing.items()}
                 files = {name: future.result() for name, future in futures.items()}
             else:
                 files = {name: close() for name, close in closing.items()}
@@ -382,8 +394,11 @@ class ShardStream:
     def _finish(self) -> None:
         self._done = True
         self._pending.clear()
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
+        for lane in self._lanes.values():
+            lane.shutdown(wait=True)
+        self._lanes = {}
+        if self._hasher is not None:
+            self._hasher.shutdown(wait=True)
 
 
 def committed_shard(root: Path | str, shard_name: str) -> ShardRecord | None:
@@ -523,8 +538,9 @@ class _ReadBackHash:
     Parquet writes go to a native Arrow file, so the writer thread never needs the GIL while
     it encodes and compresses (a Python sink took the GIL for every page, and each handover
     from a busy main thread can wait a switch interval: the writer spent most of its time
-    queueing for the GIL). What reached the file is hashed after each row group, in 8 MiB
-    reads that release the GIL, so the file is never re-read once closed.
+    queueing for the GIL). What reached the file is hashed after each row group (on the
+    shard's hashing thread when streaming), in 8 MiB reads that release the GIL, so the file
+    is never re-read once closed.
     """
 
     BLOCK = 8 * 2**20
@@ -535,11 +551,13 @@ class _ReadBackHash:
         self._buffer = bytearray(self.BLOCK)
         self.size = 0
 
-    def update(self) -> None:
-        """Hash every byte written since the last call."""
+    def update(self, upto: int | None = None) -> None:
+        """Hash the bytes written since the last call: up to byte `upto` of the file (bytes a
+        finished write put there), or to its current end when None (the file is closed)."""
         view = memoryview(self._buffer)
-        while True:
-            n = self._file.readinto(view)
+        while upto is None or self.size < upto:
+            want = len(view) if upto is None else min(len(view), upto - self.size)
+            n = self._file.readinto(view[:want])
             if not n:
                 return
             self._digest.update(view[:n])
@@ -563,7 +581,9 @@ class ParquetFile:
     which every Parquet reader (Spark's vectorized one included) reads.
     """
 
-    def __init__(self, root: Path, relative: str, schema: pa.Schema) -> None:
+    def __init__(
+        self, root: Path, relative: str, schema: pa.Schema, hasher: Executor | None = None
+    ) -> None:
         self.relative = relative
         self.path = Path(root) / relative
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -579,21 +599,31 @@ class ParquetFile:
             data_page_size=DATA_PAGE_BYTES,
         )
         self.rows = 0
+        self._hasher = hasher
+        self._hashing: list[Future[None]] = []
 
     def write(self, table: pa.Table) -> None:
-        """Append `table` as one row group (nothing for an empty table)."""
+        """Append `table` as one row group (nothing for an empty table). With a `hasher`, the
+        new bytes are hashed there, beside the next row group's encoding."""
         assert self._writer is not None
         if table.num_rows:
             self._writer.write_table(table, row_group_size=table.num_rows)
             self.rows += table.num_rows
             # a finished row group is in the file (an OSFile does not buffer)
-            self._hash.update()
+            upto = self._raw.tell()
+            if self._hasher is None:
+                self._hash.update(upto)
+            else:
+                self._hashing = [f for f in self._hashing if not f.done()]
+                self._hashing.append(self._hasher.submit(self._hash.update, upto))
 
     def close(self) -> FileRecord:
         assert self._writer is not None
         self._writer.close()
         self._writer = None
         self._raw.close()
+        for future in self._hashing:
+            future.result()
         self._hash.update()
         self._hash.close()
         atomic.fsync_file(self.tmp)
@@ -615,6 +645,9 @@ class ParquetFile:
         self._writer = None
         with contextlib.suppress(Exception):
             self._raw.close()
+        for future in self._hashing:
+            with contextlib.suppress(Exception):
+                future.result()
         with contextlib.suppress(Exception):
             self._hash.close()
         with contextlib.suppress(FileNotFoundError):
