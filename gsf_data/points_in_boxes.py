@@ -8,6 +8,8 @@ Points may be given in another frame than the boxes (a sweep in its sensor frame
 ego frame): each point is then mapped into the boxes' frame on the fly, in float64, so no
 (N, 3) float64 copy of the sweep is ever made. Boxes are bucketed in a 2D grid over their
 bounding squares, so each point is tested only against the few boxes near it rather than all.
+The kernels release the GIL, so a conversion's reading and writing threads run while a sweep
+is counted.
 """
 
 from __future__ import annotations
@@ -91,7 +93,7 @@ def _coordinates(values: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(values, dtype=dtype)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _count(x, y, z, transform, rotation, translation, centers, dims, yaw):
     n_boxes = centers.shape[0]
     counts = np.zeros(n_boxes, np.int32)
@@ -155,7 +157,7 @@ def _count(x, y, z, transform, rotation, translation, centers, dims, yaw):
     return counts
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _count_direct(x, y, z, transform, rotation, translation, centers, dims, yaw):
     counts = np.zeros(centers.shape[0], np.int32)
     for b in range(centers.shape[0]):
