@@ -12,7 +12,12 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from gsf_data.convert.sources.mcap_read_ahead import chunk_records, read_ahead
+from gsf_data.convert.errors import CorruptInputError
+from gsf_data.convert.sources.mcap_read_ahead import (
+    _has_data_section_crc,
+    chunk_records,
+    read_ahead,
+)
 from gsf_data.convert.sources.mcap_source import McapSource
 
 
@@ -100,3 +105,39 @@ def test_read_ahead_thread_stops_when_reading_stops(tmp_path):
     decoded = [m.decode() for m in McapSource(path).messages(None)]
     assert len(decoded) == 50 and bytes(decoded[3].data) == bytes(range(3))
     assert threading.active_count() == before
+
+
+def _set_data_section_crc(path: Path, flip: bool) -> int:
+    """Write the file's data-section CRC into its DataEnd record (mcap's Python writer leaves
+    it 0, "not computed"), flipped when asked; returns the record's byte offset."""
+    data = bytearray(path.read_bytes())
+    # footer: opcode, length, summary_start (u64), summary_offset_start (u64), summary_crc (u32)
+    footer = len(data) - 8 - (1 + 8 + 8 + 8 + 4)
+    summary_start = int.from_bytes(data[footer + 9 : footer + 17], "little")
+    data_end = summary_start - (1 + 8 + 4)  # opcode 0x0F, length 4, data_section_crc
+    assert data[data_end] == 0x0F
+    crc = zlib.crc32(bytes(data[:data_end])) ^ (0xFF if flip else 0)
+    data[data_end + 9 : data_end + 13] = crc.to_bytes(4, "little")
+    path.write_bytes(bytes(data))
+    return data_end
+
+
+def test_the_data_section_crc_is_checked_as_mcap_checks_it(tmp_path):
+    path = _write(tmp_path / "log.mcap", CompressionType.ZSTD)
+    with open(path, "rb") as stream:
+        assert not _has_data_section_crc(stream)  # 0: not computed, so not taken either
+    _set_data_section_crc(path, flip=False)
+    with open(path, "rb") as stream:
+        assert _has_data_section_crc(stream) and stream.tell() == 0
+    assert len(list(McapSource(path).messages(None))) == 50
+    at = _set_data_section_crc(path, flip=True)
+    with open(path, "rb") as stream, pytest.raises(Exception, match="crc") as theirs:
+        for _ in StreamReader(stream, emit_chunks=True, validate_crcs=True).records:
+            pass
+    seen = 0
+    with pytest.raises(CorruptInputError) as ours:
+        for _ in McapSource(path).messages(None):
+            seen += 1
+    assert seen == 50  # every message before the DataEnd record was delivered
+    assert "CRC mismatch" in str(ours.value) and str(at) in str(ours.value)
+    assert str(theirs.value) in str(ours.value)  # the library's own words

@@ -1,6 +1,6 @@
 """An MCAP file's records read, CRC-checked and unchunked on a thread ahead of their use.
 
-Decompressing a chunk (zstd) and checking its CRCs (zlib) release the GIL, so on a thread
+Decompressing a chunk (zstd) and checking its CRCs (ISA-L) release the GIL, so on a thread
 they overlap the decoding and frame assembly that consume the records; a byte budget keeps
 at most ~48 MB of decompressed chunks ahead (counting chunks, not bytes, kept the thread less
 than a frame ahead: a sweep's chunk is followed by a handful of tiny index records). Records
@@ -18,14 +18,14 @@ from __future__ import annotations
 import queue
 import struct
 import threading
-import zlib
 from collections.abc import Iterator
 from io import BytesIO
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from isal.isal_zlib import crc32
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import UnsupportedCompressionError
+from mcap.exceptions import EndOfFile, UnsupportedCompressionError
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
@@ -57,10 +57,55 @@ def _decompressed(chunk: Chunk) -> bytes:
     else:
         data = chunk.data
     if chunk.uncompressed_crc != 0:
-        crc = zlib.crc32(data)
+        crc = crc32(data)
         if crc != chunk.uncompressed_crc:
             raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
     return data
+
+
+class _FastCrcStream(ReadDataStream):
+    """mcap's ReadDataStream (which StreamReader reads records through, and which keeps the
+    data-section CRC) with ISA-L's CRC-32: the same values as zlib's, ~4x faster here, so
+    the two CRCs of every byte read stop being a sixth of a conversion's CPU time."""
+
+    def read(self, length: int) -> bytes:
+        if length == 0:
+            return b""
+        data = self._stream.read(length)
+        self._count += len(data)
+        if self._crc is not None:
+            self._crc = crc32(data, self._crc)
+        if data == b"":
+            raise EndOfFile()
+        return data
+
+
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary_start, summary_offset_start, crc
+_DATA_END = struct.Struct("<BQI")  # opcode, length, data_section_crc
+
+
+def _has_data_section_crc(stream: BinaryIO) -> bool:
+    """Whether the file ends in a DataEnd record holding a data-section CRC to check.
+
+    Writers may leave it 0 ("not computed": mcap's Python writer, and so export-mcap, always
+    do) and a truncated file has no DataEnd at all; the CRC of every byte read is then never
+    compared with anything, so it is not taken. Anything unreadable here counts as "yes".
+    """
+    try:
+        stream.seek(0, 2)
+        size = stream.tell()
+        tail = size - 8 - _FOOTER.size
+        stream.seek(tail)
+        opcode, _, summary_start, _, _ = _FOOTER.unpack(stream.read(_FOOTER.size))
+        if opcode != Opcode.FOOTER:
+            return False  # no footer: cut short, so no DataEnd will be read either
+        stream.seek((summary_start or tail) - _DATA_END.size)
+        opcode, length, crc = _DATA_END.unpack(stream.read(_DATA_END.size))
+        return opcode != Opcode.DATA_END or length != 4 or crc != 0
+    except (OSError, struct.error):
+        return True
+    finally:
+        stream.seek(0)
 
 
 def chunk_records(chunk: Chunk) -> list[Any]:
@@ -120,7 +165,10 @@ def read_ahead(path: Path, max_bytes: int = 48 * 2**20) -> Iterator[tuple[int, l
         return True
 
     def produce(stream: BinaryIO) -> None:
-        reader = StreamReader(stream, emit_chunks=True, validate_crcs=True)
+        checked = _has_data_section_crc(stream)
+        reader = StreamReader(stream, emit_chunks=True, validate_crcs=checked)
+        if checked:
+            reader._stream = _FastCrcStream(stream, calculate_crc=True)  # before the first read
         records = reader.records
         position = 0
         while True:
