@@ -51,7 +51,10 @@ def _message(layout, rows, width, big_endian, pad_point, pad_row, values):
 @st.composite
 def clouds(draw):
     extras = draw(st.lists(st.sampled_from(EXTRA_TYPES), max_size=3))
-    layout = [("x", 7), ("y", 7), ("z", 7), ("intensity", draw(st.sampled_from([2, 4, 7])))]
+    # float32 coordinates take the numba gather, float64 ones the numpy path
+    axis_type = draw(st.sampled_from([7, 7, 8]))
+    layout = [(axis, axis_type) for axis in "xyz"]
+    layout.append(("intensity", draw(st.sampled_from([2, 4, 7]))))
     layout += [(f"extra{i}", t) for i, t in enumerate(extras)]
     if draw(st.booleans()):
         layout.append(("ring", 4))
@@ -61,11 +64,14 @@ def clouds(draw):
     width = draw(st.integers(0, 12))
     n = rows * width
     floats = st.floats(-200, 200, width=32, allow_nan=False)
+    bad = st.sampled_from([np.nan, np.inf, -np.inf])  # dropped and counted by the decoder
+    coordinates = st.one_of(floats, floats, floats, bad)
     values = {
-        axis: np.array(draw(st.lists(floats, min_size=n, max_size=n)), dtype=np.float32)
+        axis: np.array(draw(st.lists(coordinates, min_size=n, max_size=n)), dtype=np.float32)
         for axis in "xyz"
     }
-    values["intensity"] = np.array(draw(st.lists(st.integers(0, 255), min_size=n, max_size=n)))
+    intensity = coordinates if dict(layout)["intensity"] == 7 else st.integers(0, 255)
+    values["intensity"] = np.array(draw(st.lists(intensity, min_size=n, max_size=n)))
     values["ring"] = np.array(draw(st.lists(st.integers(0, 127), min_size=n, max_size=n)))
     for name, _ in layout:
         values.setdefault(name, np.ones(n))
@@ -75,17 +81,22 @@ def clouds(draw):
     return layout, _message(layout, rows, width, big_endian, pad_point, pad_row, values), values
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(clouds())
 def test_decode_any_layout(case):
     layout, message, values = case
     cloud = decode_cloud(message, "test")
-    assert cloud.xyz.dtype == np.float32 and cloud.xyz.shape == (message.height * message.width, 3)
+    n = message.height * message.width
+    intensity = values["intensity"].astype(np.float32)
+    keep = np.isfinite(intensity) & np.logical_and.reduce([np.isfinite(values[a]) for a in "xyz"])
+    assert cloud.dropped == n - keep.sum()
+    assert cloud.xyz.dtype == np.float32 and cloud.xyz.shape == (keep.sum(), 3)
     for i, axis in enumerate("xyz"):
-        np.testing.assert_array_equal(cloud.xyz[:, i], values[axis])
-    np.testing.assert_array_equal(cloud.intensity, values["intensity"].astype(np.float32))
+        np.testing.assert_array_equal(cloud.xyz[:, i], values[axis][keep])
+        assert cloud.xyz.T[i].flags.c_contiguous
+    np.testing.assert_array_equal(cloud.intensity, intensity[keep])
     if any(name == "ring" for name, _ in layout):
-        np.testing.assert_array_equal(cloud.ring, values["ring"])
+        np.testing.assert_array_equal(cloud.ring, values["ring"][keep])
     else:
         assert cloud.ring is None
 

@@ -243,26 +243,17 @@ class FrameAssembler:
             cloud.intensity if cloud.intensity is not None else np.zeros(len(cloud), np.float32)
         )
         axes = cloud.xyz.T
-        if np.isfinite(axes).all() and np.isfinite(intensity).all():
-            # what from_points builds when it drops nothing, without its per-point mask
-            scan = LidarScan(
-                x=axes[0],
-                y=axes[1],
-                z=axes[2],
-                intensity=intensity,
-                ring=ring,
-                azimuth_idx=cloud.azimuth_idx,
-                timestamp_ns=sample.stamp,
-                num_invalid_dropped=0,
-            )
-        else:
-            scan = LidarScan.from_points(
-                cloud.xyz,
-                intensity,
-                timestamp_ns=sample.stamp,
-                ring=ring,
-                azimuth_idx=cloud.azimuth_idx,
-            )
+        # the cloud holds only finite points already (decode_cloud drops and counts the rest)
+        scan = LidarScan(
+            x=axes[0],
+            y=axes[1],
+            z=axes[2],
+            intensity=intensity,
+            ring=ring,
+            azimuth_idx=cloud.azimuth_idx,
+            timestamp_ns=sample.stamp,
+            num_invalid_dropped=cloud.dropped,
+        )
         self.stats.invalid_points += scan.num_invalid_dropped
         return scan
 

@@ -5,6 +5,10 @@ row_step; is_bigendian), so the decoder builds one numpy structured dtype from t
 views the whole payload through it: no per-point Python. Padding between fields (PCL's 16-byte
 alignment), padding at the end of each row, big-endian payloads and unknown extra fields all
 fall out of the dtype's explicit offsets and itemsize.
+
+Points whose x, y, z or intensity is NaN or inf are dropped and counted while the coordinates
+are gathered: one pass over the payload in numba when those fields are native float32 (the
+layouts drivers and gsf's export write), numpy otherwise.
 """
 
 from __future__ import annotations
@@ -12,8 +16,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from gsf_data import arrays
 from gsf_data.convert.errors import ConversionError
 
 # sensor_msgs/PointField datatype constants -> numpy type codes (without byte order)
@@ -99,14 +105,15 @@ class CloudLayout:
 
 @dataclass(frozen=True, eq=False)
 class DecodedCloud:
-    """The points of one PointCloud2, in the message's frame (its header.frame_id).
+    """The finite points of one PointCloud2, in the message's frame (its header.frame_id).
 
     xyz: (N, 3) float32 metres (a transposed view: `xyz.T[i]` is axis i, contiguous);
     intensity: (N,) float32 or None when the cloud has no intensity-like field;
     ring: (N,) int16 beam index as the driver numbered it, or None;
     time: (N,) float64 per-point time in the driver's unit (seconds or ns offsets), or None;
     azimuth_idx: (N,) int32 azimuth column (gsf's own exports), or None;
-    fields: every field name of the message.
+    fields: every field name of the message;
+    dropped: points left out because x, y, z or intensity was NaN or inf.
     """
 
     xyz: np.ndarray
@@ -115,6 +122,7 @@ class DecodedCloud:
     time: np.ndarray | None
     azimuth_idx: np.ndarray | None
     fields: tuple[str, ...]
+    dropped: int = 0
 
     def __len__(self) -> int:
         return len(self.xyz)
@@ -171,23 +179,65 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
     missing = [axis for axis in "xyz" if axis not in names]
     if missing:
         raise ConversionError(f"{where}: PointCloud2 has fields {list(names)}; expected x, y and z")
-    # (3, N) underneath, so each axis is one contiguous array for the scan and the tables
-    columns = np.empty((3, len(points)), dtype=np.float32)
-    for i, axis in enumerate("xyz"):
-        columns[i] = points[axis]
-    xyz = columns.T
     intensity_name = _first(INTENSITY_NAMES, names)
     ring_name = _first(RING_NAMES, names)
     time_name = _first(TIME_NAMES, names)
     azimuth_name = _first(AZIMUTH_NAMES, names)
+    # (4, N) underneath (x, y, z, intensity), so each is one contiguous array for the scan and
+    # the tables, in Arrow's pool (filled once per sweep: no fresh pages to fault in each time)
+    columns = arrays.empty((4, len(points)), np.float32)
+    sources = [points[axis] for axis in "xyz"]
+    sources.append(points[intensity_name] if intensity_name else sources[0])
+    if all(v.dtype == np.float32 and v.dtype.isnative for v in sources):
+        kept = _gather_finite(*sources, intensity_name is not None, columns)
+        keep = None if kept == len(points) else _finite(sources, intensity_name is not None)
+    else:
+        for row, values in zip(columns, sources, strict=True):
+            row[:] = values
+        finite = _finite(columns, intensity_name is not None)
+        keep = None if finite.all() else finite
+        if keep is not None:
+            columns[:, : int(keep.sum())] = columns[:, keep]
+    count = len(points) if keep is None else int(keep.sum())
+
+    def other(name: str | None, dtype: type) -> np.ndarray | None:
+        if name is None:
+            return None
+        values = points[name] if keep is None else points[name][keep]
+        return values.astype(dtype)
+
     return DecodedCloud(
-        xyz=xyz,
-        intensity=None if intensity_name is None else points[intensity_name].astype(np.float32),
-        ring=None if ring_name is None else points[ring_name].astype(np.int16),
-        time=None if time_name is None else points[time_name].astype(np.float64),
-        azimuth_idx=None if azimuth_name is None else points[azimuth_name].astype(np.int32),
+        xyz=columns[:3, :count].T,
+        intensity=None if intensity_name is None else columns[3, :count],
+        ring=other(ring_name, np.int16),
+        time=other(time_name, np.float64),
+        azimuth_idx=other(azimuth_name, np.int32),
         fields=tuple(names),
+        dropped=len(points) - count,
     )
+
+
+def _finite(columns: Sequence[np.ndarray], with_intensity: bool) -> np.ndarray:
+    """(N,) bool: x, y, z (and intensity) all finite."""
+    used = columns if with_intensity else columns[:3]
+    return np.logical_and.reduce([np.isfinite(v) for v in used])
+
+
+@numba.njit(cache=True, nogil=True)
+def _gather_finite(x, y, z, intensity, with_intensity, out):  # pragma: no cover (numba)
+    """Copy the points whose x, y, z (and intensity) are finite into out[0:4, :kept], in
+    order, from the payload's strided float32 fields; returns kept. out: (4, N) float32."""
+    kept = 0
+    for i in range(x.shape[0]):
+        a, b, c = x[i], y[i], z[i]
+        d = intensity[i] if with_intensity else np.float32(0.0)
+        if np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d):
+            out[0, kept] = a
+            out[1, kept] = b
+            out[2, kept] = c
+            out[3, kept] = d
+            kept += 1
+    return kept
 
 
 def encode_points(
