@@ -57,7 +57,9 @@ def clouds(draw):
     layout.append(("intensity", draw(st.sampled_from([2, 4, 7]))))
     layout += [(f"extra{i}", t) for i, t in enumerate(extras)]
     if draw(st.booleans()):
-        layout.append(("ring", 4))
+        layout.append(("ring", draw(st.sampled_from([2, 3, 4]))))
+    if draw(st.booleans()):
+        layout.append(("azimuth_idx", draw(st.sampled_from([5, 6]))))
     order = draw(st.permutations(range(len(layout))))
     layout = [layout[i] for i in order]
     rows = draw(st.integers(1, 4))
@@ -73,6 +75,7 @@ def clouds(draw):
     intensity = coordinates if dict(layout)["intensity"] == 7 else st.integers(0, 255)
     values["intensity"] = np.array(draw(st.lists(intensity, min_size=n, max_size=n)))
     values["ring"] = np.array(draw(st.lists(st.integers(0, 127), min_size=n, max_size=n)))
+    values["azimuth_idx"] = np.array(draw(st.lists(st.integers(0, 4095), min_size=n, max_size=n)))
     for name, _ in layout:
         values.setdefault(name, np.ones(n))
     big_endian = draw(st.booleans())
@@ -99,6 +102,11 @@ def test_decode_any_layout(case):
         np.testing.assert_array_equal(cloud.ring, values["ring"][keep])
     else:
         assert cloud.ring is None
+    if any(name == "azimuth_idx" for name, _ in layout):
+        assert cloud.azimuth_idx.dtype == np.int32
+        np.testing.assert_array_equal(cloud.azimuth_idx, values["azimuth_idx"][keep])
+    else:
+        assert cloud.azimuth_idx is None
 
 
 def test_pcl_padded_velodyne_layout():

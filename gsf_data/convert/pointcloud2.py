@@ -185,12 +185,32 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
     azimuth_name = _first(AZIMUTH_NAMES, names)
     # (4, N) underneath (x, y, z, intensity), so each is one contiguous array for the scan and
     # the tables, in Arrow's pool (filled once per sweep: no fresh pages to fault in each time)
-    columns = arrays.empty((4, len(points)), np.float32)
+    n = len(points)
+    columns = arrays.empty((4, n), np.float32)
     sources = [points[axis] for axis in "xyz"]
     sources.append(points[intensity_name] if intensity_name else sources[0])
+    ring = _native_int(points, ring_name)
+    azimuth = _native_int(points, azimuth_name)
+    gathered: dict[str | None, np.ndarray] = {}
     if all(v.dtype == np.float32 and v.dtype.isnative for v in sources):
-        kept = _gather_finite(*sources, intensity_name is not None, columns)
-        keep = None if kept == len(points) else _finite(sources, intensity_name is not None)
+        ring_out = arrays.empty(n if ring is not None else 1, np.int16)
+        azimuth_out = arrays.empty(n if azimuth is not None else 1, np.int32)
+        kept = _gather_finite(
+            *sources,
+            _NO_RING if ring is None else ring,
+            _NO_AZIMUTH if azimuth is None else azimuth,
+            intensity_name is not None,
+            ring is not None,
+            azimuth is not None,
+            columns,
+            ring_out,
+            azimuth_out,
+        )
+        keep = None if kept == n else _finite(sources, intensity_name is not None)
+        if ring is not None:
+            gathered[ring_name] = ring_out[:kept]
+        if azimuth is not None:
+            gathered[azimuth_name] = azimuth_out[:kept]
     else:
         for row, values in zip(columns, sources, strict=True):
             row[:] = values
@@ -198,11 +218,13 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
         keep = None if finite.all() else finite
         if keep is not None:
             columns[:, : int(keep.sum())] = columns[:, keep]
-    count = len(points) if keep is None else int(keep.sum())
+    count = n if keep is None else int(keep.sum())
 
     def other(name: str | None, dtype: type) -> np.ndarray | None:
         if name is None:
             return None
+        if name in gathered:
+            return gathered[name]
         values = points[name] if keep is None else points[name][keep]
         return values.astype(dtype)
 
@@ -213,8 +235,23 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
         time=other(time_name, np.float64),
         azimuth_idx=other(azimuth_name, np.int32),
         fields=tuple(names),
-        dropped=len(points) - count,
+        dropped=n - count,
     )
+
+
+# stand-ins for an absent ring or azimuth field, so the gather compiles for few argument types
+_NO_RING = np.zeros(1, np.int16)
+_NO_AZIMUTH = np.zeros(1, np.int32)
+
+
+def _native_int(points: np.ndarray, name: str | None) -> np.ndarray | None:
+    """The field's (N,) strided view if it is a single native-order integer, else None."""
+    if name is None:
+        return None
+    values = points[name]
+    if values.ndim != 1 or values.dtype.kind not in "iu" or not values.dtype.isnative:
+        return None
+    return values
 
 
 def _finite(columns: Sequence[np.ndarray], with_intensity: bool) -> np.ndarray:
@@ -224,9 +261,23 @@ def _finite(columns: Sequence[np.ndarray], with_intensity: bool) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather_finite(x, y, z, intensity, with_intensity, out):  # pragma: no cover (numba)
-    """Copy the points whose x, y, z (and intensity) are finite into out[0:4, :kept], in
-    order, from the payload's strided float32 fields; returns kept. out: (4, N) float32."""
+def _gather_finite(
+    x,
+    y,
+    z,
+    intensity,
+    ring,
+    azimuth,
+    with_intensity,
+    with_ring,
+    with_azimuth,
+    out,
+    ring_out,
+    azimuth_out,
+):  # pragma: no cover (numba)
+    """Copy the points whose x, y, z (and intensity) are finite, in order, from the payload's
+    strided fields into out[0:4, :kept] (float32) and ring_out / azimuth_out[:kept] (cast to
+    int16 / int32 as numpy's astype casts); returns kept."""
     kept = 0
     for i in range(x.shape[0]):
         a, b, c = x[i], y[i], z[i]
@@ -236,6 +287,10 @@ def _gather_finite(x, y, z, intensity, with_intensity, out):  # pragma: no cover
             out[1, kept] = b
             out[2, kept] = c
             out[3, kept] = d
+            if with_ring:
+                ring_out[kept] = np.int16(ring[i])
+            if with_azimuth:
+                azimuth_out[kept] = np.int32(azimuth[i])
             kept += 1
     return kept
 
