@@ -9,8 +9,10 @@ unit, so the bytes never depend on the executor or the worker count.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import queue as queue_module
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from functools import partial
@@ -28,6 +30,11 @@ EXECUTORS = ("local", "ray")
 Tick = Callable[[int], None]
 # how often the driver looks for item reports while worker processes run (seconds)
 _POLL_S = 0.2
+# Objects allocated between young-generation collections while a job runs (Python's default
+# is 700). A conversion allocates ~1,500 short-lived objects a frame (decoded messages), so
+# the default collected every frame or two: ~5% of a conversion's time. Reference counting
+# still frees nearly everything at once; only cycles wait a little longer.
+_JOB_GC_THRESHOLD = 20_000
 
 
 @dataclass(frozen=True)
@@ -73,8 +80,20 @@ def _single_threaded() -> None:
     numba.set_num_threads(1)
 
 
+@contextlib.contextmanager
+def _job_gc() -> Iterator[None]:
+    """The cyclic collector's young-generation threshold raised for a job, restored after."""
+    before = gc.get_threshold()
+    gc.set_threshold(_JOB_GC_THRESHOLD, *before[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*before)
+
+
 def _init_worker(reports: Any = None) -> None:
     _single_threaded()
+    gc.set_threshold(_JOB_GC_THRESHOLD, *gc.get_threshold()[1:])  # a worker only runs jobs
     global _worker_reports
     _worker_reports = reports
 
@@ -138,7 +157,10 @@ def run_shard_jobs(
         results: dict[int, T] = {}
         if executor.workers <= 1 or len(units) <= 1:
             for unit in units:
-                results[unit] = job(unit) if sizes is None else job(unit, partial(advance, unit))
+                with _job_gc():
+                    results[unit] = (
+                        job(unit) if sizes is None else job(unit, partial(advance, unit))
+                    )
                 finished(unit)
             return results
         # open3d and numba hold threads and native state that must not be forked
@@ -221,4 +243,5 @@ def _run_on_ray(
 
 def _ray_task(job: Callable[[int], T], unit: int) -> T:
     _single_threaded()
-    return job(unit)
+    with _job_gc():
+        return job(unit)

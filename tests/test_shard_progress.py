@@ -3,12 +3,14 @@ processes (reports through a queue) and for jobs that under- or over-report."""
 
 from __future__ import annotations
 
+import gc
 import re
 from functools import partial
 from pathlib import Path
 
 import pytest
 
+from gsf_data import shard_jobs
 from gsf_data.shard_jobs import Tick, run_shard_jobs
 from gsf_data.sim.synthesize import SynthSpec, synthesize, write_log
 
@@ -49,3 +51,14 @@ def test_synth_reports_every_frame(capsys: pytest.CaptureFixture[str], tmp_path:
     err = capsys.readouterr().err
     # the bar counts frames, not logs (tqdm may skip redraws within 0.1 s, so only the end)
     assert _final_count(err) == "3/3" and "frame" in err
+
+
+def _gc_threshold(unit: int) -> int:
+    return gc.get_threshold()[0]
+
+
+def test_jobs_run_with_a_raised_gc_threshold_that_is_restored() -> None:
+    before = gc.get_threshold()
+    seen = run_shard_jobs(_gc_threshold, [0, 1], progress=False)
+    assert set(seen.values()) == {shard_jobs._JOB_GC_THRESHOLD}
+    assert gc.get_threshold() == before
