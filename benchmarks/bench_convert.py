@@ -10,7 +10,7 @@ several --mb sizes, one result per size (memory should be flat in log size). The
 with the mcap library's defaults (no CRC checks); convert checks the chunk and data-section
 CRCs as it always does. Where the time goes: docs/convert.md, "Speed and memory".
 
-    .venv/bin/python benchmarks/bench_convert.py [--mb 100 300] [--repeat 3] [--work DIR]
+    .venv/bin/python benchmarks/bench_convert.py [--mb 300 600 1200] [--repeat 3] [--work DIR]
 """
 
 from __future__ import annotations
