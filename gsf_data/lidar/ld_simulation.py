@@ -19,7 +19,7 @@ from gsf_data.counter_rng import stream_key, uniform
 from gsf_data.frame import LidarScan, SensorCalibration
 from gsf_data.lidar.beams import select_beams
 from gsf_data.lidar.geometry import azimuth_columns, estimate_azimuth_step
-from gsf_data.lidar.pd_map import DetectionProbabilityMap, locate_centre
+from gsf_data.lidar.pd_map import DetectionProbabilityMap, blend, locate_centre
 from gsf_data.lidar.ring_recovery import RingRecovery, recover_rings
 
 
@@ -296,16 +296,12 @@ def _simulate(
         if (x[i] - x[i]) + (y[i] - y[i]) + (z[i] - z[i]) + (intensity[i] - intensity[i]) != 0:
             continue
         if use_map:
-            # pd_map.bilinear_at spelled out (same locate_centre, same arithmetic): called, it
-            # is not inlined, and the per-point call with its array arguments costs 3x the maths
+            # pd_map.bilinear_at in its two steps (locate, blend): called whole, it was not
+            # inlined, and the per-point call costs 3x the maths
             r = np.sqrt(np.float64(x[i]) ** 2 + np.float64(y[i]) ** 2 + np.float64(z[i]) ** 2)
             a, fx = locate_centre(range_centres, r)
             b, fy = locate_centre(intensity_centres, np.float64(intensity[i]))
-            a1 = min(a + 1, range_centres.shape[0] - 1)
-            b1 = min(b + 1, intensity_centres.shape[0] - 1)
-            p = (probability[a, b] * (1 - fy) + probability[a, b1] * fy) * (1 - fx) + (
-                probability[a1, b] * (1 - fy) + probability[a1, b1] * fy
-            ) * fx
+            p = blend(probability, a, fx, b, fy)
             if not uniform(key, np.uint64(i)) < p:
                 continue
         index[m] = i  # m <= j: overwrites only entries already read

@@ -131,7 +131,15 @@ def bilinear_at(xc: np.ndarray, yc: np.ndarray, table: np.ndarray, x: float, y: 
     clamped beyond the outermost centres. For numba kernels that evaluate a map per point."""
     i, fx = locate_centre(xc, x)
     j, fy = locate_centre(yc, y)
-    i1, j1 = min(i + 1, xc.shape[0] - 1), min(j + 1, yc.shape[0] - 1)
+    return blend(table, i, fx, j, fy)
+
+
+@numba.njit(cache=True, inline="always")
+def blend(table: np.ndarray, i: int, fx: float, j: int, fy: float) -> float:
+    """The (R, C) table between rows i, i + 1 (fraction fx towards i + 1) and columns j, j + 1
+    (fraction fy), the next row or column clamped to the last: `bilinear_at` once the centres
+    are located, for kernels that locate them themselves."""
+    i1, j1 = min(i + 1, table.shape[0] - 1), min(j + 1, table.shape[1] - 1)
     return (table[i, j] * (1 - fy) + table[i, j1] * fy) * (1 - fx) + (
         table[i1, j] * (1 - fy) + table[i1, j1] * fy
     ) * fx
