@@ -163,3 +163,35 @@ def test_not_a_log_is_rejected(tmp_path):
     junk.write_bytes(b"hello world, not a log")
     result = CliRunner().invoke(main, ["convert", str(junk), "--out", str(tmp_path / "ds")])
     assert result.exit_code == 1 and "not a recognised log" in result.output
+
+
+def test_shards_committed_in_the_background_and_a_failed_commit_stops_the_run(
+    exported, tmp_path, monkeypatch
+):
+    plans = plan_inputs([exported / "log.mcap"], None, None)
+    whole = convert(plans, tmp_path / "one", progress=False)
+    split = convert(plans, tmp_path / "three", progress=False, frames_per_shard=1)
+    assert len(whole.manifest.shards) == 1 and len(split.manifest.shards) == 3
+    a, b = Dataset.open(tmp_path / "one"), Dataset.open(tmp_path / "three")
+    for i in range(3):
+        np.testing.assert_array_equal(
+            a.frame(i).lidar["lidar_top"].xyz, b.frame(i).lidar["lidar_top"].xyz
+        )
+
+    from gsf_data.writer import ShardStream
+
+    commit, calls = ShardStream.commit, []
+
+    def failing(self, calibration=None):
+        calls.append(self.name)
+        if len(calls) == 2:
+            raise OSError("disk full (injected)")
+        return commit(self, calibration)
+
+    monkeypatch.setattr(ShardStream, "commit", failing)
+    with pytest.raises(OSError, match="injected"):
+        convert(plans, tmp_path / "cut", progress=False, frames_per_shard=1)
+    assert not (tmp_path / "cut" / "manifest.json").exists()
+    monkeypatch.setattr(ShardStream, "commit", commit)
+    resumed = convert(plans, tmp_path / "cut", progress=False, frames_per_shard=1)
+    assert resumed.manifest.num_frames == 3 and len(resumed.manifest.shards) == 3

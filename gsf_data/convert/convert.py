@@ -10,10 +10,12 @@ are kept and the error reported (with `strict`, nothing is published and the out
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import shutil
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
@@ -162,7 +164,10 @@ class _ShardWriter:
 
     Frames are turned into tables FRAMES_PER_ROW_GROUP at a time and handed to a ShardStream,
     so memory holds a row group rather than a shard; the shards are those `write_shard` would
-    make of the same frames. A shard already committed (a resumed run) is not rewritten.
+    make of the same frames. A shard already committed (a resumed run) is not rewritten. A full
+    shard is committed on a background thread (its last row groups, the footers and fsyncs
+    of ~150 MB of files) while the next one fills; at most one commit is in flight, and
+    `finish` waits for it.
     """
 
     def __init__(self, root: Path, index: int, frames_per_shard: int) -> None:
@@ -175,6 +180,8 @@ class _ShardWriter:
         self.shards: list[str] = []
         self.bytes = 0
         self.total = 0
+        self._committer: ThreadPoolExecutor | None = None
+        self._committing: Future[object] | None = None
 
     def add(self, frame: Frame, calibration: list[SensorCalibration]) -> None:
         if self.first is None:
@@ -205,21 +212,39 @@ class _ShardWriter:
             return
         self._write_batch()
         if self.stream is not None:
-            self.stream.commit(
-                pa.concat_tables(
-                    [calibration_table(log, calibs) for log, calibs in self.calibration.items()]
-                )
+            calibration = pa.concat_tables(
+                [calibration_table(log, calibs) for log, calibs in self.calibration.items()]
             )
+            self._wait_for_commit()
+            if self._committer is None:
+                self._committer = ThreadPoolExecutor(1, "gsf-shard-commit")
+            self._committing = self._committer.submit(self.stream.commit, calibration)
         self.shards.append(shard_of(self.index, len(self.shards)))
         self.batch, self.first, self.stream = [], None, None
         self.count, self.bytes = 0, 0
         self.calibration = {}
 
+    def finish(self) -> None:
+        """End the current shard and wait until every shard is committed."""
+        self.flush()
+        self._wait_for_commit()
+
+    def _wait_for_commit(self) -> None:
+        if self._committing is not None:
+            committing, self._committing = self._committing, None
+            committing.result()
+
     def abort(self) -> None:
-        """Drop the current shard's uncommitted rows (no-op once flushed)."""
+        """Drop the current shard's uncommitted rows (no-op once flushed); a shard already
+        being committed is let finish (it is whole), its error not raised again."""
         if self.stream is not None:
             self.stream.abort()
         self.batch, self.first, self.stream = [], None, None
+        with contextlib.suppress(BaseException):
+            self._wait_for_commit()
+        if self._committer is not None:
+            self._committer.shutdown(wait=True)
+            self._committer = None
 
 
 def _check_sensors(first: Frame, frame: Frame) -> None:
@@ -300,7 +325,7 @@ def convert_input(root: Path, plan: InputPlan, strict: bool, frames_per_shard: i
             )
             result.error = f"{e}; {kept_text}"
         if result.error is None or not strict:
-            writer.flush()
+            writer.finish()
     finally:
         writer.abort()
     result.shards, result.frames = (
