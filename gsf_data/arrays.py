@@ -106,13 +106,24 @@ def binaries(values: Sequence[bytes]) -> pa.Array:
     )
 
 
+def _lists(offsets: np.ndarray, values: pa.Array, valid: np.ndarray | None) -> pa.Array:
+    """A list array of (R + 1,) int32 `offsets` into `values`; valid: (R,) bool, False where a
+    row is null. (`ListArray.from_arrays` with a mask would load pyarrow.compute, ~0.07 s.)"""
+    return pa.Array.from_buffers(
+        pa.list_(values.type),
+        len(offsets) - 1,
+        [validity(valid), pa.py_buffer(np.ascontiguousarray(offsets, dtype=np.int32))],
+        children=[values],
+    )
+
+
 def list_of(values: np.ndarray, value_type: pa.DataType, null: bool = False) -> pa.Array:
     """A one-row list array holding every value of (N,) `values`, sharing its memory where
     it can (or, with `null`, a null row)."""
-    return pa.ListArray.from_arrays(
-        numeric(np.array([0, len(values)], dtype=np.int32), pa.int32()),
+    return _lists(
+        np.array([0, len(values)], dtype=np.int32),
         numeric(values, value_type),
-        mask=booleans([True]) if null else None,
+        np.array([not null]),
     )
 
 
@@ -125,10 +136,7 @@ def optional_lists(rows: Sequence[np.ndarray | None], value_type: pa.DataType) -
     np.cumsum([0 if r is None else np.size(r) for r in rows], out=offsets[1:])
     flat = np.concatenate(present) if present else np.zeros(0, numpy_dtype(value_type))
     valid = np.array([r is not None for r in rows], dtype=bool)
-    mask = None if valid.all() else booleans(~valid)
-    return pa.ListArray.from_arrays(
-        numeric(offsets, pa.int32()), numeric(flat, value_type), mask=mask
-    )
+    return _lists(offsets, numeric(flat, value_type), valid)
 
 
 def fixed_size_lists(rows: Sequence[np.ndarray | None], kind: pa.FixedSizeListType) -> pa.Array:
@@ -140,8 +148,8 @@ def fixed_size_lists(rows: Sequence[np.ndarray | None], kind: pa.FixedSizeListTy
         if row is not None:
             flat[i] = np.asarray(row, dtype=dtype).reshape(-1)
     valid = np.array([r is not None for r in rows], dtype=bool)
-    return pa.FixedSizeListArray.from_arrays(
-        numeric(flat.reshape(-1), value_type), size, mask=None if valid.all() else booleans(~valid)
+    return pa.Array.from_buffers(
+        kind, len(rows), [validity(valid)], children=[numeric(flat.reshape(-1), value_type)]
     )
 
 

@@ -57,7 +57,8 @@ def merge_staged(tables: Sequence[pa.Table], where: str) -> pa.Table:
                 f"{where}: shards disagree on the calibration of (log_id, sensor) {key}; "
                 "expected every shard holding a log to stage the same rows"
             )
-    return table.take(arrays.numeric(np.array(keep, dtype=np.int64), pa.int64()))
+    # row slices, not `take`: take would load pyarrow.compute (~0.07 s) for a few rows
+    return pa.concat_tables([table.slice(i, 1) for i in keep]).combine_chunks()
 
 
 def override(base: pa.Table, child: pa.Table) -> pa.Table:

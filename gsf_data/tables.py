@@ -135,10 +135,12 @@ def boxes_table(
             if sensor in b.num_lidar_points_by_sensor:
                 by_sensor[start : start + len(b), j] = b.num_lidar_points_by_sensor[sensor]
         start += len(b)
+    # built with the schema's own type: a cast afterwards would load pyarrow.compute (~0.07 s)
     sensor_map = pa.MapArray.from_arrays(
         arrays.numeric(np.arange(n + 1, dtype=np.int32) * len(sensors), pa.int32()),
         arrays.strings(sensors * n),
         arrays.numeric(by_sensor.ravel(), pa.int32()),
+        type=schema.BOXES.field("num_lidar_points_by_sensor").type,
     )
     visibility = cat("visibility", np.float32)
     return pa.Table.from_arrays(
@@ -152,7 +154,7 @@ def boxes_table(
                 for name in ("x", "y", "z", "length", "width", "height", "yaw")
             ),
             arrays.numeric(cat("num_lidar_points", np.int32), pa.int32()),
-            sensor_map.cast(schema.BOXES.field("num_lidar_points_by_sensor").type),
+            sensor_map,
             arrays.numeric(visibility, pa.float32(), valid=~np.isnan(visibility)),
             arrays.booleans(cat("valid", bool)),
         ],

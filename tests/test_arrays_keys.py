@@ -66,8 +66,9 @@ def test_empty_is_writable_pool_memory() -> None:
     assert block.shape == (3, 4) and block.flags.c_contiguous and block.sum() == 12
 
 
-def test_converting_a_log_imports_no_pandas(tmp_path) -> None:
-    """pandas costs every conversion process ~0.2 s of start-up; nothing on the path needs it."""
+def test_converting_a_log_imports_no_pandas_nor_compute(tmp_path) -> None:
+    """pandas costs every conversion process ~0.2 s of start-up, pyarrow.compute ~0.07 s;
+    nothing on the path needs either."""
     from gsf_data.convert.export_mcap import export_mcap
     from gsf_data.dataset import Dataset
     from gsf_data.sim.synthesize import SynthSpec, synthesize
@@ -82,10 +83,10 @@ from pathlib import Path
 from gsf_data.convert.convert import convert, plan_inputs
 plan = plan_inputs([Path({str(tmp_path / "log.mcap")!r})], None, None)
 report = convert(plan, Path({str(tmp_path / "out")!r}), progress=False)
-print(report.manifest.num_frames, "pandas" in sys.modules)
+print(report.manifest.num_frames, "pandas" in sys.modules, "pyarrow.compute" in sys.modules)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["2", "False"]
+    assert out.stdout.split() == ["2", "False", "False"]
 
 
 def _keys(pairs: list[tuple[str, int]]) -> FrameKeys:
