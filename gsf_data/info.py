@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow.compute as pc
 
 from gsf_data import component as comp
 from gsf_data.dataset import Dataset
@@ -21,6 +20,9 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
     resolutions {"WxH": count}, encodings}), boxes (count, valid, per_category,
     mean_num_lidar_points) or None, components ({name: files, bytes, source}).
     """
+    # loaded here, not with the module: every gsf-data command imports this one (~0.05 s)
+    import pyarrow.compute as pc
+
     ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
     frames = ds.read_component(comp.FRAMES, columns=["log_id"])
     summary: dict[str, Any] = {

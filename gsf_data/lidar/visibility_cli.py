@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import pyarrow.compute as pc
 
 from gsf_data.cli_options import executor_options
 from gsf_data.dataset import Dataset
@@ -55,7 +54,7 @@ def visibility_command(
     except DatasetError as e:
         click.echo(f"error: {e}", err=True)
         raise SystemExit(1) from None
-    valid = int(pc.sum(boxes.column("valid")).as_py() or 0)
+    valid = sum(chunk.true_count for chunk in boxes.column("valid").chunks)
     click.echo(
         f"wrote {root}: {boxes.num_rows} boxes, {valid} valid "
         f"(visible fraction >= {threshold:g}), lidar {manifest.provenance['spec']['lidar']}"
