@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from gsf_data import entry_point
 from gsf_data.cli_options import executor_options
 from gsf_data.convert.cli import convert_command, export_mcap_command
 from gsf_data.errors import DatasetError
@@ -301,3 +302,8 @@ def lidar_stats_command(
 main.add_command(visibility_command)
 main.add_command(convert_command)
 main.add_command(export_mcap_command)
+
+
+def run() -> None:
+    """The `gsf-data` program (pyproject's entry point)."""
+    entry_point.run(main)

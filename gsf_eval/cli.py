@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 
+from gsf_data import entry_point
 from gsf_data.errors import DatasetError
 from gsf_eval.average_precision import AP_STYLES
 from gsf_eval.errors import EvaluationError
@@ -177,3 +178,8 @@ def compare_command(run_dirs: tuple[Path, ...], out: Path, **options: Any) -> No
     write_comparison(runs, out)
     click.echo(comparison_markdown(runs), nl=False)
     click.echo(f"wrote {out}")
+
+
+def run() -> None:
+    """The `gsf-eval` program (pyproject's entry point)."""
+    entry_point.run(main)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from gsf_data import entry_point
 from gsf_model.config import ConfigError, load_config, shipped_configs
 
 
@@ -224,3 +225,8 @@ def ablate_command(
     except (ConfigError, EvaluationError, ValueError, FileNotFoundError, KeyError) as e:
         raise click.ClickException(str(e)) from None
     click.echo(f"comparison: {out / COMPARE_DIR} ({SWEEP_TABLE}, comparison.md, plot)")
+
+
+def run() -> None:
+    """The `gsf-model` program (pyproject's entry point)."""
+    entry_point.run(main)
