@@ -563,6 +563,11 @@ class _ReadBackHash:
             self._digest.update(view[:n])
             self.size += n
 
+    def sync(self) -> None:
+        """Flush the file's data written so far to disk (through the read descriptor: a sync
+        acts on the file, whichever descriptor names it; macOS has fsync only)."""
+        getattr(os, "fdatasync", os.fsync)(self._file.fileno())
+
     def hexdigest(self) -> str:
         return self._digest.hexdigest()
 
@@ -604,7 +609,7 @@ class ParquetFile:
 
     def write(self, table: pa.Table) -> None:
         """Append `table` as one row group (nothing for an empty table). With a `hasher`, the
-        new bytes are hashed there, beside the next row group's encoding."""
+        new bytes are hashed there, beside the next row group's encoding, and sent to disk."""
         assert self._writer is not None
         if table.num_rows:
             self._writer.write_table(table, row_group_size=table.num_rows)
@@ -615,7 +620,15 @@ class ParquetFile:
                 self._hash.update(upto)
             else:
                 self._hashing = [f for f in self._hashing if not f.done()]
-                self._hashing.append(self._hasher.submit(self._hash.update, upto))
+                self._hashing.append(self._hasher.submit(self._settle, upto))
+
+    def _settle(self, upto: int) -> None:
+        """Hash the file up to byte `upto` and flush those bytes to disk, so that `close`
+        waits for the last row group only: left to the final fsync, a shard's ~250 MB all went
+        to disk then, in series with the end of the job (the kernel starts write-back of dirty
+        pages late on a machine with memory to spare)."""
+        self._hash.update(upto)
+        self._hash.sync()
 
     def close(self) -> FileRecord:
         assert self._writer is not None
