@@ -1,11 +1,13 @@
 """Convert speed and memory against the floor: reading and decoding the same MCAP messages
 with the mcap library alone.
 
-An MCAP is built from a small synthetic dataset by export-mcap's message builders, repeating
-its frames with fresh timestamps until it reaches --mb megabytes (so building stays cheap);
+An MCAP is built from a small synthetic dataset by export-mcap's message builders, cycling
+through its DISTINCT_FRAMES frames with fresh timestamps until it reaches --mb megabytes (so
+building stays cheap; a row group of converted frames never holds the same sweep twice, which
+would flatter Parquet's compression);
 then, each in its own process so peak RSS and CPU time are its own, (a) the floor: every
-message read and CDR-decoded with mcap + mcap-ros2-support, and (b) `gsf_data.convert.convert`
-of the file. Each is run --repeat times, alternating, and the medians are reported; with
+message read and CDR-decoded with mcap + mcap-ros2-support, and (b) `gsf-data convert` of the
+file, run as its console script runs it (progress bar and summary lines included). Each is run --repeat times, alternating, and the medians are reported; with
 several --mb sizes, one result per size (memory should be flat in log size). The floor reads
 with the mcap library's defaults (no CRC checks); convert checks the chunk and data-section
 CRCs as it always does. Where the time goes: docs/convert.md, "Speed and memory".
@@ -27,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+DISTINCT_FRAMES = 20
+
 
 def build_mcap(work: Path, target_mb: float) -> Path:
     from mcap_ros2.writer import Writer
@@ -37,10 +41,12 @@ def build_mcap(work: Path, target_mb: float) -> Path:
     from gsf_data.sim.synthesize import SynthSpec, synthesize
 
     synth = work / "synth"
-    spec = SynthSpec(logs=1, frames=2, rig="stereo", image_width=320, image_height=180)
+    spec = SynthSpec(
+        logs=1, frames=DISTINCT_FRAMES, rig="stereo", image_width=320, image_height=180
+    )
     synthesize(synth, spec, progress=False)
     ds = Dataset.open(synth)
-    frames = [ds.frame(i) for i in range(2)]
+    frames = [ds.frame(i) for i in range(DISTINCT_FRAMES)]
     calibration = ds.calibration(frames[0].log_id)
     path = work / "bench.mcap"
     with open(path, "wb") as stream:
@@ -56,7 +62,7 @@ def build_mcap(work: Path, target_mb: float) -> Path:
         writer.write_message("/tf_static", schemas[types[0]], {"transforms": static}, t0)
         i = 0
         while stream.tell() < target_mb * 1e6:
-            frame = frames[i % 2]
+            frame = frames[i % DISTINCT_FRAMES]
             ns = t0 + i * 100_000_000
             pose = ex._transform(ex.WORLD_FRAME, ex.EGO_FRAME, frame.world_from_ego, ns)
             writer.write_message("/tf", schemas[types[0]], {"transforms": [pose]}, ns)
@@ -97,11 +103,20 @@ def _peak_rss_mb() -> float:
 
 
 def run_convert(path: str, out: str) -> None:
-    from gsf_data.convert.convert import convert, plan_inputs
+    """`gsf-data convert PATH --out OUT`, as its console script runs it (gsf_data.cli.run)."""
+    import atexit
 
-    report = convert(plan_inputs([Path(path)], None, None), out, progress=False)
-    print(report.manifest.num_frames)
-    print(_peak_rss_mb())
+    from gsf_data.cli import run
+    from gsf_data.manifest import Manifest
+
+    def report() -> None:
+        # the command prints its own lines first: measure() reads the last two words
+        print(Manifest.load(Path(out)).num_frames)
+        print(_peak_rss_mb())
+
+    atexit.register(report)
+    sys.argv = ["gsf-data", "convert", path, "--out", out]
+    run()
 
 
 def measure(args: list[str]) -> tuple[float, float, float, str]:
@@ -120,7 +135,7 @@ def measure(args: list[str]) -> tuple[float, float, float, str]:
         if child.returncode:
             err.seek(0)
             raise RuntimeError(f"{args[:2]} failed:\n{err.read().decode(errors='replace')}")
-    count, peak = out.split()
+    count, peak = out.split()[-2:]
     return seconds, usage.ru_utime + usage.ru_stime, float(peak), count
 
 
