@@ -51,7 +51,7 @@ def _message(layout, rows, width, big_endian, pad_point, pad_row, values):
 @st.composite
 def clouds(draw):
     extras = draw(st.lists(st.sampled_from(EXTRA_TYPES), max_size=3))
-    # float32 coordinates take the numba gather, float64 ones the numpy path
+    # float32 coordinates are gathered from their strided views, float64 ones from cast copies
     axis_type = draw(st.sampled_from([7, 7, 8]))
     layout = [(axis, axis_type) for axis in "xyz"]
     layout.append(("intensity", draw(st.sampled_from([2, 4, 7]))))

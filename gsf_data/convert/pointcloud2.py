@@ -187,38 +187,32 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
     # the tables, in Arrow's pool (filled once per sweep: no fresh pages to fault in each time)
     n = len(points)
     columns = arrays.empty((4, n), np.float32)
-    sources = [points[axis] for axis in "xyz"]
-    sources.append(points[intensity_name] if intensity_name else sources[0])
+    sources = _float32_fields(points, [*"xyz", *([intensity_name] if intensity_name else [])])
+    if not intensity_name:
+        sources.append(sources[0])  # not read: with_intensity is False
     ring = _native_int(points, ring_name)
     azimuth = _native_int(points, azimuth_name)
+    ring_out = arrays.empty(n if ring is not None else 1, np.int16)
+    azimuth_out = arrays.empty(n if azimuth is not None else 1, np.int32)
+    kept = _gather_finite(
+        *sources,
+        _NO_RING if ring is None else ring,
+        _NO_AZIMUTH if azimuth is None else azimuth,
+        intensity_name is not None,
+        ring is not None,
+        azimuth is not None,
+        columns,
+        ring_out,
+        azimuth_out,
+    )
+    # the fields not gathered (time; ring or azimuth of other types) are selected by this mask
+    keep = None if kept == n else _finite(sources, intensity_name is not None)
     gathered: dict[str | None, np.ndarray] = {}
-    if all(v.dtype == np.float32 and v.dtype.isnative for v in sources):
-        ring_out = arrays.empty(n if ring is not None else 1, np.int16)
-        azimuth_out = arrays.empty(n if azimuth is not None else 1, np.int32)
-        kept = _gather_finite(
-            *sources,
-            _NO_RING if ring is None else ring,
-            _NO_AZIMUTH if azimuth is None else azimuth,
-            intensity_name is not None,
-            ring is not None,
-            azimuth is not None,
-            columns,
-            ring_out,
-            azimuth_out,
-        )
-        keep = None if kept == n else _finite(sources, intensity_name is not None)
-        if ring is not None:
-            gathered[ring_name] = ring_out[:kept]
-        if azimuth is not None:
-            gathered[azimuth_name] = azimuth_out[:kept]
-    else:
-        for row, values in zip(columns, sources, strict=True):
-            row[:] = values
-        finite = _finite(columns, intensity_name is not None)
-        keep = None if finite.all() else finite
-        if keep is not None:
-            columns[:, : int(keep.sum())] = columns[:, keep]
-    count = n if keep is None else int(keep.sum())
+    if ring is not None:
+        gathered[ring_name] = ring_out[:kept]
+    if azimuth is not None:
+        gathered[azimuth_name] = azimuth_out[:kept]
+    count = kept
 
     def other(name: str | None, dtype: type) -> np.ndarray | None:
         if name is None:
@@ -242,6 +236,17 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
 # stand-ins for an absent ring or azimuth field, so the gather compiles for few argument types
 _NO_RING = np.zeros(1, np.int16)
 _NO_AZIMUTH = np.zeros(1, np.int32)
+
+
+def _float32_fields(points: np.ndarray, names: Sequence[str]) -> list[np.ndarray]:
+    """The fields as native float32 arrays: their strided views when all are (the common
+    layouts), else cast copies of all (float64, big-endian or integer fields), so the gather
+    is compiled for two kinds of arguments only. A float64 beyond float32's range becomes inf
+    here and is dropped, as it could not be stored."""
+    fields = [points[name] for name in names]
+    if all(f.dtype == np.float32 and f.dtype.isnative for f in fields):
+        return fields
+    return [f.astype(np.float32) for f in fields]
 
 
 def _native_int(points: np.ndarray, name: str | None) -> np.ndarray | None:
