@@ -4,13 +4,13 @@ with the mcap library alone.
 An MCAP is built from a small synthetic dataset by export-mcap's message builders, cycling
 through its DISTINCT_FRAMES frames with fresh timestamps until it reaches --mb megabytes (so
 building stays cheap; a row group of converted frames never holds the same sweep twice, which
-would flatter Parquet's compression);
-then, each in its own process so peak RSS and CPU time are its own, (a) the floor: every
-message read and CDR-decoded with mcap + mcap-ros2-support, and (b) `gsf-data convert` of the
-file, run as its console script runs it (progress bar and summary lines included). Each is run --repeat times, alternating, and the medians are reported; with
-several --mb sizes, one result per size (memory should be flat in log size). The floor reads
-with the mcap library's defaults (no CRC checks); convert checks the chunk and data-section
-CRCs as it always does. Where the time goes: docs/convert.md, "Speed and memory".
+would flatter Parquet's compression). Then, each in its own process so peak RSS and CPU time
+are its own: (a) the floor, every message read and CDR-decoded with mcap + mcap-ros2-support,
+and (b) `gsf-data convert` of the file, run as its console script runs it (progress bar and
+summary lines included). Each is run --repeat times, alternating, and the medians are
+reported; with several --mb sizes, one result per size (memory should be flat in log size).
+The floor reads with the mcap library's defaults (no CRC checks); convert checks the chunk and
+data-section CRCs as it always does. Where the time goes: docs/convert.md, "Speed and memory".
 
     .venv/bin/python benchmarks/bench_convert.py [--mb 300 600 1200] [--repeat 3] [--work DIR]
 """

@@ -62,6 +62,10 @@ COMPRESSION = "zstd"
 # column) rather than Parquet's default 1 MiB: fewer page headers and level runs to write, and
 # readers decode whole row groups anyway.
 DATA_PAGE_BYTES = 8 * 2**20
+# A streamed file is flushed to disk whenever this much of it is unsynced, so its final fsync
+# waits for at most this much; each sync has a fixed cost (a journal commit, a round trip on a
+# network file system), hence not after every row group.
+SYNC_BYTES = 32 * 2**20
 
 
 @dataclass(frozen=True)
@@ -606,6 +610,7 @@ class ParquetFile:
         self.rows = 0
         self._hasher = hasher
         self._hashing: list[Future[None]] = []
+        self._synced = 0
 
     def write(self, table: pa.Table) -> None:
         """Append `table` as one row group (nothing for an empty table). With a `hasher`, the
@@ -623,12 +628,14 @@ class ParquetFile:
                 self._hashing.append(self._hasher.submit(self._settle, upto))
 
     def _settle(self, upto: int) -> None:
-        """Hash the file up to byte `upto` and flush those bytes to disk, so that `close`
-        waits for the last row group only: left to the final fsync, a shard's ~250 MB all went
+        """Hash the file up to byte `upto`, and flush it to disk once SYNC_BYTES are unsynced,
+        so that `close` waits for little: left to the final fsync, a shard's ~250 MB all went
         to disk then, in series with the end of the job (the kernel starts write-back of dirty
         pages late on a machine with memory to spare)."""
         self._hash.update(upto)
-        self._hash.sync()
+        if self._hash.size - self._synced >= SYNC_BYTES:
+            self._hash.sync()
+            self._synced = self._hash.size
 
     def close(self) -> FileRecord:
         assert self._writer is not None

@@ -9,6 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 from dataset_factory import LIDAR, make_log
 
+from gsf_data import component as comp
 from gsf_data import writer
 from gsf_data.points_in_boxes import count_points_in_boxes, count_points_in_boxes_xyz
 from gsf_data.se3 import transform_points
@@ -42,6 +43,29 @@ def test_stream_writes_the_bytes_write_shard_writes(tmp_path: Path, background: 
     assert record == committed_shard(tmp_path / "whole", "part-00000")
     boxes = pq.ParquetFile(tmp_path / "stream" / "boxes" / "part-00000.parquet")
     assert boxes.num_row_groups == 2
+
+
+def test_stream_flushes_files_to_disk_as_they_grow(tmp_path: Path, monkeypatch) -> None:
+    """Each file is synced once SYNC_BYTES of it are unsynced (here: after every row group),
+    not only at close, and the bytes are those of an unsynced write."""
+    log = make_log("log-a", "train", 12, np.random.default_rng(7))
+    synced: list[int] = []
+    sync = getattr(writer.os, "fdatasync", writer.os.fsync)
+
+    def counting(fd: int) -> None:
+        synced.append(fd)
+        sync(fd)
+
+    monkeypatch.setattr(writer, "SYNC_BYTES", 1)
+    monkeypatch.setattr(writer.os, "fdatasync", counting, raising=False)
+    stream = ShardStream(tmp_path / "stream", "part-00000")
+    for start in range(0, len(log.frames), FRAMES_PER_ROW_GROUP):
+        stream.append(frame_tables(log.frames[start : start + FRAMES_PER_ROW_GROUP]))
+    stream.commit(calibration_table(log.log_id, log.calibration))
+    per_frame_files = [n for n in frame_tables(log.frames[:1]) if comp.is_per_frame(n)]
+    assert len(synced) >= 3 * len(per_frame_files)  # three row groups of each
+    write_shard(tmp_path / "whole", "part-00000", frame_tables(log.frames))
+    assert _files(tmp_path / "stream") == _files(tmp_path / "whole")
 
 
 def test_stream_abort_leaves_nothing(tmp_path: Path) -> None:
