@@ -58,7 +58,8 @@ def merge_staged(tables: Sequence[pa.Table], where: str) -> pa.Table:
                 "expected every shard holding a log to stage the same rows"
             )
     # row slices, not `take`: take would load pyarrow.compute (~0.07 s) for a few rows
-    return pa.concat_tables([table.slice(i, 1) for i in keep]).combine_chunks()
+    parts = [table.slice(0, 0), *(table.slice(i, 1) for i in keep)]  # the empty one: no rows
+    return pa.concat_tables(parts).combine_chunks()
 
 
 def override(base: pa.Table, child: pa.Table) -> pa.Table:
