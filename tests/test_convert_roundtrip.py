@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from dataset_compare import assert_same_frames
 
 from gsf_data.cli import main
 from gsf_data.convert.convert import convert, plan_inputs
@@ -34,35 +35,8 @@ def test_round_trip_reproduces_the_dataset(exported, tmp_path):
     assert result.exit_code == 0, result.output
     assert "[lidar.lidar_top]" in result.output  # the derived topic map is printed
     a, b = Dataset.open(exported / "synth"), Dataset.open(tmp_path / "rt")
-    assert a.manifest.num_frames == b.manifest.num_frames == 3
-    assert a.lidar_sensors == b.lidar_sensors and a.camera_sensors == b.camera_sensors
-    for i in range(3):
-        fa, fb = a.frame(i), b.frame(i)
-        assert fa.timestamp_ns == fb.timestamp_ns
-        np.testing.assert_allclose(fa.world_from_ego, fb.world_from_ego, atol=1e-12)
-        for name, scan in fa.lidar.items():
-            np.testing.assert_array_equal(scan.xyz, fb.lidar[name].xyz)
-            np.testing.assert_array_equal(scan.intensity, fb.lidar[name].intensity)
-            np.testing.assert_array_equal(scan.ring, fb.lidar[name].ring)
-            np.testing.assert_array_equal(scan.azimuth_idx, fb.lidar[name].azimuth_idx)
-        for name, image in fa.camera.items():
-            assert image.data == fb.camera[name].data
-        for name, calib in fa.calibration.items():
-            np.testing.assert_allclose(
-                calib.ego_from_sensor, fb.calibration[name].ego_from_sensor, atol=1e-12
-            )
-            if calib.K is not None:
-                np.testing.assert_array_equal(calib.K, fb.calibration[name].K)
-                assert (calib.width, calib.height) == (
-                    fb.calibration[name].width,
-                    fb.calibration[name].height,
-                )
-        ba, bb = fa.boxes, fb.boxes
-        assert list(ba.track_id) == list(bb.track_id) and list(ba.category) == list(bb.category)
-        np.testing.assert_allclose(ba.centers, bb.centers, atol=1e-12)
-        np.testing.assert_allclose(ba.dims, bb.dims, atol=1e-12)
-        np.testing.assert_allclose(ba.yaw, bb.yaw, atol=1e-9)
-        np.testing.assert_array_equal(ba.num_lidar_points, bb.num_lidar_points)
+    assert a.manifest.num_frames == 3
+    assert_same_frames(a, b)
 
 
 def test_converted_lidar_encodings_are_those_format_md_documents(exported, tmp_path):
