@@ -35,6 +35,14 @@ from gsf_data.shard_jobs import Executor
     default=None,
     help="Input kind (default: recognised from content).",
 )
+@click.option(
+    "--labels",
+    "labels_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Parquet file of 3D labels in the boxes schema, keyed by the converted (log_id, "
+    "frame_id); replaces MarkerArray boxes.",
+)
 @executor_options
 @click.option("--strict", is_flag=True, help="Publish nothing if any input is corrupt.")
 @click.option(
@@ -49,6 +57,7 @@ def convert_command(
     out: Path,
     map_path: Path | None,
     from_kind: str | None,
+    labels_path: Path | None,
     executor: Executor,
     strict: bool,
     frames_per_shard: int,
@@ -59,7 +68,7 @@ def convert_command(
 
     try:
         topic_map = None if map_path is None else load_topic_map(map_path)
-        plans = plan_inputs(list(inputs), from_kind, topic_map)
+        plans = plan_inputs(list(inputs), from_kind, topic_map, labels_path)
         shown: set[str] = set()
         for plan in plans:
             if plan.derived_map and plan.topic_map is not None:
@@ -87,6 +96,8 @@ def convert_command(
             )
         if r.invalid_points:
             line += f"; {r.invalid_points} NaN/inf points dropped"
+        if r.labels_without_frame:
+            line += f"; {r.labels_without_frame} labelled frames beyond the log's frames"
         if r.identity_poses:
             line += "; no pose source (tf above the ego frame or odometry): identity poses"
         click.echo(line)

@@ -27,6 +27,7 @@ from gsf_data.atomic import atomic_write_bytes
 from gsf_data.convert.detect import detect
 from gsf_data.convert.errors import ConversionError, CorruptInputError
 from gsf_data.convert.frames import FrameAssembler
+from gsf_data.convert.labels import check_label_logs, labels_by_frame
 from gsf_data.convert.messages import TopicInfo
 from gsf_data.convert.topic_map import TopicMap, default_topic_map
 from gsf_data.frame import Frame, SensorCalibration
@@ -48,8 +49,8 @@ _OUR_ENTRIES = {STAGING_DIR, "frames", "lidar", "camera", "boxes", "calibration.
 
 @dataclass(frozen=True)
 class InputPlan:
-    """One input: its index (shard prefix), path, kind, log id, and for logs the topic map and
-    the topics it skips ((topic, type) pairs)."""
+    """One input: its index (shard prefix), path, kind, log id, and for logs the topic map,
+    the topics it skips ((topic, type) pairs) and the labels file its boxes come from."""
 
     index: int
     path: str
@@ -58,6 +59,7 @@ class InputPlan:
     topic_map: TopicMap | None = None
     skipped: tuple[tuple[str, str], ...] = ()
     derived_map: bool = False
+    labels: str | None = None
 
 
 @dataclass
@@ -76,6 +78,7 @@ class InputResult:
     identity_poses: bool = False
     sensors: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     missing_files: list[str] = field(default_factory=list)
+    labels_without_frame: int = 0
 
 
 @dataclass(frozen=True)
@@ -117,14 +120,26 @@ def open_source(path: Path, kind: str) -> Any:
 
 
 def plan_inputs(
-    paths: Sequence[Path], from_kind: str | None, topic_map: TopicMap | None
+    paths: Sequence[Path],
+    from_kind: str | None,
+    topic_map: TopicMap | None,
+    labels: Path | str | None = None,
 ) -> list[InputPlan]:
-    """Detect each input's kind and its topic map (the given one, or one derived per log)."""
+    """Detect each input's kind and its topic map (the given one, or one derived per log).
+
+    labels: a labels file in the boxes schema (`convert.labels`) whose boxes replace the
+    logs' MarkerArray boxes; for message logs only (KITTI and nuScenes bring their own).
+    """
     plans, taken = [], set()
     for index, path in enumerate(paths):
         path = Path(path)
         kind = from_kind or detect(path)
         if from_kind in ("kitti", "nuscenes") or kind in ("kitti", "nuscenes"):
+            if labels is not None:
+                raise ConversionError(
+                    f"{path}: --labels applies to MCAP and bag logs; {kind} inputs bring their "
+                    "own labels"
+                )
             plans.append(InputPlan(index, str(path), kind, _log_id(path, taken)))
             continue
         if not path.exists():
@@ -139,9 +154,18 @@ def plan_inputs(
         )
         plans.append(
             InputPlan(
-                index, str(path), kind, _log_id(path, taken), chosen, skipped, topic_map is None
+                index,
+                str(path),
+                kind,
+                _log_id(path, taken),
+                chosen,
+                skipped,
+                topic_map is None,
+                None if labels is None else str(labels),
             )
         )
+    if labels is not None:
+        check_label_logs(labels, [p.log_id for p in plans])
     return plans
 
 
@@ -264,7 +288,8 @@ def _log_frames(
     after yielding the frames assembled from the messages before the bad record."""
     assert plan.topic_map is not None
     source = open_source(Path(plan.path), plan.kind)
-    assembler = FrameAssembler(plan.topic_map, plan.log_id, plan.path)
+    labels = None if plan.labels is None else labels_by_frame(plan.labels, plan.log_id)
+    assembler = FrameAssembler(plan.topic_map, plan.log_id, plan.path, labels)
     stats_out["assembler"] = assembler
     wanted = plan.topic_map.topics()
     try:
@@ -337,6 +362,7 @@ def convert_input(root: Path, plan: InputPlan, strict: bool, frames_per_shard: i
         result.misses = dict(assembler.stats.misses)
         result.invalid_points = assembler.stats.invalid_points
         result.identity_poses = assembler.stats.identity_poses
+        result.labels_without_frame = assembler.stats.labels_without_frame
     result.missing_files = list(stats.get("missing_files", []))
     if calibration:
         result.sensors = _sensor_info(calibration)
@@ -358,21 +384,28 @@ def _load_result(root: Path, index: int) -> InputResult | None:
 
 
 def fingerprint(plans: Sequence[InputPlan]) -> list[dict[str, Any]]:
-    """What determines the output: each input's path, size, mtime, kind and topic map."""
+    """What determines the output: each input's path, size, mtime, kind and topic map, and
+    its labels file (path, size, mtime) where it has one."""
     out = []
     for p in plans:
-        path = Path(p.path)
-        stat = path.stat()
-        out.append(
-            {
-                "path": str(path.resolve()),
-                "bytes": stat.st_size if path.is_file() else None,
-                "mtime_ns": stat.st_mtime_ns,
-                "kind": p.kind,
-                "topic_map": None if p.topic_map is None else p.topic_map.to_toml(),
-            }
-        )
+        entry = _file_print(Path(p.path))
+        entry |= {
+            "kind": p.kind,
+            "topic_map": None if p.topic_map is None else p.topic_map.to_toml(),
+        }
+        if p.labels is not None:
+            entry["labels"] = _file_print(Path(p.labels))
+        out.append(entry)
     return out
+
+
+def _file_print(path: Path) -> dict[str, Any]:
+    stat = path.stat()
+    return {
+        "path": str(path.resolve()),
+        "bytes": stat.st_size if path.is_file() else None,
+        "mtime_ns": stat.st_mtime_ns,
+    }
 
 
 def _remove_output(root: Path, existed: bool) -> None:

@@ -61,15 +61,27 @@ class AssemblyStats:
     messages: collections.Counter[str] = field(default_factory=collections.Counter)
     invalid_points: int = 0
     identity_poses: bool = False
+    labels_without_frame: int = 0
 
 
 class FrameAssembler:
-    """Turns a log's message stream into gsf Frames (see the module docstring)."""
+    """Turns a log's message stream into gsf Frames (see the module docstring).
 
-    def __init__(self, topic_map: TopicMap, log_id: str, where: str) -> None:
+    labels: {frame_id: boxes} from a labels file (`convert.labels`), which then replace the
+    MarkerArray boxes: every frame gets its labelled boxes (none where it has no rows).
+    """
+
+    def __init__(
+        self,
+        topic_map: TopicMap,
+        log_id: str,
+        where: str,
+        labels: dict[int, Boxes] | None = None,
+    ) -> None:
         self.map = topic_map
         self.log_id = log_id
         self.where = where
+        self.labels = labels
         self.tf = TfTree()
         self.stats = AssemblyStats()
         self._lidar_of = {lidar.topic: lidar for lidar in topic_map.lidars}
@@ -149,6 +161,8 @@ class FrameAssembler:
             frame = self._assemble(self._pending.popleft())
             if frame is not None:
                 yield frame
+        if self.labels is not None:
+            self.stats.labels_without_frame = sum(f >= self._next_frame_id for f in self.labels)
 
     def _add_odometry(self, msg: Any, stamp: int) -> None:
         pose = msg.pose.pose
@@ -216,7 +230,10 @@ class FrameAssembler:
         if self._calibration is None:
             self._calibration = self._calibrate(ego, sweep.stamp)
         world_from_ego = self._pose(ego, sweep.stamp)
-        boxes = self._boxes(ego, sweep.stamp, scans) if self.map.boxes_topic else None
+        if self.labels is not None:
+            boxes = self._labelled(self._next_frame_id, scans)
+        else:
+            boxes = self._boxes(ego, sweep.stamp, scans) if self.map.boxes_topic else None
         frame = Frame(
             log_id=self.log_id,
             frame_id=self._next_frame_id,
@@ -334,6 +351,28 @@ class FrameAssembler:
         centers = transform_points(ego_from_marker, marker.centers)
         rotations = ego_from_marker[:3, :3] @ marker.rotations  # (N, 3, 3), ego frame
         yaw = np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])
+        return self._counted(marker.track_id, marker.category, centers, marker.dims, yaw, scans)
+
+    def _labelled(self, frame: int, scans: dict[str, LidarScan]) -> Boxes:
+        assert self.labels is not None
+        boxes = self.labels.get(frame)
+        if boxes is None or len(boxes) == 0:
+            return Boxes.empty()
+        return self._counted(
+            boxes.track_id, boxes.category, boxes.centers, boxes.dims, boxes.yaw, scans
+        )
+
+    def _counted(
+        self,
+        track_id: np.ndarray,
+        category: np.ndarray,
+        centers: np.ndarray,
+        dims: np.ndarray,
+        yaw: np.ndarray,
+        scans: dict[str, LidarScan],
+    ) -> Boxes:
+        """Boxes (ego frame: (N, 3) centres, (N, 3) length/width/height, (N,) yaw) with their
+        points counted in each sweep."""
         assert self._calibration is not None
         ego_from_sensor = {c.sensor: c.ego_from_sensor for c in self._calibration}
         # each point is mapped to the ego frame inside the counter: no float64 copy of sweeps
@@ -343,19 +382,14 @@ class FrameAssembler:
                 scan.y,
                 scan.z,
                 centers,
-                marker.dims,
+                dims,
                 yaw,
                 boxes_from_points=ego_from_sensor[name],
             )
             for name, scan in scans.items()
         }
         return Boxes.create(
-            marker.track_id,
-            marker.category,
-            centers,
-            marker.dims,
-            yaw,
-            num_lidar_points_by_sensor=counts,
+            track_id, category, centers, dims, yaw, num_lidar_points_by_sensor=counts
         )
 
 
