@@ -169,3 +169,77 @@ def test_shards_committed_in_the_background_and_a_failed_commit_stops_the_run(
     monkeypatch.setattr(ShardStream, "commit", commit)
     resumed = convert(plans, tmp_path / "cut", progress=False, frames_per_shard=1)
     assert resumed.manifest.num_frames == 3 and len(resumed.manifest.shards) == 3
+
+
+def _filtered_copy(source, out, keep):
+    """`source` MCAP rewritten with only the messages for which keep(topic, index on topic)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(source, "rb") as f, open(out, "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="ros2", library="gsf tests")
+        schemas, channels, seen = {}, {}, {}
+        for schema, channel, message in make_reader(f).iter_messages():
+            index = seen[channel.topic] = seen.get(channel.topic, -1) + 1
+            if not keep(channel.topic, index):
+                continue
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(
+                    schema.name, schema.encoding, schema.data
+                )
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id]
+                )
+            writer.add_message(
+                channels[channel.id], message.log_time, message.data, message.publish_time
+            )
+        writer.finish()
+    return out
+
+
+def test_a_camera_without_camera_info_stops_with_what_is_missing(exported, tmp_path):
+    path = _filtered_copy(
+        exported / "log.mcap",
+        tmp_path / "no_info.mcap",
+        lambda topic, _: "right/camera_info" not in topic,
+    )
+    topic_map = plan_inputs([exported / "log.mcap"], None, None)[0].topic_map
+    result = CliRunner().invoke(
+        main,
+        [
+            "convert",
+            str(path),
+            "--out",
+            str(tmp_path / "ds"),
+            "--map",
+            str(_saved(topic_map, tmp_path)),
+        ],
+    )
+    assert result.exit_code == 1
+    assert "missing calibration of camera 'stereo_right'" in result.output
+    assert "no sensor_msgs/CameraInfo on /stereo_right/camera_info" in result.output
+    assert not (tmp_path / "ds").exists()
+
+
+def test_sweeps_without_an_image_within_tolerance_are_counted_and_reported(exported, tmp_path):
+    # the left camera's second image is missing: that sweep makes no frame
+    path = _filtered_copy(
+        exported / "log.mcap",
+        tmp_path / "gap.mcap",
+        lambda topic, index: not (topic == "/stereo_left/image/compressed" and index == 1),
+    )
+    result = CliRunner().invoke(main, ["convert", str(path), "--out", str(tmp_path / "ds")])
+    assert result.exit_code == 0, result.output
+    assert "2 frames" in result.output
+    assert "sweeps without a match within tolerance: stereo_left 1" in result.output
+    source, converted = Dataset.open(exported / "synth"), Dataset.open(tmp_path / "ds")
+    stamps = [converted.frame(i).timestamp_ns for i in range(2)]
+    assert stamps == [source.frame(0).timestamp_ns, source.frame(2).timestamp_ns]
+
+
+def _saved(topic_map, folder):
+    path = folder / "topics.toml"
+    path.write_text(topic_map.to_toml())
+    return path
