@@ -9,6 +9,7 @@ Transforms are 4x4 float64 `parent_from_child` matrices, metres.
 from __future__ import annotations
 
 import bisect
+import itertools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -191,11 +192,12 @@ class TfTree:
         )
         return common is not None and all(f in self.static for f in edges)
 
-    def _root_from(self, frame: str, t: int | None) -> dict[str, np.ndarray]:
-        """{ancestor: ancestor_from_frame} for frame and each ancestor."""
-        out = {frame: np.eye(4)}
-        current, pose = frame, np.eye(4)
-        for parent in self.chain(frame)[1:]:
+    def _up_to(self, frame: str, ancestor: str, t: int | None) -> np.ndarray:
+        """(4, 4) ancestor_from_frame, through the edges between them only (those above the
+        ancestor are neither needed nor evaluated)."""
+        pose = np.eye(4)
+        chain = self.chain(frame)
+        for current, parent in itertools.pairwise(chain[: chain.index(ancestor) + 1]):
             if current in self.static:
                 edge = self.static[current][1]
             else:
@@ -204,9 +206,7 @@ class TfTree:
                 edge, clamped = self.dynamic[current].at(t)
                 self.num_clamped += int(clamped)
             pose = edge @ pose
-            out[parent] = pose
-            current = parent
-        return out
+        return pose
 
     def lookup(self, target: str, source: str, t: int | None = None) -> np.ndarray:
         """(4, 4) `target_from_source` at time t (ns); t None: static edges only.
@@ -215,17 +215,15 @@ class TfTree:
         """
         if target == source:
             return np.eye(4)
-        from_source = self._root_from(source, t)
-        from_target = self._root_from(target, t)
-        common = next((f for f in self.chain(source) if f in from_target), None)
+        chain_target = self.chain(target)
+        common = next((f for f in self.chain(source) if f in chain_target), None)
         if common is None:
             raise LookupError(
                 f"no tf path between {target!r} and {source!r}; known frames: "
                 f"{sorted(self.frames) or 'none'}"
             )
-        common_from_target = from_target[common]
-        target_from_common = np.linalg.inv(common_from_target)
-        return target_from_common @ from_source[common]
+        target_from_common = np.linalg.inv(self._up_to(target, common, t))
+        return target_from_common @ self._up_to(source, common, t)
 
     def has_dynamic_above(self, frame: str) -> bool:
         """Whether any edge between frame and its root is dynamic (a pose source)."""
