@@ -200,6 +200,7 @@ def parse_topic_map(data: dict[str, Any], where: str) -> TopicMap:
     lidars: list[LidarTopic] = []
     reference: list[LidarTopic] = []
     for name, table in lidar_tables.items():
+        _known_keys(table, {"topic", "reference", "tolerance_ms"}, f"{where}: [lidar.{name}]")
         topic = _string(table, "topic", f"{where}: [lidar.{name}]")
         lidar = LidarTopic(name, topic, float(table.get("tolerance_ms", DEFAULT_TOLERANCE_MS)))
         (reference if table.get("reference") else lidars).append(lidar)
@@ -211,6 +212,7 @@ def parse_topic_map(data: dict[str, Any], where: str) -> TopicMap:
     cameras = []
     for name, table in data.get("camera", {}).items():
         context = f"{where}: [camera.{name}]"
+        _known_keys(table, {"topic", "info_topic", "tolerance_ms"}, context)
         cameras.append(
             CameraTopic(
                 name,
@@ -228,6 +230,14 @@ def parse_topic_map(data: dict[str, Any], where: str) -> TopicMap:
         boxes_topic=data.get("boxes_topic"),
         split=str(data.get("split", "train")),
     )
+
+
+def _known_keys(table: Any, known: set[str], where: str) -> None:
+    if not isinstance(table, dict):
+        raise ConversionError(f"{where}: expected a table of keys, got {table!r}")
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ConversionError(f"{where}: unknown keys {unknown}; expected some of {sorted(known)}")
 
 
 def _string(table: Any, key: str, where: str) -> str:
