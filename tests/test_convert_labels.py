@@ -91,11 +91,15 @@ def test_bad_labels_files_are_one_clear_error(exported, tmp_path) -> None:
         _with(labels, "log_id", arrays.repeated_string("other", labels.num_rows)),
         tmp_path / "other_log.parquet",
     )
+    y = arrays.to_numpy(labels.column("y")).copy()
+    y[0] = np.nan
+    pq.write_table(_with(labels, "y", arrays.numeric(y, pa.float64())), tmp_path / "nan.parquet")
     (tmp_path / "junk.parquet").write_bytes(b"not parquet")
     expected = {
         "no_yaw.parquet": "no_yaw.parquet.*yaw",
         "other_log.parquet": r"other_log.parquet: labels name logs \['other'\].*\['log'\]",
         "junk.parquet": "junk.parquet: cannot read labels",
+        "nan.parquet": "nan.parquet: labels of log 'log' frame 0: .*expected finite values",
     }
     for name, message in expected.items():
         result = CliRunner().invoke(

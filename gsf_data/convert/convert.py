@@ -27,7 +27,7 @@ from gsf_data.atomic import atomic_write_bytes
 from gsf_data.convert.detect import detect
 from gsf_data.convert.errors import ConversionError, CorruptInputError
 from gsf_data.convert.frames import FrameAssembler
-from gsf_data.convert.labels import check_label_logs, labels_by_frame
+from gsf_data.convert.labels import check_labels, labels_by_frame
 from gsf_data.convert.messages import TopicInfo
 from gsf_data.convert.topic_map import TopicMap, default_topic_map
 from gsf_data.frame import Frame, SensorCalibration
@@ -165,7 +165,7 @@ def plan_inputs(
             )
         )
     if labels is not None:
-        check_label_logs(labels, [p.log_id for p in plans])
+        check_labels(labels, [p.log_id for p in plans])
     return plans
 
 

@@ -41,8 +41,9 @@ def read_labels(path: Path | str) -> pa.Table:
         raise ConversionError(f"{e} (the boxes schema, docs/format.md)") from None
 
 
-def check_label_logs(path: Path | str, log_ids: Sequence[str]) -> None:
-    """Raise ConversionError when the file labels a log that is none of the inputs'."""
+def check_labels(path: Path | str, log_ids: Sequence[str]) -> None:
+    """Raise ConversionError, before any conversion starts, when the file labels a log that is
+    none of the inputs' or holds boxes that are not valid (NaN, negative sizes ...)."""
     labelled = set(arrays.to_objects(read_labels(path).column("log_id")).tolist())
     unknown = sorted(labelled - set(log_ids))
     if unknown:
@@ -50,6 +51,8 @@ def check_label_logs(path: Path | str, log_ids: Sequence[str]) -> None:
             f"{path}: labels name logs {unknown}, which are none of the inputs' logs "
             f"{sorted(log_ids)} (a log's id is its input's file name)"
         )
+    for log_id in sorted(labelled):
+        labels_by_frame(path, log_id)
 
 
 def labels_by_frame(path: Path | str, log_id: str) -> dict[int, Boxes]:
@@ -60,9 +63,11 @@ def labels_by_frame(path: Path | str, log_id: str) -> dict[int, Boxes]:
     order = mine[np.argsort(frame_ids, kind="stable")]
     ids, starts = np.unique(np.sort(frame_ids), return_index=True)
     ends = [*starts[1:], len(order)]
-    return {
-        int(frame): boxes_from_table(
-            table.take(arrays.numeric(order[start:end].astype(np.int64), pa.int64()))
-        )
-        for frame, start, end in zip(ids, starts, ends, strict=True)
-    }
+    out = {}
+    for frame, start, end in zip(ids, starts, ends, strict=True):
+        rows = table.take(arrays.numeric(order[start:end].astype(np.int64), pa.int64()))
+        try:
+            out[int(frame)] = boxes_from_table(rows)
+        except ValueError as e:
+            raise ConversionError(f"{path}: labels of log {log_id!r} frame {frame}: {e}") from None
+    return out
