@@ -44,7 +44,8 @@ def read_labels(path: Path | str) -> pa.Table:
 def check_labels(path: Path | str, log_ids: Sequence[str]) -> None:
     """Raise ConversionError, before any conversion starts, when the file labels a log that is
     none of the inputs' or holds boxes that are not valid (NaN, negative sizes ...)."""
-    labelled = set(arrays.to_objects(read_labels(path).column("log_id")).tolist())
+    table = read_labels(path)
+    labelled = set(arrays.to_objects(table.column("log_id")).tolist())
     unknown = sorted(labelled - set(log_ids))
     if unknown:
         raise ConversionError(
@@ -52,12 +53,15 @@ def check_labels(path: Path | str, log_ids: Sequence[str]) -> None:
             f"{sorted(log_ids)} (a log's id is its input's file name)"
         )
     for log_id in sorted(labelled):
-        labels_by_frame(path, log_id)
+        _by_frame(table, log_id, path)
 
 
 def labels_by_frame(path: Path | str, log_id: str) -> dict[int, Boxes]:
     """{frame_id: that frame's labelled boxes (counts not yet computed)} for one log."""
-    table = read_labels(path)
+    return _by_frame(read_labels(path), log_id, path)
+
+
+def _by_frame(table: pa.Table, log_id: str, path: Path | str) -> dict[int, Boxes]:
     mine = np.flatnonzero(arrays.to_objects(table.column("log_id")) == log_id)
     frame_ids = arrays.to_numpy(table.column("frame_id"))[mine]
     order = mine[np.argsort(frame_ids, kind="stable")]
