@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 from dataset_compare import assert_same_frames
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -18,24 +17,13 @@ from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from gsf_data.convert.convert import convert, plan_inputs
-from gsf_data.convert.export_mcap import export_mcap
 from gsf_data.dataset import Dataset
-from gsf_data.sim.synthesize import SynthSpec, synthesize
 
 NOETIC = get_typestore(Stores.ROS1_NOETIC)
 # rosbags' Noetic store leaves out tf2_msgs; its one message, as ROS 1 defines it
 NOETIC.register(
     get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
 )
-
-
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("ros1")
-    spec = SynthSpec(logs=1, frames=3, rig="stereo", image_width=64, image_height=36)
-    synthesize(root / "synth", spec, progress=False)
-    export_mcap(root / "synth", root / "ros2.mcap", progress=False)
-    return root
 
 
 def _noetic(value: Any, typename: str) -> Any:
@@ -121,22 +109,22 @@ def _write_ros1_mcap(ros2: Path, out: Path, odometry: bool = False) -> Path:
     return out
 
 
-def test_ros1_mcap_converts_to_the_dataset(exported, tmp_path) -> None:
-    path = _write_ros1_mcap(exported / "ros2.mcap", tmp_path / "ros1.mcap")
+def test_ros1_mcap_converts_to_the_dataset(exported_log, tmp_path) -> None:
+    path = _write_ros1_mcap(exported_log / "log.mcap", tmp_path / "ros1.mcap")
     with open(path, "rb") as f:
         assert {s.encoding for s in make_reader(f).get_summary().schemas.values()} == {"ros1msg"}
     report = convert(plan_inputs([path], None, None), tmp_path / "ds", progress=False)
     assert not report.errors
-    assert_same_frames(Dataset.open(exported / "synth"), Dataset.open(tmp_path / "ds"))
+    assert_same_frames(Dataset.open(exported_log / "synth"), Dataset.open(tmp_path / "ds"))
 
 
-def test_odometry_is_the_pose_source_when_tf_has_no_dynamic_edge(exported, tmp_path) -> None:
-    path = _write_ros1_mcap(exported / "ros2.mcap", tmp_path / "odom.mcap", odometry=True)
+def test_odometry_is_the_pose_source_when_tf_has_no_dynamic_edge(exported_log, tmp_path) -> None:
+    path = _write_ros1_mcap(exported_log / "log.mcap", tmp_path / "odom.mcap", odometry=True)
     (plan,) = plan_inputs([path], None, None)
     assert plan.topic_map is not None and plan.topic_map.odometry_topic == "/odom"
     report = convert([plan], tmp_path / "ds", progress=False)
     assert not report.errors and not report.results[0].identity_poses
-    a = Dataset.open(exported / "synth")
+    a = Dataset.open(exported_log / "synth")
     poses = [a.frame(i).world_from_ego for i in range(a.manifest.num_frames)]
     assert not np.allclose(poses[0], poses[-1])  # the ego moves, so poses are checked
     assert_same_frames(a, Dataset.open(tmp_path / "ds"), pose_atol=1e-9)

@@ -12,18 +12,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from gsf_data.convert.convert import convert, plan_inputs
-from gsf_data.convert.export_mcap import export_mcap
 from gsf_data.dataset import Dataset
-from gsf_data.sim.synthesize import SynthSpec, synthesize
-
-
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("ros2bag")
-    spec = SynthSpec(logs=1, frames=3, rig="stereo", image_width=64, image_height=36)
-    synthesize(root / "synth", spec, progress=False)
-    export_mcap(root / "synth", root / "log.mcap", progress=False)
-    return root
 
 
 def _write_bag(mcap: Path, out: Path, storage: StoragePlugin) -> Path:
@@ -45,10 +34,10 @@ def _write_bag(mcap: Path, out: Path, storage: StoragePlugin) -> Path:
 
 
 @pytest.mark.parametrize("storage", [StoragePlugin.SQLITE3, StoragePlugin.MCAP])
-def test_ros2_bag_folder_converts_to_the_dataset(exported, tmp_path, storage) -> None:
-    bag = _write_bag(exported / "log.mcap", tmp_path / "bag", storage)
+def test_ros2_bag_folder_converts_to_the_dataset(exported_log, tmp_path, storage) -> None:
+    bag = _write_bag(exported_log / "log.mcap", tmp_path / "bag", storage)
     (plan,) = plan_inputs([bag], None, None)
     assert plan.kind == "ros2"
     report = convert([plan], tmp_path / "ds", progress=False)
     assert not report.errors
-    assert_same_frames(Dataset.open(exported / "synth"), Dataset.open(tmp_path / "ds"))
+    assert_same_frames(Dataset.open(exported_log / "synth"), Dataset.open(tmp_path / "ds"))
