@@ -15,20 +15,9 @@ from gsf_data import arrays
 from gsf_data.cli import main
 from gsf_data.convert.convert import convert, plan_inputs
 from gsf_data.convert.errors import ConversionError
-from gsf_data.convert.export_mcap import export_mcap
 from gsf_data.dataset import Dataset
 from gsf_data.points_in_boxes import count_points_in_boxes
 from gsf_data.se3 import transform_points
-from gsf_data.sim.synthesize import SynthSpec, synthesize
-
-
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("labels")
-    spec = SynthSpec(logs=1, frames=3, image_width=64, image_height=36)
-    synthesize(root / "synth", spec, progress=False)
-    export_mcap(root / "synth", root / "log.mcap", progress=False)
-    return root
 
 
 def _with(table: pa.Table, name: str, values: pa.Array) -> pa.Table:
@@ -54,9 +43,9 @@ def _labels(exported: Path, out: Path) -> pa.Table:
     return table
 
 
-def test_labels_replace_the_marker_boxes_and_are_counted_afresh(exported, tmp_path) -> None:
-    labels = _labels(exported, tmp_path / "labels.parquet")
-    plans = plan_inputs([exported / "log.mcap"], None, None, tmp_path / "labels.parquet")
+def test_labels_replace_the_marker_boxes_and_are_counted_afresh(exported_log, tmp_path) -> None:
+    labels = _labels(exported_log, tmp_path / "labels.parquet")
+    plans = plan_inputs([exported_log / "log.mcap"], None, None, tmp_path / "labels.parquet")
     report = convert(plans, tmp_path / "ds", progress=False)
     assert report.results[0].labels_without_frame == 1
     ds = Dataset.open(tmp_path / "ds")
@@ -75,17 +64,17 @@ def test_labels_replace_the_marker_boxes_and_are_counted_afresh(exported, tmp_pa
         assert np.isnan(frame.boxes.visibility).all() and frame.boxes.valid.all()
 
 
-def test_the_labels_file_is_part_of_what_a_rerun_compares(exported, tmp_path) -> None:
-    _labels(exported, tmp_path / "labels.parquet")
+def test_the_labels_file_is_part_of_what_a_rerun_compares(exported_log, tmp_path) -> None:
+    _labels(exported_log, tmp_path / "labels.parquet")
     out = tmp_path / "ds"
-    convert(plan_inputs([exported / "log.mcap"], None, None), out, progress=False)
-    labelled = plan_inputs([exported / "log.mcap"], None, None, tmp_path / "labels.parquet")
+    convert(plan_inputs([exported_log / "log.mcap"], None, None), out, progress=False)
+    labelled = plan_inputs([exported_log / "log.mcap"], None, None, tmp_path / "labels.parquet")
     with pytest.raises(ConversionError, match="already holds a dataset made from other inputs"):
         convert(labelled, out, progress=False)
 
 
-def test_bad_labels_files_are_one_clear_error(exported, tmp_path) -> None:
-    labels = _labels(exported, tmp_path / "labels.parquet")
+def test_bad_labels_files_are_one_clear_error(exported_log, tmp_path) -> None:
+    labels = _labels(exported_log, tmp_path / "labels.parquet")
     pq.write_table(labels.drop_columns(["yaw"]), tmp_path / "no_yaw.parquet")
     pq.write_table(
         _with(labels, "log_id", arrays.repeated_string("other", labels.num_rows)),
@@ -104,7 +93,7 @@ def test_bad_labels_files_are_one_clear_error(exported, tmp_path) -> None:
     for name, message in expected.items():
         result = CliRunner().invoke(
             main,
-            ["convert", str(exported / "log.mcap"), "--out", str(tmp_path / name), "--labels",
+            ["convert", str(exported_log / "log.mcap"), "--out", str(tmp_path / name), "--labels",
              str(tmp_path / name)],
         )  # fmt: skip
         assert result.exit_code == 1, result.output
