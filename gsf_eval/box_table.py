@@ -34,7 +34,9 @@ class BoxArrays:
     frame: (N,) int64 position in the FrameIndex they were read against; category: (N,)
     object str. x, y: (N,) float64 metres, box centre in the ego frame; length (along the
     heading), width: (N,) float64 metres; yaw: (N,) float64 radians about +z from +x; z: (N,)
-    float64 metres, or None where it was not read (bird's-eye-view scoring needs no height).
+    float64 metres, or None where it was not read (bird's-eye-view scoring needs no height);
+    height: (N,) float64 metres, or None where it was not read (3D IoU and the benchmark
+    protocols' size errors need it).
     """
 
     frame: np.ndarray
@@ -45,6 +47,7 @@ class BoxArrays:
     width: np.ndarray
     yaw: np.ndarray
     z: np.ndarray | None = None
+    height: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -54,6 +57,7 @@ class BoxArrays:
         return BoxArrays(
             **{name: getattr(self, name)[rows] for name in _FIELDS},
             z=None if self.z is None else self.z[rows],
+            height=None if self.height is None else self.height[rows],
         )
 
     def centres(self) -> np.ndarray:
@@ -139,6 +143,7 @@ def boxes_from_table(table: pa.Table, frames: np.ndarray, where: str) -> BoxArra
         category=category,
         **{name: arrays[name] for name in BEV_COLUMNS},
         z=arrays.get("z"),
+        height=arrays.get("height"),
     )
 
 

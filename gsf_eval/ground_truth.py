@@ -9,6 +9,7 @@ for.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,7 +36,13 @@ REQUIRED_COLUMNS: dict[str, ColumnKind] = {
     "category": "string",
     **{name: "number" for name in GEOMETRY_COLUMNS},
 }
-OPTIONAL_COLUMNS: dict[str, ColumnKind] = {"valid": "bool", "track_id": "string"}
+OPTIONAL_COLUMNS: dict[str, ColumnKind] = {
+    "valid": "bool",
+    "track_id": "string",
+    "num_lidar_points": "integer",
+}
+# what the benchmark protocols (gsf_eval/protocols) read besides the BEV columns
+PROTOCOL_COLUMNS = ("z", "height", "num_lidar_points")
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,7 +53,9 @@ class GroundTruth:
     an ignored box (never a false negative; a detection matching it is dropped); track_id:
     (N,) object str, or None where the source has none; source: where it came from, for
     messages; dataset: the dataset it was read from (calibration, visibility), None for a
-    bare table.
+    bare table. num_points: (N,) int64 LiDAR points inside each box (`num_lidar_points`), None
+    where not read or absent; world_from_ego: (F, 4, 4) float64 pose of every frame, None
+    where not read or for a bare table (the benchmark protocols read both).
     """
 
     frames: FrameIndex
@@ -55,23 +64,31 @@ class GroundTruth:
     track_id: np.ndarray | None
     source: str
     dataset: Dataset | None = None
+    num_points: np.ndarray | None = None
+    world_from_ego: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.boxes)
 
 
 def load_ground_truth(
-    path: Path | str, split: str | None = None, *, with_camera_columns: bool = True
+    path: Path | str,
+    split: str | None = None,
+    *,
+    with_camera_columns: bool = True,
+    with_protocol_columns: bool = False,
 ) -> GroundTruth:
     """Ground truth from a dataset directory (frames of `split`, all for None) or a Parquet file.
 
     A bare Parquet file has no splits; `split` is then ignored. with_camera_columns=False
     skips a dataset's z and track_id columns, which only camera filters and camera depth
-    need (reading a column of a large dataset costs about as much as matching it).
+    need (reading a column of a large dataset costs about as much as matching it);
+    with_protocol_columns=True reads what the nuScenes and Waymo protocols need besides: z,
+    height, num_lidar_points and each frame's world_from_ego.
     """
     path = Path(path)
     if path.is_dir():
-        return _from_dataset(Dataset.open(path), split, with_camera_columns)
+        return _from_dataset(Dataset.open(path), split, with_camera_columns, with_protocol_columns)
     if not path.exists():
         raise EvaluationError(
             f"{path}: not found; expected a gsf dataset directory or a boxes Parquet file"
@@ -94,7 +111,9 @@ def ground_truth_from_table(table: pa.Table, where: str) -> GroundTruth:
     return _with_boxes(table, frames, positions, where, source=where, dataset=None)
 
 
-def _from_dataset(ds: Dataset, split: str | None, with_camera_columns: bool) -> GroundTruth:
+def _from_dataset(
+    ds: Dataset, split: str | None, with_camera_columns: bool, with_protocol_columns: bool
+) -> GroundTruth:
     # the reader's cached frame keys: the frames shards are read once, for its checks and ours
     keys = [ds.shard_frame_keys(shard) for shard in range(len(ds.shard_names))]
     log_id = pa.array(np.concatenate([k.log_id for k in keys]).tolist(), pa.string())
@@ -103,6 +122,8 @@ def _from_dataset(ds: Dataset, split: str | None, with_camera_columns: bool) -> 
     columns = ["log_id", "frame_id", "category", *BEV_COLUMNS, "valid"]
     if with_camera_columns:
         columns += ["z", "track_id"]
+    if with_protocol_columns:
+        columns += [c for c in PROTOCOL_COLUMNS if c not in columns]
     table = ds.read_component("boxes", columns=columns)
     positions = locate_frames(table, frames, f"{ds.root}/boxes", str(ds.root), strict=True)
     source = str(ds.root)
@@ -116,7 +137,21 @@ def _from_dataset(ds: Dataset, split: str | None, with_camera_columns: bool) -> 
         positions = renumber[positions[keep]]
         frames = frames.take(np.flatnonzero(evaluated))
         source = f"{ds.root} (split {split!r})"
-    return _with_boxes(table, frames, positions, f"{ds.root}/boxes", source=source, dataset=ds)
+    truth = _with_boxes(table, frames, positions, f"{ds.root}/boxes", source=source, dataset=ds)
+    if not with_protocol_columns:
+        return truth
+    return dataclasses.replace(truth, world_from_ego=_poses(ds, frames))
+
+
+def _poses(ds: Dataset, frames: FrameIndex) -> np.ndarray:
+    """(F, 4, 4) world_from_ego of every evaluated frame, from the frames component."""
+    table = ds.read_component("frames", columns=["log_id", "frame_id", "world_from_ego"])
+    at = locate_frames(table, frames, f"{ds.root}/frames", str(ds.root), strict=False)
+    flat = table.column("world_from_ego").combine_chunks().flatten().to_numpy()
+    poses = np.empty((len(frames), 4, 4))
+    hit = at >= 0
+    poses[at[hit]] = flat.reshape(-1, 4, 4)[hit]
+    return poses
 
 
 def _with_boxes(
@@ -139,6 +174,11 @@ def _with_boxes(
         if "track_id" in table.column_names
         else None
     )
+    num_points = (
+        table.column("num_lidar_points").to_numpy(zero_copy_only=False).astype(np.int64)
+        if "num_lidar_points" in table.column_names
+        else None
+    )
     return GroundTruth(
         frames=frames,
         boxes=boxes,
@@ -146,6 +186,7 @@ def _with_boxes(
         track_id=track_id,
         source=source,
         dataset=dataset,
+        num_points=num_points,
     )
 
 

@@ -84,7 +84,7 @@ def _area(poly: np.ndarray, n: int) -> float:
 
 
 @numba.njit(cache=True)
-def bev_iou_pair(
+def bev_intersection(
     ax: float,
     ay: float,
     al: float,
@@ -97,14 +97,8 @@ def bev_iou_pair(
     byaw: float,
     scratch: np.ndarray,
 ) -> float:
-    """IoU in [0, 1] of two BEV boxes; scratch: (3, MAX_VERTICES, 2) float64 work space.
-
-    Callable from other numba kernels, which pass one scratch buffer per thread so that the
-    hot loop allocates nothing.
-    """
-    area_a = al * aw
-    area_b = bl * bw
-    if area_a <= 0.0 or area_b <= 0.0:
+    """Area in square metres (>= 0) shared by two BEV boxes; scratch as for `bev_iou_pair`."""
+    if al * aw <= 0.0 or bl * bw <= 0.0:
         return 0.0
     dx = bx - ax
     dy = by - ay
@@ -125,10 +119,51 @@ def bev_iou_pair(
             return 0.0
         subject, other = other, subject
     inter = _area(subject, n)
+    return inter if inter > 0.0 else 0.0
+
+
+@numba.njit(cache=True)
+def bev_iou_pair(
+    ax: float,
+    ay: float,
+    al: float,
+    aw: float,
+    ayaw: float,
+    bx: float,
+    by: float,
+    bl: float,
+    bw: float,
+    byaw: float,
+    scratch: np.ndarray,
+) -> float:
+    """IoU in [0, 1] of two BEV boxes; scratch: (3, MAX_VERTICES, 2) float64 work space.
+
+    Callable from other numba kernels, which pass one scratch buffer per thread so that the
+    hot loop allocates nothing.
+    """
+    inter = bev_intersection(ax, ay, al, aw, ayaw, bx, by, bl, bw, byaw, scratch)
     if inter <= 0.0:
         return 0.0
-    union = area_a + area_b - inter
-    iou = inter / union
+    iou = inter / (al * aw + bl * bw - inter)
+    return 1.0 if iou > 1.0 else iou
+
+
+@numba.njit(cache=True)
+def iou_3d_pair(a: np.ndarray, b: np.ndarray, scratch: np.ndarray) -> float:
+    """3D IoU in [0, 1] of two boxes rotated about z only.
+
+    a, b: (7,) x, y, z (centre), length, width, height, yaw, metres and radians. The shared
+    volume is the BEV intersection times the overlap of the two height intervals.
+    """
+    overlap = min(a[2] + 0.5 * a[5], b[2] + 0.5 * b[5]) - max(a[2] - 0.5 * a[5], b[2] - 0.5 * b[5])
+    if overlap <= 0.0:
+        return 0.0
+    inter = overlap * bev_intersection(
+        a[0], a[1], a[3], a[4], a[6], b[0], b[1], b[3], b[4], b[6], scratch
+    )
+    if inter <= 0.0:
+        return 0.0
+    iou = inter / (a[3] * a[4] * a[5] + b[3] * b[4] * b[5] - inter)
     return 1.0 if iou > 1.0 else iou
 
 

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 from gsf_eval.box_table import BoxArrays
-from gsf_eval.iou import MAX_VERTICES, bev_iou_pair
+from gsf_eval.iou import MAX_VERTICES, bev_iou_pair, iou_3d_pair
 
 TRUE_POSITIVE = 1
 FALSE_POSITIVE = 0
@@ -32,7 +32,7 @@ class Matches:
 
     status: (P,) int8, one of TRUE_POSITIVE, FALSE_POSITIVE, IGNORED, OUTSIDE; gt_index: (P,)
     int64 row of the matched ground-truth box, -1 unless a true positive; iou: (P,) float64
-    BEV IoU with that box, 0 unless a true positive.
+    IoU (BEV, or 3D where asked) with that box, 0 unless a true positive.
     """
 
     status: np.ndarray
@@ -49,6 +49,7 @@ def _match_groups(
     gt: np.ndarray,
     gt_counted: np.ndarray,
     threshold: float,
+    three_d: bool,
     status: np.ndarray,
     matched: np.ndarray,
     matched_iou: np.ndarray,
@@ -67,11 +68,14 @@ def _match_groups(
                 # an iou that cannot change the outcome is not computed
                 if (counted and taken[j - lo]) or (not counted and (hits_ignored or best >= 0)):
                     continue
-                iou = bev_iou_pair(
-                    pred[i, 0], pred[i, 1], pred[i, 2], pred[i, 3], pred[i, 4],
-                    gt[j, 0], gt[j, 1], gt[j, 2], gt[j, 3], gt[j, 4],
-                    scratch,
-                )  # fmt: skip
+                if three_d:
+                    iou = iou_3d_pair(pred[i], gt[j], scratch)
+                else:
+                    iou = bev_iou_pair(
+                        pred[i, 0], pred[i, 1], pred[i, 2], pred[i, 3], pred[i, 4],
+                        gt[j, 0], gt[j, 1], gt[j, 2], gt[j, 3], gt[j, 4],
+                        scratch,
+                    )  # fmt: skip
                 if iou >= threshold:
                     if counted:
                         if iou > best_iou:
@@ -90,11 +94,16 @@ def _match_groups(
                 status[i] = 0
 
 
-def _bev(boxes: BoxArrays, rows: np.ndarray) -> np.ndarray:
-    return np.stack(
-        [boxes.x[rows], boxes.y[rows], boxes.length[rows], boxes.width[rows], boxes.yaw[rows]],
-        axis=1,
-    )
+def _geometry(boxes: BoxArrays, rows: np.ndarray, three_d: bool) -> np.ndarray:
+    """(K, 5) x, y, length, width, yaw of `rows`; (K, 7) x, y, z, length, width, height, yaw
+    for 3D IoU."""
+    if not three_d:
+        columns = [boxes.x, boxes.y, boxes.length, boxes.width, boxes.yaw]
+    elif boxes.z is None or boxes.height is None:
+        raise ValueError("3D IoU needs the boxes' z and height; load them with the boxes")
+    else:
+        columns = [boxes.x, boxes.y, boxes.z, boxes.length, boxes.width, boxes.height, boxes.yaw]
+    return np.stack([c[rows] for c in columns], axis=1)
 
 
 def match_detections(
@@ -106,13 +115,17 @@ def match_detections(
     score: np.ndarray,
     pred_inside: np.ndarray,
     iou_threshold: float,
+    *,
+    three_d: bool = False,
 ) -> Matches:
     """Match every detection, all frames and classes at once.
 
     gt_class, pred_class: (N,), (P,) int64 class codes shared by both sides; gt_counted: (N,)
     bool, False for ignored ground truth; score: (P,) float64; pred_inside: (P,) bool, False
     for detections centred outside the evaluated region (those that match nothing become
-    OUTSIDE rather than false positives); iou_threshold in (0, 1].
+    OUTSIDE rather than false positives); iou_threshold in (0, 1]. three_d: match on the 3D
+    IoU of boxes rotated about z (`gsf_eval.iou.iou_3d_pair`) instead of the BEV IoU; the
+    boxes need z and height.
     """
     if not 0.0 < iou_threshold <= 1.0:
         raise ValueError(f"iou_threshold: expected a value in (0, 1], got {iou_threshold}")
@@ -144,10 +157,11 @@ def match_detections(
         pred_start,
         gt_lo,
         gt_hi,
-        _bev(pred, pred_order),
-        _bev(gt, gt_order),
+        _geometry(pred, pred_order, three_d),
+        _geometry(gt, gt_order, three_d),
         np.ascontiguousarray(gt_counted[gt_order], dtype=np.bool_),
         float(iou_threshold),
+        bool(three_d),
         sorted_status,
         sorted_match,
         sorted_iou,
