@@ -19,6 +19,7 @@ from gsf_data.jobs.option_types import (
     requires,
 )
 from gsf_eval.average_precision import AP_STYLES
+from gsf_eval.protocols import PROTOCOLS
 from gsf_eval.settings import EvalSettings
 
 
@@ -29,6 +30,27 @@ def main() -> None:
     Errors are one `error:` line on stderr (exit 1; 2 for a bad option); --debug shows the
     traceback, --quiet hides progress bars.
     """
+
+
+# which benchmarks' definitions are scored besides gsf's own (gsf_eval/protocols)
+_PROTOCOL_OPTIONS = [
+    click.option(
+        "--protocol",
+        "protocols",
+        multiple=True,
+        type=click.Choice(PROTOCOLS),
+        help="Benchmark protocol to add (repeatable): nuscenes (the devkit's mAP, TP "
+        "errors, NDS), waymo (AP and APH at LEVEL_1/LEVEL_2, by range). gsf's own figures "
+        "are always computed. [default: gsf]",
+    ),
+    click.option(
+        "--waymo-iou",
+        default="3d",
+        show_default=True,
+        type=click.Choice(["3d", "bev"]),
+        help="The IoU the Waymo protocol matches on.",
+    ),
+]
 
 
 def _evaluation_options(command: Callable[..., Any]) -> Callable[..., Any]:
@@ -116,6 +138,7 @@ def _evaluation_options(command: Callable[..., Any]) -> Callable[..., Any]:
             type=NON_NEGATIVE_INT,
             help="Seed of the resamples (the same seed resamples runs on one split alike).",
         ),
+        *_PROTOCOL_OPTIONS,
     ]
     # --min-visible and --visibility only refine --visible-in
     command = requires("min_visible", "visible_in")(requires("visibility", "visible_in")(command))
@@ -137,6 +160,8 @@ def _settings(options: dict[str, Any]) -> EvalSettings:
         depth_axis=options.pop("depth_axis"),
         bootstrap=options.pop("bootstrap"),
         bootstrap_seed=options.pop("bootstrap_seed"),
+        protocols=tuple(options.pop("protocols")) or ("gsf",),
+        waymo_iou=options.pop("waymo_iou"),
     )
 
 
@@ -151,8 +176,8 @@ def _settings(options: dict[str, Any]) -> EvalSettings:
 def report_command(run_dir: Path, out: Path | None, **options: Any) -> None:
     """Evaluate RUN_DIR/predictions.parquet and write RUN_DIR/eval/.
 
-    Writes metrics.json, report.md, ap_vs_distance.png and pr_curve.png, and prints a short
-    table.
+    Writes metrics.json, report.md, ap_vs_distance.png and pr_curve.png (and nuscenes.png,
+    waymo.png with --protocol), and prints a short table.
     """
     from gsf_eval.report import report_run, summary_table
 

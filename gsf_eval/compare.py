@@ -63,6 +63,7 @@ def compare_runs(
                     source,
                     use_split,
                     with_camera_columns=settings.uses_cameras,
+                    with_protocol_columns=settings.uses_protocol_columns,
                 )
             truth = loaded[key]
         evaluation, run = evaluate_run(
@@ -105,8 +106,9 @@ def comparison_markdown(runs: Sequence[ComparedRun]) -> str:
         "objects; latency: mean inference ms per frame"
         + (f" on {', '.join(devices)}" if devices else ""),
         "",
-        f"| run | AP@{iou} (%) | 95 % interval | mean depth error (cm) | latency (ms) |",
-        "|---|---:|---:|---:|---:|",
+        f"| run | AP@{iou} (%) | 95 % interval | mean depth error (cm) | latency (ms) |"
+        + "".join(f" {label} (%) |" for label, _ in _protocol_figures(runs[0])),
+        "|---|---:|---:|---:|---:|" + "---:|" * len(_protocol_figures(runs[0])),
     ]
     for r in runs:
         head = r.evaluation.headline
@@ -114,14 +116,24 @@ def comparison_markdown(runs: Sequence[ComparedRun]) -> str:
         lines.append(
             f"| {r.label} | {percent(head.ap)} | {interval(head.ap_interval)} | "
             f"{centimetres(head.mean_depth_error_m)} | "
-            f"{latency} |"
+            f"{latency} |" + "".join(f" {percent(v)} |" for _, v in _protocol_figures(r))
         )
     return "\n".join(lines) + "\n"
 
 
+def _protocol_figures(run: ComparedRun) -> list[tuple[str, float | None]]:
+    """Each chosen benchmark protocol's headline figures, labelled e.g. "nuScenes NDS"."""
+    return [
+        (f"{result.title} {label}", value)
+        for result in run.evaluation.protocols.values()
+        for label, value in result.headline_figures()
+    ]
+
+
 def comparison_csv(runs: Sequence[ComparedRun]) -> str:
     """One row per run; AP and its bootstrap interval (ap_low, ap_high) as fractions in
-    [0, 1], depth error in metres, latency in ms."""
+    [0, 1], depth error in metres, latency in ms; then each benchmark protocol's headline
+    figures (e.g. nuscenes_nds, waymo_l2_aph) as fractions."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(
@@ -142,6 +154,7 @@ def comparison_csv(runs: Sequence[ComparedRun]) -> str:
             "num_pred",
             "num_tp",
             "num_frames",
+            *(_csv_name(label) for label, _ in _protocol_figures(runs[0])),
         ]
     )
     for r in runs:
@@ -164,9 +177,15 @@ def comparison_csv(runs: Sequence[ComparedRun]) -> str:
                 head.num_pred,
                 head.num_tp,
                 r.evaluation.num_frames,
+                *(_blank(v) for _, v in _protocol_figures(r)),
             ]
         )
     return buffer.getvalue()
+
+
+def _csv_name(label: str) -> str:
+    """ "nuScenes NDS" -> "nuscenes_nds"."""
+    return label.lower().replace(" ", "_")
 
 
 def _blank(value: float | None) -> str:

@@ -28,6 +28,7 @@ from gsf_eval.ground_truth import GroundTruth, load_ground_truth
 from gsf_eval.matching import FALSE_POSITIVE, IGNORED, OUTSIDE, TRUE_POSITIVE, match_detections
 from gsf_eval.metrics import BucketMetrics, ClassMetrics, Evaluation
 from gsf_eval.predictions import Predictions, load_predictions
+from gsf_eval.protocols.select import score_protocols
 from gsf_eval.run_dir import RunInfo, read_run
 from gsf_eval.settings import EvalSettings
 from gsf_eval.visibility import (
@@ -69,6 +70,7 @@ def evaluate_run(
             source,
             scored,
             with_camera_columns=settings is not None and settings.uses_cameras,
+            with_protocol_columns=settings is not None and settings.uses_protocol_columns,
         )
     predictions = load_predictions(run.predictions, truth.frames, truth.source)
     table = None
@@ -171,6 +173,9 @@ def evaluate(
         predictions=pred.source,
         warnings=tuple(warnings),
         frames_digest=gt.frames.digest(),
+        protocols=score_protocols(
+            gt, pred, settings.protocols, category=settings.category, waymo_iou=settings.waymo_iou
+        ),
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -10,6 +11,7 @@ import numpy as np
 
 from gsf_eval.average_precision import PrecisionRecall
 from gsf_eval.bootstrap import CONFIDENCE
+from gsf_eval.protocols.select import ProtocolMetrics
 from gsf_eval.settings import EvalSettings
 
 
@@ -99,6 +101,8 @@ class Evaluation:
     ground_truth, predictions: where they came from; num_frames: frames evaluated;
     frames_digest: sha256 of their keys in order (runs with one digest resample alike).
     warnings: things a reader must know (no detections, no ground truth of the class ...).
+    protocols: the benchmark protocols' results by name ("nuscenes", "waymo"), each also an
+    object of metrics.json under its name.
     """
 
     settings: EvalSettings
@@ -109,6 +113,7 @@ class Evaluation:
     predictions: str
     warnings: tuple[str, ...] = ()
     frames_digest: str = ""  # of the evaluated frame keys, in order: resamples pair across runs
+    protocols: Mapping[str, ProtocolMetrics] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The metrics.json object; AP and depth error null where undefined."""
@@ -141,6 +146,8 @@ class Evaluation:
                 "frames_digest": self.frames_digest,
                 "ap_samples": [float(v) for v in self.headline.ap_samples],
             }
+        for name, result in self.protocols.items():
+            data[name] = result.to_json()
         finite: dict[str, Any] = _finite(data)
         return finite
 

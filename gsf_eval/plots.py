@@ -1,4 +1,4 @@
-"""The report's figures: AP against distance and precision against recall (PNG).
+"""The report's figures: AP against distance, precision against recall and grouped bars (PNG).
 
 Figures are drawn on matplotlib's Agg canvas directly (no pyplot), so plotting needs no
 display, keeps no global state between calls and is safe in worker processes.
@@ -146,6 +146,46 @@ def plot_precision_recall(
         axis.legend(loc="lower left", fontsize="small")
     else:
         axis.text(0.5, 0.5, "no detections or no ground truth", ha="center", va="center")
+    _save(figure, path)
+    return path
+
+
+def plot_grouped_bars(
+    groups: Sequence[str],
+    series: Sequence[tuple[str, Sequence[float | None]]],
+    path: Path,
+    *,
+    title: str,
+    ylabel: str,
+    counts: Sequence[int] | None = None,
+) -> Path:
+    """Bars per group, one colour per (label, values) series; values in [0, 1] drawn in percent.
+
+    A missing value (None) leaves an empty slot marked "n/a"; counts, one per group, label the
+    groups with the ground truth behind them.
+    """
+    figure = Figure(figsize=(max(6.0, 1.2 * len(groups) + 2.5), 4.4), dpi=_DPI)
+    FigureCanvasAgg(figure)
+    axis = figure.subplots(1, 1)
+    width = 0.8 / max(len(series), 1)
+    x = np.arange(len(groups))
+    for k, (label, values) in enumerate(series):
+        at = x - 0.4 + width * (k + 0.5)
+        heights = np.array([np.nan if v is None else 100 * v for v in values])
+        axis.bar(at, np.nan_to_num(heights), width, label=label)
+        for position, height in zip(at, heights, strict=True):
+            if np.isnan(height):
+                axis.text(position, 1.0, "n/a", ha="center", va="bottom", fontsize="x-small")
+    names = list(groups)
+    if counts is not None:
+        names = [f"{g}\n({n} GT)" for g, n in zip(groups, counts, strict=True)]
+    axis.set_xticks(x, names)
+    axis.set_ylim(0, 105)
+    axis.set_ylabel(ylabel)
+    axis.grid(True, axis="y", alpha=0.3)
+    axis.set_title(title)
+    if series:
+        axis.legend(loc="upper right", fontsize="small")
     _save(figure, path)
     return path
 

@@ -1,4 +1,4 @@
-"""`gsf-eval report`: RUN_DIR/eval/ with metrics.json, report.md and the two plots."""
+"""`gsf-eval report`: RUN_DIR/eval/ with metrics.json, report.md and the plots."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from gsf_eval.evaluate import evaluate_run
 from gsf_eval.ground_truth import GroundTruth
 from gsf_eval.metrics import ClassMetrics, Evaluation
 from gsf_eval.plots import plot_ap_vs_distance, plot_precision_recall
+from gsf_eval.protocols.sections import plot_protocol, protocol_markdown, summary_lines
 from gsf_eval.run_dir import RunInfo
 from gsf_eval.settings import EvalSettings
 
@@ -35,7 +36,8 @@ def report_run(
 
 
 def write_report(evaluation: Evaluation, out_dir: Path, *, title: str) -> list[Path]:
-    """metrics.json, report.md, ap_vs_distance.png and pr_curve.png in `out_dir`."""
+    """metrics.json, report.md, ap_vs_distance.png and pr_curve.png in `out_dir`, and each
+    benchmark protocol's figure (nuscenes.png, waymo.png)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     settings = evaluation.settings
     head = evaluation.headline
@@ -55,6 +57,7 @@ def write_report(evaluation: Evaluation, out_dir: Path, *, title: str) -> list[P
             out_dir / PR_CURVE,
             title=f"{title}: precision-recall, BEV IoU >= {settings.iou_threshold:g}",
         ),
+        *(plot_protocol(result, out_dir, title) for result in evaluation.protocols.values()),
     ]
     return [metrics, report, *plots]
 
@@ -92,6 +95,8 @@ def summary_table(evaluation: Evaluation) -> str:
         if r.num_gt
     )
     lines.append(f"{head.category} AP (%) by distance (m): {rings or 'no ground truth'}")
+    for result in evaluation.protocols.values():
+        lines += summary_lines(result)
     return "\n".join(lines)
 
 
@@ -148,6 +153,8 @@ def markdown_report(evaluation: Evaluation, title: str) -> str:
         f"![precision-recall]({PR_CURVE})",
         "",
     ]
+    for result in evaluation.protocols.values():
+        out += protocol_markdown(result)
     return "\n".join(out)
 
 

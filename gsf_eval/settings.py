@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Literal
 
 from gsf_eval.average_precision import AP_STYLES, APStyle
 from gsf_eval.errors import EvaluationError
+from gsf_eval.protocols import PROTOCOLS
 
 
 @dataclass(frozen=True)
@@ -22,7 +23,10 @@ class EvalSettings:
     min_visible in each) and a detection's centre must project into. depth_axis: camera whose
     optical axis measures depth; None: ground-plane range from the ego origin. bootstrap:
     resamples of the frames behind every AP's confidence interval (0: none); bootstrap_seed:
-    their seed (`gsf_eval.bootstrap`).
+    their seed (`gsf_eval.bootstrap`). protocols: the benchmark protocols scored, "gsf"
+    (these definitions, always first) and any of "nuscenes", "waymo" (`gsf_eval.protocols`;
+    their own class ranges, thresholds and difficulty, not the region above); waymo_iou: "3d"
+    or "bev", the IoU the Waymo protocol matches on.
     """
 
     category: str = "car"
@@ -35,8 +39,22 @@ class EvalSettings:
     depth_axis: str | None = None
     bootstrap: int = 1000
     bootstrap_seed: int = 0
+    protocols: tuple[str, ...] = ("gsf",)
+    waymo_iou: Literal["3d", "bev"] = "3d"
 
     def __post_init__(self) -> None:
+        unknown = [p for p in self.protocols if p not in PROTOCOLS]
+        if unknown:
+            raise EvaluationError(
+                f"expected protocols among {list(PROTOCOLS)}, got {unknown}", field="protocol"
+            )
+        # gsf's own figures are metrics.json's top level: always there, always first
+        chosen = ["gsf", *(p for p in PROTOCOLS if p != "gsf" and p in self.protocols)]
+        object.__setattr__(self, "protocols", tuple(chosen))
+        if self.waymo_iou not in ("3d", "bev"):
+            raise EvaluationError(
+                f"expected '3d' or 'bev', got {self.waymo_iou!r}", field="waymo_iou"
+            )
         if self.bootstrap < 0 or self.bootstrap_seed < 0:
             raise EvaluationError(
                 f"expected resamples and seed >= 0, got {self.bootstrap}, {self.bootstrap_seed}",
@@ -70,6 +88,11 @@ class EvalSettings:
             )
 
     @property
+    def uses_protocol_columns(self) -> bool:
+        """Whether a benchmark protocol needs z, height, point counts and poses."""
+        return len(self.protocols) > 1
+
+    @property
     def uses_cameras(self) -> bool:
         """Whether camera calibration (and the boxes' z and track ids) is needed."""
         return bool(self.visible_in) or self.depth_axis is not None
@@ -77,4 +100,5 @@ class EvalSettings:
     def to_json(self) -> dict[str, Any]:
         data = asdict(self)
         data["visible_in"] = list(self.visible_in)
+        data["protocols"] = list(self.protocols)
         return data

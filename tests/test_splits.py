@@ -202,9 +202,7 @@ def test_validate_refuses_a_log_spread_over_two_splits(tmp_path: Path) -> None:
     from dataset_factory import Log
 
     log = make_logs(num_frames=4, splits=("train",))[0]
-    frames = [
-        dataclasses.replace(f, split="test") if f.frame_id >= 2 else f for f in log.frames
-    ]
+    frames = [dataclasses.replace(f, split="test") if f.frame_id >= 2 else f for f in log.frames]
     write_dataset(tmp_path / "mixed", [Log(log.log_id, frames, log.calibration)])
     result = invoke("gsf-data", "validate", tmp_path / "mixed")
     assert result.exit_code == 1

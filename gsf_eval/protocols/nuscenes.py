@@ -130,6 +130,13 @@ class NuScenesMetrics:
         weight = self.config.mean_ap_weight
         return (weight * self.mean_ap + scores) / (weight + len(TP_METRICS) + 2)
 
+    name = "nuscenes"
+    title = "nuScenes"
+
+    def headline_figures(self) -> list[tuple[str, float | None]]:
+        """What a comparison shows per run: NDS and mAP."""
+        return [("NDS", self.nds), ("mAP", self.mean_ap)]
+
     def ap_at(self, threshold: float) -> float | None:
         if not self.per_class:
             return None
