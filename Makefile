@@ -27,7 +27,12 @@ demo: $(STAMP)
 	$(VENV)/bin/gsf-eval report $(DEMO_DIR)/run_hd_tiny --max-range 51.2
 	@echo "report: $(DEMO_DIR)/run_hd_tiny/eval/report.md"
 
-test: $(STAMP)
+# nuscenes-devkit pins numpy < 2: the tests that check gsf against it run it from its own
+# environment (built once; where it cannot be built they skip, saying so)
+.venv-nuscenes/.installed: scripts/nuscenes_env.sh
+	bash scripts/nuscenes_env.sh
+
+test: $(STAMP) .venv-nuscenes/.installed
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/pytest

@@ -25,7 +25,7 @@ from gsf_eval.settings import EvalSettings
 
 @click.group("gsf-eval", cls=Program)
 def main() -> None:
-    """Score detections: BEV AP by distance, mean depth error, reports and comparisons.
+    """Score detections: BEV AP by distance, mean depth error, reports, comparisons, exports.
 
     Errors are one `error:` line on stderr (exit 1; 2 for a bad option); --debug shows the
     traceback, --quiet hides progress bars.
@@ -213,6 +213,53 @@ def compare_command(run_dirs: tuple[Path, ...], out: Path, **options: Any) -> No
             click.echo(f"warning: {run.label}: {warning}", err=True)
     write_comparison(runs, out)
     click.echo(comparison_markdown(runs), nl=False)
+    click.echo(f"wrote {out}")
+
+
+@main.command("export")
+@click.argument("run_dir", type=click.Path(path_type=Path))
+@click.option(
+    "--format",
+    "fmt",
+    required=True,
+    type=click.Choice(["nuscenes", "kitti", "av2"]),
+    help="nuscenes: a results JSON (global frame, by sample token); kitti: a directory of "
+    "result files, one per frame (camera frame); av2: a detections feather (ego frame).",
+)
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="The JSON or feather file to write, or the directory for KITTI's files.",
+)
+@click.option(
+    "--dataset",
+    type=click.Path(path_type=Path),
+    help="The dataset the detections are for (default: the one named in run.json).",
+)
+@click.option("--split", help="Split whose frames are exported (default: run.json's).")
+@click.option(
+    "--camera",
+    help="kitti: the camera whose frame labels are in (default: image_2, else the first).",
+)
+def export_command(
+    run_dir: Path,
+    fmt: str,
+    out: Path,
+    dataset: Path | None,
+    split: str | None,
+    camera: str | None,
+) -> None:
+    """Write RUN_DIR's detections in a benchmark's result format, for its own tools.
+
+    Frames are named by the source's names kept at conversion (nuScenes sample tokens, KITTI
+    frame names, AV2 log ids and timestamps); docs/evaluation.md#exports has the details.
+    """
+    from gsf_eval.exports.export_run import export_run
+
+    notes = export_run(run_dir, fmt, out, dataset=dataset, split=split, camera=camera)
+    for note in notes:
+        click.echo(f"note: {note}", err=True)
     click.echo(f"wrote {out}")
 
 

@@ -21,7 +21,7 @@ from gsf_data.convert import ros2_cdr
 from gsf_data.convert.pointcloud2 import decode_cloud, encode_points
 from gsf_data.convert.ros2_definitions import schema_layout
 from gsf_data.convert.sources.mcap_source import _with_fast_path
-from gsf_data.convert.tf_tree import quaternion_to_matrix, quaternions_to_matrices
+from gsf_data.geometry.quaternion import quaternion_to_matrix, quaternions_to_matrices
 
 STORES = {"foxy": get_typestore(Stores.ROS2_FOXY), "humble": get_typestore(Stores.ROS2_HUMBLE)}
 TYPES = (

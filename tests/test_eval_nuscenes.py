@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pytest
+from devkit_env import run_script_in_devkit
 
 from gsf_eval.ground_truth import GroundTruth, ground_truth_from_table
 from gsf_eval.predictions import Predictions, predictions_from_table
@@ -68,3 +69,12 @@ def test_equals_the_devkit(index: int) -> None:
                 assert mine[key] is None
             else:
                 assert mine[key] == pytest.approx(theirs[key], abs=TOLERANCE), (name, key)
+
+
+def test_the_committed_reference_is_the_devkits(tmp_path: Path) -> None:
+    """Rerun the devkit on the same cases: the committed numbers are its numbers."""
+    script = Path(__file__).resolve().parents[1] / "scripts" / "nuscenes_reference.py"
+    run_script_in_devkit(script, str(tmp_path / "again.json"))
+    again = json.loads((tmp_path / "again.json").read_text())["cases"]
+    for mine, theirs in zip(cases(), again, strict=True):
+        assert mine["devkit"] == theirs["devkit"]

@@ -19,7 +19,7 @@ import numpy as np
 from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.pointcloud2 import encode_points
 from gsf_data.convert.ros2_schemas import definition, schema_name
-from gsf_data.convert.tf_tree import matrix_to_quaternion
+from gsf_data.geometry.quaternion import matrix_to_quaternion
 from gsf_data.progress import progress_bar
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration

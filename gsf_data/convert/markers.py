@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from gsf_data.convert.errors import ConversionError
-from gsf_data.convert.tf_tree import MIN_QUATERNION_NORM, quaternions_to_matrices
+from gsf_data.convert.tf_tree import MIN_QUATERNION_NORM
+from gsf_data.geometry.quaternion import quaternions_to_matrices
 
 CUBE, DELETEALL = 1, 3
 

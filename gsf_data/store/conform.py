@@ -7,7 +7,7 @@ import pyarrow as pa
 from gsf_data.errors import DatasetError
 from gsf_data.store import component as comp
 from gsf_data.store.lidar_points import drop_invalid_points
-from gsf_data.store.schema import component_schema
+from gsf_data.store.schema import ADDED_COLUMNS, component_schema
 
 
 def conform_component(name: str, table: pa.Table, where: str) -> pa.Table:
@@ -29,7 +29,7 @@ def conform_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
     Columns whose type differs are cast when the cast is lossless in pyarrow's sense (e.g.
     int32 -> int64, list<double> of 16 -> fixed_size_list<double>[16]). `where` names the
     component (or file) in errors. Raises DatasetError on a missing, extra, uncastable or
-    null-holding non-nullable column.
+    null-holding non-nullable column; a missing column of schema.ADDED_COLUMNS is all null.
     """
     if not isinstance(table, pa.Table):
         raise DatasetError(f"{where}: expected a pyarrow.Table, got {type(table).__name__}")
@@ -40,6 +40,9 @@ def conform_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
         raise DatasetError(f"{where}: duplicate column names in {table.column_names}")
     columns = []
     for expected in schema:
+        if expected.name not in table.column_names and expected.name in ADDED_COLUMNS:
+            columns.append(pa.nulls(table.num_rows, expected.type))
+            continue
         if expected.name not in table.column_names:
             raise DatasetError(
                 f"{where}: missing column {expected.name!r} (expected type {expected.type})"
@@ -62,10 +65,12 @@ def conform_table(table: pa.Table, schema: pa.Schema, where: str) -> pa.Table:
 
 
 def check_schema(actual: pa.Schema, expected: pa.Schema, where: str) -> None:
-    """Raise DatasetError unless a stored file's schema is exactly the component schema."""
-    if actual.names != expected.names:
+    """Raise DatasetError unless a stored file's schema is exactly the component schema (a file
+    written before a column in schema.ADDED_COLUMNS existed may lack that column)."""
+    kept = [f for f in expected if f.name in actual.names or f.name not in ADDED_COLUMNS]
+    if actual.names != [f.name for f in kept]:
         raise DatasetError(f"{where}: columns are {actual.names}; expected {expected.names}")
-    for got, want in zip(actual, expected, strict=True):
+    for got, want in zip(actual, kept, strict=True):
         if got.type != want.type:
             raise DatasetError(
                 f"{where}: column {want.name!r} has type {got.type}; expected {want.type}"

@@ -235,6 +235,7 @@ class Dataset:
             boxes=boxes,
             calibration=dict(self._calibrations().get(log_id, {})),
             visibility=visibility,
+            source_id=frames.column("source_id")[0].as_py(),
         )
 
     def __getitem__(self, index: int) -> Frame:

@@ -30,7 +30,9 @@ class Frame:
     """One frame of one log, with the components that were asked for.
 
     world_from_ego: (4, 4) float64. lidar/camera: by sensor name; boxes, visibility: None when
-    not read; calibration: every sensor of the frame's log, by sensor name.
+    not read; calibration: every sensor of the frame's log, by sensor name; source_id: the
+    source's own name for the frame (a nuScenes sample token, a KITTI frame name), None
+    where it has none.
     """
 
     log_id: str
@@ -43,3 +45,4 @@ class Frame:
     boxes: Boxes | None = None
     calibration: dict[str, SensorCalibration] = field(default_factory=dict)
     visibility: Visibility | None = None
+    source_id: str | None = None

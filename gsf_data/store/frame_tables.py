@@ -69,6 +69,7 @@ def frame_tables(frames: Sequence[Frame]) -> dict[str, pa.Table]:
                 [f.timestamp_ns for f in run],
                 [f.split for f in run],
                 np.array([f.world_from_ego for f in run]).reshape(len(run), 4, 4),
+                [f.source_id for f in run],
             )
         )
     }

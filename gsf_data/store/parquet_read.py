@@ -33,6 +33,10 @@ import pyarrow.parquet as pq
 from gsf_data.errors import DatasetError
 from gsf_data.store.manifest import FileRecord
 from gsf_data.store.page_checksums import PageChecksumError, verify_pages
+from gsf_data.store.schema import ADDED_COLUMNS, component_schema
+
+# the components whose schema holds a column of ADDED_COLUMNS
+_WITH_ADDED_COLUMNS = ("frames",)
 
 # what pyarrow raises on a damaged or unreadable file (a footer whose column names are no
 # longer UTF-8 fails in pyarrow's Python layer)
@@ -114,12 +118,14 @@ def read_columns(
 ) -> pa.Table:
     """Some columns (all for None) of every row group of an open file, checked as
     `read_table` does."""
+    stored = parquet.schema_arrow.names
+    present = None if columns is None else [c for c in columns if c in stored]
     try:
-        parquet.verify(range(parquet.num_row_groups), columns)
-        table = parquet.read(columns=columns)
+        parquet.verify(range(parquet.num_row_groups), present)
+        table = parquet.read(columns=present)
     except (*READ_ERRORS, PageChecksumError) as e:
         raise read_error(parquet.path, e, component=component) from None
-    return table
+    return with_added_columns(table, component, columns)
 
 
 def read_row_group(
@@ -136,7 +142,26 @@ def read_row_group(
         table = parquet.read_row_group(group)
     except (*READ_ERRORS, PageChecksumError) as e:
         raise read_error(parquet.path, e, component=component, row_group=where) from None
-    return table
+    return with_added_columns(table, component, None)
+
+
+def with_added_columns(
+    table: pa.Table, component: str | None, columns: list[str] | None
+) -> pa.Table:
+    """`table` read from a file written before some of schema.ADDED_COLUMNS existed, with
+    those (of `columns`, all for None) as all-null columns, in the requested order."""
+    if component is None or component.partition("/")[0] not in _WITH_ADDED_COLUMNS:
+        return table
+    missing = [
+        f
+        for f in component_schema(component)
+        if f.name in ADDED_COLUMNS
+        and f.name not in table.column_names
+        and (columns is None or f.name in columns)
+    ]
+    for f in missing:
+        table = table.append_column(f, pa.nulls(table.num_rows, f.type))
+    return table.select(columns) if missing and columns is not None else table
 
 
 def read_error(

@@ -24,8 +24,15 @@ FRAMES = pa.schema(
         pa.field("timestamp_ns", pa.int64(), nullable=False),
         pa.field("split", pa.string(), nullable=False),
         pa.field("world_from_ego", POSE, nullable=False),
+        # the source's own name for the frame (nuScenes sample token, KITTI frame name ...),
+        # so that exports name the original samples; null where the source has none
+        pa.field("source_id", pa.string()),
     ]
 )
+
+# Nullable columns a later revision of the format added at the end of a component: files
+# written before lack them, and read as all-null columns.
+ADDED_COLUMNS = frozenset({"source_id"})
 
 CALIBRATION = pa.schema(
     [

@@ -34,11 +34,13 @@ def frames_table(
     timestamps_ns: Sequence[int] | np.ndarray,
     split: str | Sequence[str],
     world_from_ego: np.ndarray,
+    source_ids: Sequence[str | None] | None = None,
 ) -> pa.Table:
     """The "frames" rows of one log.
 
     frame_ids, timestamps_ns: (F,) int64 (ns); split: one split for the whole log or (F,);
-    world_from_ego: (F, 4, 4) float64 poses of the ego frame in the world frame.
+    world_from_ego: (F, 4, 4) float64 poses of the ego frame in the world frame; source_ids:
+    (F,) the source's names of the frames (None where it has none; all None by default).
     """
     frame_ids = _int64(frame_ids, "frames_table frame_ids")
     n = len(frame_ids)
@@ -47,7 +49,14 @@ def frames_table(
     poses = np.asarray(world_from_ego, dtype=np.float64)
     if poses.shape != (n, 4, 4):
         raise ValueError(f"frames_table: world_from_ego must be ({n}, 4, 4), got {poses.shape}")
-    _check_lengths("frames_table", frame_ids=n, timestamps_ns=len(timestamps), split=len(splits))
+    sources = [None] * n if source_ids is None else list(source_ids)
+    _check_lengths(
+        "frames_table",
+        frame_ids=n,
+        timestamps_ns=len(timestamps),
+        split=len(splits),
+        source_ids=len(sources),
+    )
     return pa.Table.from_arrays(
         [
             arrays.repeated_string(log_id, n),
@@ -55,6 +64,7 @@ def frames_table(
             arrays.numeric(timestamps, pa.int64()),
             arrays.strings(splits),
             _matrices(poses, schema.POSE),
+            arrays.strings(sources),
         ],
         schema=schema.FRAMES,
     )

@@ -65,7 +65,6 @@ class AFDetConfig:
             raise ValueError(f"AFDetHead.offset_radius: expected >= 0, got {self.offset_radius}")
 
 
-
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     """Angles in radians wrapped to [-pi, pi)."""
     return np.remainder(np.asarray(angle, np.float64) + np.pi, 2 * np.pi) - np.pi

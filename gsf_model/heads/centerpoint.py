@@ -54,7 +54,6 @@ class CenterPointConfig:
     loss_weights: dict[str, float] = field(default_factory=dict)
 
 
-
 class CenterPointTargets(HeadTargets):
     """Heatmaps and centre-cell regressions for a frame's boxes."""
 

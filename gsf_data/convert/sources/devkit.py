@@ -23,8 +23,8 @@ import numpy as np
 from gsf_data.convert.detect import check_input, devkit_table_dir
 from gsf_data.convert.errors import ConversionError, CorruptInputError
 from gsf_data.convert.images import image_file
-from gsf_data.convert.tf_tree import quaternion_to_matrix
 from gsf_data.geometry.points_in_boxes import count_points_in_boxes_xyz
+from gsf_data.geometry.quaternion import quaternion_to_matrix
 from gsf_data.geometry.se3 import inverse, transform_points
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.frame import Frame
@@ -91,6 +91,7 @@ class SampleRecord:
     dims: np.ndarray
     yaw: np.ndarray
     num_lidar_pts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    source_id: str | None = None  # the sample token
 
 
 class _Row(dict[str, Any]):
@@ -215,6 +216,7 @@ def _join_samples(table_dir: Path) -> list[SampleRecord]:
                 dims=np.array(dims).reshape(-1, 3),
                 yaw=np.array(yaws),
                 num_lidar_pts=np.array([int(a.get("num_lidar_pts", -1)) for a in anns]),
+                source_id=str(sample["token"]),
             )
         )
     return out
@@ -275,6 +277,7 @@ def _summary_sample(path: Path) -> SampleRecord:
         dims=lidar_boxes[:, 3:6],
         yaw=lidar_boxes[:, 6] + yaw_offset,
         num_lidar_pts=np.array([int(b["num_lidar_pts"]) for b in boxes]),
+        source_id=str(data["token"]),
     )
 
 
@@ -400,6 +403,7 @@ def devkit_frames(
             lidar=lidar,
             camera=cameras,
             boxes=boxes,
+            source_id=record.source_id,
         )
         frame_ids[record.log_id] += 1
         yield frame, calibrations

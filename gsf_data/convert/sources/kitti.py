@@ -210,5 +210,6 @@ def kitti_frames(path: Path) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
             lidar={LIDAR: scan},
             camera=images,
             boxes=boxes,
+            source_id=index,
         )
         yield frame, calibrations

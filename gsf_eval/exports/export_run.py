@@ -1,0 +1,41 @@
+"""`gsf-eval export RUN --format nuscenes|kitti|av2 --out PATH`: one run's detections in a
+benchmark's result format."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gsf_data.store.atomic import atomic_write_bytes
+from gsf_eval.exports.av2_detections import write_av2_detections
+from gsf_eval.exports.inputs import export_inputs
+from gsf_eval.exports.kitti_labels import write_kitti_labels
+from gsf_eval.exports.nuscenes_results import nuscenes_results
+
+EXPORT_FORMATS = ("nuscenes", "kitti", "av2")
+
+
+def export_run(
+    run_dir: Path | str,
+    fmt: str,
+    out: Path | str,
+    *,
+    dataset: Path | str | None = None,
+    split: str | None = None,
+    camera: str | None = None,
+) -> list[str]:
+    """Write RUN_DIR's detections to `out` in `fmt` (EXPORT_FORMATS): a JSON file (nuscenes),
+    a directory of label files (kitti) or a feather file (av2). Returns notes for the user."""
+    if fmt not in EXPORT_FORMATS:
+        raise ValueError(f"format: expected one of {EXPORT_FORMATS}, got {fmt!r}")
+    inputs = export_inputs(run_dir, dataset=dataset, split=split)
+    out = Path(out)
+    if fmt == "kitti":
+        return write_kitti_labels(inputs, out, camera)
+    if fmt == "av2":
+        return write_av2_detections(inputs, out)
+    import json  # the one format that needs it
+
+    results, notes = nuscenes_results(inputs)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out, json.dumps(results).encode())
+    return notes

@@ -1,0 +1,70 @@
+"""Columns a later format revision added (schema.ADDED_COLUMNS) and datasets written before.
+
+`frames.source_id` (the source's own frame name) came after the first datasets: a dataset
+whose frames files lack it must still validate and read, the column all null; one written now
+keeps the names its converter gave.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from dataset_factory import make_logs, write_dataset
+
+from gsf_data.store import conform, schema, shard
+from gsf_data.store.dataset import Dataset
+from gsf_data.store.validate import validate
+
+
+def write_before_source_id(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A dataset as gsf wrote it before frames had source_id."""
+    old = pa.schema([f for f in schema.FRAMES if f.name != "source_id"])
+    original = conform.conform_component
+
+    def without_source_id(name: str, table: pa.Table, where: str) -> pa.Table:
+        if name == "frames":
+            return conform.conform_table(table.drop_columns(["source_id"]), old, where)
+        return original(name, table, where)
+
+    monkeypatch.setattr(shard, "conform_component", without_source_id)
+    write_dataset(root, make_logs(num_frames=3))
+    monkeypatch.undo()
+
+
+def test_a_dataset_from_before_source_id_validates_and_reads(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    write_before_source_id(tmp_path / "old", monkeypatch)
+    stored = pq.read_schema(next((tmp_path / "old" / "frames").glob("*.parquet")))
+    assert "source_id" not in stored.names  # really the old layout
+    assert validate(tmp_path / "old").ok
+    ds = Dataset.open(tmp_path / "old")
+    frames = ds.read_component("frames")
+    assert frames.schema.names == schema.FRAMES.names
+    assert frames.column("source_id").null_count == len(ds)
+    assert ds.read_component("frames", columns=["source_id", "frame_id"]).column_names == [
+        "source_id",
+        "frame_id",
+    ]
+    assert ds.frame(0).source_id is None
+
+
+def test_source_ids_written_and_read_back(tmp_path: Path) -> None:
+    logs = [
+        dataclasses.replace(
+            log,
+            frames=[
+                dataclasses.replace(f, source_id=f"{log.log_id}-token-{i}")
+                for i, f in enumerate(log.frames)
+            ],
+        )
+        for log in make_logs(num_frames=2)
+    ]
+    write_dataset(tmp_path / "ds", logs)
+    ds = Dataset.open(tmp_path / "ds")
+    assert ds.frame(1).source_id == f"{ds.frame(1).log_id}-token-1"
+    assert validate(tmp_path / "ds").ok
