@@ -19,8 +19,10 @@ Run: .venv/bin/python benchmarks/bench_eval.py [--frames N] [--repeats N] [--wor
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import resource
+import subprocess
 import tempfile
 import time
 import tracemalloc
@@ -40,6 +42,8 @@ from gsf_data.store.tables import frames_table
 from gsf_eval.evaluate import evaluate
 from gsf_eval.ground_truth import GroundTruth, load_ground_truth
 from gsf_eval.predictions import Predictions, load_predictions
+from gsf_eval.protocols.nuscenes import evaluate_nuscenes
+from gsf_eval.protocols.waymo import evaluate_waymo
 from gsf_eval.report import report_run, write_report
 from gsf_eval.settings import EvalSettings
 
@@ -76,6 +80,9 @@ def make_test_set(root: Path, frames: int, seed: int) -> Path:
     }
     valid = rng.random(n) >= 0.08
     distance = np.hypot(gt["x"], gt["y"])
+    # LiDAR points in each box, thinning with range: what the benchmark protocols filter and
+    # grade by (a stream of its own, so the other draws stay as they were)
+    points = np.random.default_rng(seed + 1).poisson(3000.0 / np.maximum(distance, 2.0) ** 1.5)
 
     detected = rng.random(n) < 0.97 - 0.004 * distance
     duplicate = detected & (rng.random(n) < 0.03)
@@ -153,7 +160,7 @@ def make_test_set(root: Path, frames: int, seed: int) -> Path:
                 pa.array([f"t{i}" for i in rows], pa.string()),
                 pa.array(np.full(k, "car", dtype=object), pa.string()),
                 *(pa.array(gt[name][rows]) for name in gt),
-                pa.array(np.zeros(k, dtype=np.int32)),
+                pa.array(points[rows].astype(np.int32)),
                 sensor_map.cast(BOXES.field("num_lidar_points_by_sensor").type),
                 pa.nulls(k, pa.float32()),
                 pa.array(valid[rows]),
@@ -295,6 +302,66 @@ def timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
     return float(np.median(times)), peak / 2**20, result
 
 
+def bench_protocols(
+    dataset: Path, run_dir: Path, root: Path, repeats: int, devkit_frames: int
+) -> list[str]:
+    """Each benchmark protocol on its own, and the nuScenes one against nuscenes-devkit's
+    accumulate on the boxes of the first `devkit_frames` frames (in its own environment)."""
+    gt = load_ground_truth(dataset, "val", with_camera_columns=False, with_protocol_columns=True)
+    pred = load_predictions(run_dir / "predictions.parquet", gt.frames, gt.source)
+    nus_s, _, _ = timed(lambda: evaluate_nuscenes(gt, pred), repeats)
+    way_s, _, _ = timed(lambda: evaluate_waymo(gt, pred), repeats)
+    lines = [
+        f"{'  nuScenes protocol (evaluate only)':<46}{nus_s:>9.3f}",
+        f"{'  Waymo protocol, 3D IoU (evaluate only)':<46}{way_s:>9.3f}",
+    ]
+    gt_rows = np.flatnonzero(gt.boxes.frame < devkit_frames)
+    pred_rows = np.flatnonzero(pred.boxes.frame < devkit_frames)
+    assert gt.num_points is not None
+    few_gt = dataclasses.replace(
+        gt,
+        boxes=gt.boxes.take(gt_rows),
+        valid=gt.valid[gt_rows],
+        num_points=gt.num_points[gt_rows],
+        track_id=None,
+    )
+    few = Predictions(pred.boxes.take(pred_rows), pred.score[pred_rows], pred.source)
+    ours_s, _, ours = timed(lambda: evaluate_nuscenes(few_gt, few), repeats)
+    python = Path(__file__).resolve().parents[1] / ".venv-nuscenes" / "bin" / "python"
+    if not python.is_file():
+        return [
+            *lines,
+            f"nuscenes-devkit comparison skipped: no {python} (scripts/nuscenes_env.sh)",
+        ]
+    arrays: dict[str, np.ndarray] = {"gt_points": few_gt.num_points, "pred_score": few.score}
+    for side, boxes in (("gt", few_gt.boxes), ("pred", few.boxes)):
+        for name in ("frame", "x", "y", "z", "length", "width", "height", "yaw"):
+            arrays[f"{side}_{name}"] = np.asarray(getattr(boxes, name))
+    np.savez(root / "devkit_boxes.npz", **arrays)
+    script = Path(__file__).with_name("devkit_accumulate.py")
+    done = subprocess.run(
+        [str(python), str(script), str(root / "devkit_boxes.npz")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    devkit = json.loads(done.stdout)
+    car = next(c for c in ours.per_class if c.name == "car")
+    agree = all(
+        abs(car.ap_by_threshold[float(t)] - v) < 1e-6 for t, v in devkit["ap"].items()
+    ) and all(abs((car.tp_errors[m] or 0.0) - v) < 1e-6 for m, v in devkit["errors"].items())
+    return [
+        *lines,
+        f"nuScenes car metric on {devkit_frames} frames ({len(few_gt)} boxes, {len(few)} "
+        "detections):",
+        f"{'  gsf evaluate_nuscenes':<46}{ours_s:>9.3f}",
+        f"{'  nuscenes-devkit accumulate x4 + calc_ap/tp':<46}{devkit['metric_s']:>9.3f}",
+        f"{'  (devkit building its EvalBoxes)':<46}{devkit['build_s']:>9.3f}",
+        f"ratio devkit / gsf, the metric itself: {devkit['metric_s'] / ours_s:.0f}x; figures "
+        f"agree with the devkit's (1e-6): {agree}",
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=9000)
@@ -303,6 +370,12 @@ def main() -> None:
     parser.add_argument("--workdir", type=Path, help="Keep the generated set here (reused).")
     parser.add_argument(
         "--bootstrap", type=int, default=1000, help="Resamples of the timed interval run."
+    )
+    parser.add_argument(
+        "--devkit-frames",
+        type=int,
+        default=1000,
+        help="Frames given to nuscenes-devkit's accumulate (pure Python: minutes at 9,000).",
     )
     args = parser.parse_args()
 
@@ -341,6 +414,12 @@ def main() -> None:
             lambda: baseline_evaluate(gt, pred, settings.iou_threshold, settings.bucket_width),
             1,
         )
+        every = EvalSettings(bootstrap=0, protocols=("gsf", "nuscenes", "waymo"))
+        report_run(run_dir, every, out=root / "eval_all")  # warm-up of the protocols' kernels
+        all_s, all_mib, _ = timed(
+            lambda: report_run(run_dir, every, out=root / "eval_all"), args.repeats
+        )
+        protocol_lines = bench_protocols(dataset, run_dir, root, args.repeats, args.devkit_frames)
 
     head = ours.headline
     rings = [r.ap for r in head.ap_by_distance]
@@ -371,6 +450,10 @@ def main() -> None:
     end_to_end = (base_s + report_s - ours_s) / report_s
     print(f"ratio baseline / ours, report end to end (same reading and plots): {end_to_end:.1f}x")
     print(f"results agree with the baseline (AP, every ring, depth error, 1e-9): {agree}")
+    print(f"{'report end to end, --protocol nuscenes waymo':<46}{all_s:>9.3f}{all_mib:>10.1f}")
+    print(f"ratio all three protocols / gsf alone, report end to end: {all_s / report_s:.2f}x")
+    for line in protocol_lines:
+        print(line)
     print(f"process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
     print(f"Arrow memory pool peak: {pa.default_memory_pool().max_memory() / 2**20:.0f} MiB")
     print("(peak MiB: tracemalloc, numpy and Python allocations of one call)")

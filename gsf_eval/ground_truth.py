@@ -127,6 +127,7 @@ def _from_dataset(
     table = ds.read_component("boxes", columns=columns)
     positions = locate_frames(table, frames, f"{ds.root}/boxes", str(ds.root), strict=True)
     source = str(ds.root)
+    poses = _poses(ds) if with_protocol_columns else None
     if split is not None:
         # ds.frame_indices raises, naming the splits there are, for an unknown split
         evaluated = np.zeros(len(frames), dtype=bool)
@@ -136,22 +137,17 @@ def _from_dataset(
         table = table.filter(pa.array(keep))
         positions = renumber[positions[keep]]
         frames = frames.take(np.flatnonzero(evaluated))
+        poses = None if poses is None else poses[evaluated]
         source = f"{ds.root} (split {split!r})"
     truth = _with_boxes(table, frames, positions, f"{ds.root}/boxes", source=source, dataset=ds)
-    if not with_protocol_columns:
-        return truth
-    return dataclasses.replace(truth, world_from_ego=_poses(ds, frames))
+    return truth if poses is None else dataclasses.replace(truth, world_from_ego=poses)
 
 
-def _poses(ds: Dataset, frames: FrameIndex) -> np.ndarray:
-    """(F, 4, 4) world_from_ego of every evaluated frame, from the frames component."""
-    table = ds.read_component("frames", columns=["log_id", "frame_id", "world_from_ego"])
-    at = locate_frames(table, frames, f"{ds.root}/frames", str(ds.root), strict=False)
-    flat = table.column("world_from_ego").combine_chunks().flatten().to_numpy()
-    poses = np.empty((len(frames), 4, 4))
-    hit = at >= 0
-    poses[at[hit]] = flat.reshape(-1, 4, 4)[hit]
-    return poses
+def _poses(ds: Dataset) -> np.ndarray:
+    """(F, 4, 4) world_from_ego of every frame, in the frames component's order (that of the
+    reader's frame keys: the key columns need no second read)."""
+    column = ds.read_component("frames", columns=["world_from_ego"]).column(0)
+    return np.asarray(column.combine_chunks().flatten().to_numpy().reshape(-1, 4, 4))
 
 
 def _with_boxes(

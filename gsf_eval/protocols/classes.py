@@ -11,6 +11,7 @@ classes outside their challenge.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 # The nuScenes detection challenge's classes and their evaluation ranges in metres from the
 # ego (nuscenes-devkit, configs/detection_cvpr_2019.json).
@@ -85,8 +86,7 @@ def class_codes(categories: np.ndarray, classes: tuple[str, ...], protocol: str)
     """(N,) int64 index into `classes` of each category's class under `protocol`
     ("nuscenes" or "waymo"); -1 for a category the protocol does not score."""
     mapping = nuscenes_class if protocol == "nuscenes" else waymo_class
-    lookup = {}
-    for name in set(categories.tolist()):
-        mapped = mapping(str(name))
-        lookup[name] = classes.index(mapped) if mapped in classes else -1
-    return np.fromiter((lookup[c] for c in categories), dtype=np.int64, count=len(categories))
+    codes, names = pd.factorize(np.asarray(categories, dtype=object))
+    mapped = [mapping(str(name)) for name in names]
+    lookup = np.array([classes.index(m) if m in classes else -1 for m in mapped] + [-1])
+    return np.asarray(lookup[codes], dtype=np.int64)

@@ -208,25 +208,14 @@ def evaluate_nuscenes(
         rows = np.flatnonzero(pred_kept & (pred_boxes.cls == code))
         # the devkit's sort: descending score, equal scores the later result first
         order = rows[np.lexsort((-position[rows], -pred.score[rows]))]
+        claims = Claims.of(gt_boxes.take(gt_rows), pred_boxes.take(order), pred.score[order])
         period = np.pi if name == "barrier" else 2 * np.pi
-        data = {
-            th: accumulate(
-                gt_boxes.take(gt_rows), pred_boxes.take(order), pred.score[order], th, period
-            )
-            for th in config.dist_ths
+        thresholds = tuple(dict.fromkeys((*config.dist_ths, config.dist_th_tp)))
+        data = {th: accumulate(claims, m, period) for th, m in claims.matches(thresholds).items()}
+        aps = {
+            th: calc_ap(data[th], config.min_recall, config.min_precision) for th in config.dist_ths
         }
-        aps = {th: calc_ap(md, config.min_recall, config.min_precision) for th, md in data.items()}
-        tp_md = (
-            data[config.dist_th_tp]
-            if config.dist_th_tp in data
-            else accumulate(
-                gt_boxes.take(gt_rows),
-                pred_boxes.take(order),
-                pred.score[order],
-                config.dist_th_tp,
-                period,
-            )
-        )
+        tp_md = data[config.dist_th_tp]
         errors: dict[str, float | None] = {
             metric: None if _undefined(name, metric) else calc_tp(tp_md, config.min_recall, metric)
             for metric in TP_METRICS
@@ -281,44 +270,76 @@ def _match_by_centre(
     gt_xy: np.ndarray,
     gt_lo: np.ndarray,
     gt_hi: np.ndarray,
-    threshold: float,
+    thresholds: np.ndarray,
 ) -> np.ndarray:
-    """For detections in claiming order, the ground-truth row each takes (-1: none)."""
-    taken = np.zeros(len(gt_xy), dtype=np.bool_)
-    match = np.full(len(pred_xy), -1, dtype=np.int64)
+    """(T, P) for detections in claiming order, the ground-truth row each takes at each of
+    the T thresholds (-1: none). One pass: each distance is computed once for all of them."""
+    num_th = len(thresholds)
+    taken = np.zeros((num_th, len(gt_xy)), dtype=np.bool_)
+    match = np.full((num_th, len(pred_xy)), -1, dtype=np.int64)
+    best = np.empty(num_th, dtype=np.int64)
+    best_d = np.empty(num_th)
     for i in range(len(pred_xy)):
-        best = -1
-        best_d = np.inf
+        best[:] = -1
+        best_d[:] = np.inf
         for j in range(gt_lo[i], gt_hi[i]):
-            if taken[j]:
-                continue
             d = np.sqrt((pred_xy[i, 0] - gt_xy[j, 0]) ** 2 + (pred_xy[i, 1] - gt_xy[j, 1]) ** 2)
-            if d < best_d:
-                best_d = d
-                best = j
-        if best >= 0 and best_d < threshold:
-            taken[best] = True
-            match[i] = best
+            for t in range(num_th):
+                if not taken[t, j] and d < best_d[t]:
+                    best_d[t] = d
+                    best[t] = j
+        for t in range(num_th):
+            if best[t] >= 0 and best_d[t] < thresholds[t]:
+                taken[t, best[t]] = True
+                match[t, i] = best[t]
     return match
 
 
-def accumulate(
-    gt: GlobalBoxes, pred: GlobalBoxes, score: np.ndarray, dist_th: float, period: float
-) -> MetricData:
-    """The devkit's `accumulate` for one class: gt in the dataset's row order, pred (P,) in
-    claiming order with (P,) scores."""
-    gt_order = np.argsort(gt.frame, kind="stable")
-    gt_sorted = gt.take(gt_order)
-    gt_lo = np.searchsorted(gt_sorted.frame, pred.frame, side="left")
-    gt_hi = np.searchsorted(gt_sorted.frame, pred.frame, side="right")
-    match = _match_by_centre(pred.xy, gt_sorted.xy, gt_lo, gt_hi, float(dist_th))
+@dataclass(frozen=True, eq=False)
+class Claims:
+    """One class's boxes laid out for matching at any threshold.
+
+    gt: its ground truth grouped by frame (the dataset's order within a frame); pred: its
+    detections in claiming order, score (P,) theirs; gt_lo, gt_hi: (P,) the ground-truth rows
+    of each detection's frame.
+    """
+
+    gt: GlobalBoxes
+    pred: GlobalBoxes
+    score: np.ndarray
+    gt_lo: np.ndarray
+    gt_hi: np.ndarray
+
+    def matches(self, thresholds: tuple[float, ...]) -> dict[float, np.ndarray]:
+        """{threshold: (P,) the ground-truth row each detection takes (-1: none)}."""
+        found = _match_by_centre(
+            self.pred.xy, self.gt.xy, self.gt_lo, self.gt_hi, np.asarray(thresholds, float)
+        )
+        return {th: found[k] for k, th in enumerate(thresholds)}
+
+    @staticmethod
+    def of(gt: GlobalBoxes, pred: GlobalBoxes, score: np.ndarray) -> Claims:
+        """gt in the dataset's row order; pred (P,) in claiming order with (P,) scores."""
+        grouped = gt.take(np.argsort(gt.frame, kind="stable"))
+        return Claims(
+            gt=grouped,
+            pred=pred,
+            score=score,
+            gt_lo=np.searchsorted(grouped.frame, pred.frame, side="left"),
+            gt_hi=np.searchsorted(grouped.frame, pred.frame, side="right"),
+        )
+
+
+def accumulate(claims: Claims, match: np.ndarray, period: float) -> MetricData:
+    """The devkit's `accumulate` for one class, from `Claims.matches` at one threshold."""
+    gt_sorted, pred, score = claims.gt, claims.pred, claims.score
     is_tp = match >= 0
     if not is_tp.any():
         return MetricData.no_predictions()
     tp = np.cumsum(is_tp).astype(float)
     fp = np.cumsum(~is_tp).astype(float)
     precision = tp / (fp + tp)
-    recall = tp / float(len(gt))
+    recall = tp / float(len(gt_sorted))
     samples = np.linspace(0, 1, NELEM)
     precision = np.interp(samples, recall, precision, right=0)
     confidence = np.interp(samples, recall, score, right=0)

@@ -9,18 +9,19 @@ Definitions (docs/evaluation.md#waymo), as Waymo's detection metrics state them:
   ignores LEVEL_2 boxes; LEVEL_2 evaluation counts both. An ignored box absorbs the detections
   that match it (neither true nor false positives), as gsf's own matching does.
 - range breakdown: 0-30, 30-50 and 50+ m, the box centre's ground-plane distance from the ego
-  origin; ground truth outside the shell is ignored and detections centred outside it that
-  match nothing are dropped (the symmetric region rule of `gsf_eval.matching`).
+  origin, from the one matching of each level as gsf's distance rings are: a shell counts its
+  ground truth, the true positives of that ground truth and the false positives centred in it.
 - APH weights each true positive by its heading accuracy 1 - |dyaw| / pi, dyaw the yaw
   difference wrapped to [-pi, pi] (a box turned by pi scores 0), in precision and recall.
 - recall sampling: precision and recall are taken at Waymo's standard 101 score cutoffs 0,
   0.01, ..., 1 (detections scoring at least the cutoff); AP is the area under the
   max-precision-to-the-right envelope of those points, from recall 0.
 
-Two choices differ from Waymo's C++ and are stated here: matching is gsf's greedy
-score-ordered matching run once (Waymo runs a Hungarian assignment at each cutoff; the two
-agree unless detections compete for one box at close IoU), and gaps between recall points
-are not filled (Waymo's `max_recall_delta`). Scores outside [0, 1] are clipped by the
+Three choices differ from Waymo's C++ and are stated here: matching is gsf's greedy
+score-ordered matching run once per level (Waymo runs a Hungarian assignment at each cutoff;
+the two agree unless detections compete for one box at close IoU), a range shell is cut from
+that matching rather than matched again, and gaps between recall points are not filled
+(Waymo's `max_recall_delta`). Scores outside [0, 1] are clipped by the
 cutoffs: above 1 they pass every cutoff, below 0 none.
 """
 
@@ -35,7 +36,7 @@ import numpy as np
 
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.ground_truth import GroundTruth
-from gsf_eval.matching import IGNORED, OUTSIDE, TRUE_POSITIVE, match_detections
+from gsf_eval.matching import FALSE_POSITIVE, TRUE_POSITIVE, match_detections
 from gsf_eval.predictions import Predictions
 from gsf_eval.protocols.classes import (
     WAYMO_CLASSES,
@@ -47,7 +48,7 @@ from gsf_eval.protocols.frame_boxes import needs
 
 IoUKind = Literal["3d", "bev"]
 LEVELS = ("L1", "L2")
-SCORE_CUTOFFS = np.linspace(0.0, 1.0, 101)
+SCORE_CUTOFFS = np.arange(101) / 100  # k / 100 exactly as the literals: a score of 0.3 reaches 0.3
 
 
 @dataclass(frozen=True)
@@ -188,14 +189,14 @@ def evaluate_waymo(
             threshold=config.iou_threshold[name],
             three_d=config.iou == "3d",
         )
-        everywhere = np.ones(len(rows), dtype=bool)
-        levels = {level: scorer(at_level[level][gt_rows], everywhere) for level in LEVELS}
+        matched = {level: scorer.match(at_level[level][gt_rows]) for level in LEVELS}
+        levels = {level: scorer.metrics(matched[level]) for level in LEVELS}
         by_range = {}
         for label, lo, hi in shells:
             shell_gt = (gt_range[gt_rows] >= lo) & (gt_range[gt_rows] < hi)
             shell_pred = (pred_range[rows] >= lo) & (pred_range[rows] < hi)
             by_range[label] = {
-                level: scorer(at_level[level][gt_rows] & shell_gt, shell_pred) for level in LEVELS
+                level: scorer.metrics(matched[level], shell_gt, shell_pred) for level in LEVELS
             }
         per_class.append(WaymoClass(name, levels, by_range))
 
@@ -222,8 +223,21 @@ def heading_accuracy(gt_yaw: np.ndarray, pred_yaw: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class _LevelMatch:
+    """One level's matching: counted (N,) ground truth; status (P,) as in
+    `gsf_eval.matching`; gt_index (P,) the matched box (-1: none); credit (P,) each true
+    positive's heading accuracy (0 otherwise)."""
+
+    counted: np.ndarray
+    status: np.ndarray
+    gt_index: np.ndarray
+    credit: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class _ClassScorer:
-    """One class's boxes and detections, scored for any set of counted boxes and region."""
+    """One class's boxes and detections: matched once per level, scored overall and in any
+    range shell from that matching."""
 
     gt: BoxArrays
     pred: BoxArrays
@@ -231,9 +245,8 @@ class _ClassScorer:
     threshold: float
     three_d: bool
 
-    def __call__(self, counted: np.ndarray, inside: np.ndarray) -> LevelMetrics:
-        """Metrics with (N,) `counted` ground truth and (P,) detections centred `inside`."""
-        num_gt = int(counted.sum())
+    def match(self, counted: np.ndarray) -> _LevelMatch:
+        """Match every detection with (N,) `counted` ground truth (the rest ignored)."""
         matches = match_detections(
             self.gt,
             np.zeros(len(self.gt), dtype=np.int64),
@@ -241,43 +254,61 @@ class _ClassScorer:
             self.pred,
             np.zeros(len(self.pred), dtype=np.int64),
             self.score,
-            inside,
+            np.ones(len(self.pred), dtype=bool),
             self.threshold,
             three_d=self.three_d,
         )
-        scored = (matches.status != IGNORED) & (matches.status != OUTSIDE)
-        is_tp = matches.status[scored] == TRUE_POSITIVE
-        weight = np.zeros(len(is_tp))
-        tp_rows = np.flatnonzero(scored)[is_tp]
-        weight[is_tp] = heading_accuracy(
-            self.gt.yaw[matches.gt_index[tp_rows]], self.pred.yaw[tp_rows]
-        )
+        tp = np.flatnonzero(matches.status == TRUE_POSITIVE)
+        credit = np.zeros(len(self.pred))
+        credit[tp] = heading_accuracy(self.gt.yaw[matches.gt_index[tp]], self.pred.yaw[tp])
+        return _LevelMatch(counted, matches.status, matches.gt_index, credit)
+
+    def metrics(
+        self,
+        m: _LevelMatch,
+        gt_in: np.ndarray | None = None,
+        pred_in: np.ndarray | None = None,
+    ) -> LevelMetrics:
+        """AP and APH overall, or in a shell holding (N,) `gt_in` boxes and (P,) `pred_in`
+        detection centres: a true positive counts in its box's shell, a false positive in
+        its own."""
+        counted = m.counted if gt_in is None else m.counted & gt_in
+        is_tp = m.status == TRUE_POSITIVE
+        is_fp = m.status == FALSE_POSITIVE
+        if gt_in is not None and pred_in is not None:
+            is_tp &= gt_in[np.maximum(m.gt_index, 0)]
+            is_fp &= pred_in
+        scored = is_tp | is_fp
+        num_gt = int(counted.sum())
         ap = aph = None
         if num_gt:
-            ap = cutoff_ap(self.score[scored], is_tp.astype(float), num_gt)
-            aph = cutoff_ap(self.score[scored], weight, num_gt)
+            bins = cutoff_bins(self.score[scored])
+            ap = cutoff_ap(bins, is_tp[scored].astype(float), num_gt)
+            aph = cutoff_ap(bins, m.credit[scored], num_gt)
         return LevelMetrics(
-            ap=ap, aph=aph, num_gt=num_gt, num_tp=int(is_tp.sum()), num_fp=int((~is_tp).sum())
+            ap=ap, aph=aph, num_gt=num_gt, num_tp=int(is_tp.sum()), num_fp=int(is_fp.sum())
         )
 
 
-def cutoff_ap(score: np.ndarray, credit: np.ndarray, num_gt: int) -> float:
+def cutoff_bins(score: np.ndarray) -> np.ndarray:
+    """(P,) int64 how many of the 101 score cutoffs each score reaches (score >= cutoff)."""
+    return np.asarray(np.searchsorted(SCORE_CUTOFFS, score, side="right"), dtype=np.int64)
+
+
+def cutoff_ap(bins: np.ndarray, credit: np.ndarray, num_gt: int) -> float:
     """AP from precision and recall at the 101 score cutoffs.
 
-    score: (P,) of the scored detections; credit: (P,) what each true positive earns (1 for
-    AP, its heading accuracy for APH; 0 for false positives); num_gt > 0.
+    bins: (P,) `cutoff_bins` of the scored detections; credit: (P,) what each true positive
+    earns (1 for AP, its heading accuracy for APH; 0 for false positives); num_gt > 0.
     """
-    order = np.argsort(score, kind="stable")
-    ranked = score[order]
-    # detections scoring >= each cutoff: everything from the first one at or above it
-    first = np.searchsorted(ranked, SCORE_CUTOFFS, side="left")
-    earned = np.concatenate([np.cumsum(credit[order][::-1])[::-1], [0.0]])[first]
-    count = len(score) - first
+    slots = len(SCORE_CUTOFFS) + 1
+    # detections reaching cutoff k are those with bin > k: suffix sums over the bins
+    earned = np.cumsum(np.bincount(bins, weights=credit, minlength=slots)[::-1])[::-1][1:]
+    count = np.cumsum(np.bincount(bins, minlength=slots)[::-1])[::-1][1:]
     precision = np.where(count > 0, earned / np.maximum(count, 1), 0.0)
     recall = earned / num_gt
-    # recall falls as the cutoff rises; the envelope runs over the points ordered by recall
-    by_recall = np.argsort(recall, kind="stable")
-    recall, precision = recall[by_recall], precision[by_recall]
+    # recall falls as the cutoff rises: reversed, the points run in rising recall
+    recall, precision = recall[::-1], precision[::-1]
     envelope = np.maximum.accumulate(precision[::-1])[::-1]
     steps = np.diff(recall, prepend=0.0)
     return float(np.sum(steps * envelope))
