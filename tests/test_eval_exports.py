@@ -8,7 +8,9 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.feather as feather
 import pyarrow.parquet as pq
 import pytest
@@ -25,12 +27,19 @@ from gsf_eval.cli import main
 from gsf_eval.exports.av2_detections import AV2_COLUMNS
 from gsf_eval.exports.kitti_labels import read_kitti_labels
 
+AV2_NAMES = {"car": "REGULAR_VEHICLE", "truck": "TRUCK", "pedestrian": "PEDESTRIAN"}
 COLUMNS = ["log_id", "frame_id", "category", "x", "y", "z", "length", "width", "height", "yaw"]
 
 
-def perfect_run(dataset: Path, where: Path, split: str | None = None) -> Path:
-    """A run whose detections are the dataset's boxes, score 1 - row / N."""
-    boxes = Dataset.open(dataset).read_component("boxes").select(COLUMNS)
+def perfect_run(
+    dataset: Path, where: Path, split: str | None = None, *, seen_only: bool = False
+) -> Path:
+    """A run whose detections are the dataset's boxes (those with LiDAR points for
+    seen_only), score 1 - row / N."""
+    boxes = Dataset.open(dataset).read_component("boxes")
+    if seen_only:
+        boxes = boxes.filter(pc.greater(boxes.column("num_lidar_points"), 0))
+    boxes = boxes.select(COLUMNS)
     scores = pa.array(1.0 - np.arange(boxes.num_rows) / max(boxes.num_rows, 1))
     where.mkdir(parents=True)
     pq.write_table(boxes.append_column("score", scores), where / "predictions.parquet")
@@ -180,3 +189,37 @@ def test_av2_detections_feather(synth: Path, tmp_path: Path) -> None:
         frames.column("timestamp_ns").to_pylist()
     )
     assert pa.types.is_int64(table.schema.field("timestamp_ns").type)
+
+
+def test_av2_detections_evaluate_in_av2(synth: Path, tmp_path: Path) -> None:
+    """av2's own reader and detection evaluation take the file: a perfect detector scores
+    AP 1 on the classes it has (ground truth given to av2 in its annotation columns; like the
+    nuScenes devkit, av2 drops boxes without points but not the detections there)."""
+    from av2.evaluation.detection.eval import evaluate
+    from av2.evaluation.detection.utils import DetectionCfg
+    from av2.utils.io import read_feather
+
+    run = perfect_run(synth, tmp_path / "run", seen_only=True)
+    out = tmp_path / "detections.feather"
+    export(run, "av2", out)
+    dts = read_feather(out)
+    # the ground truth in av2's annotation columns, straight from the dataset
+    ds = Dataset.open(synth)
+    boxes = ds.read_component("boxes").to_pandas()
+    frames = ds.read_component("frames").to_pandas().set_index(["log_id", "frame_id"])
+    keys = list(zip(boxes["log_id"], boxes["frame_id"], strict=True))
+    gts = pd.DataFrame(
+        {
+            "tx_m": boxes["x"], "ty_m": boxes["y"], "tz_m": boxes["z"],
+            "length_m": boxes["length"], "width_m": boxes["width"], "height_m": boxes["height"],
+            "qw": np.cos(boxes["yaw"] / 2), "qx": 0.0, "qy": 0.0, "qz": np.sin(boxes["yaw"] / 2),
+            "num_interior_pts": boxes["num_lidar_points"],
+            "log_id": boxes["log_id"],
+            "timestamp_ns": frames.loc[keys, "timestamp_ns"].to_numpy(),
+            "category": boxes["category"].map(AV2_NAMES),
+        }
+    )  # fmt: skip
+    cfg = DetectionCfg(eval_only_roi_instances=False)
+    _, _, metrics = evaluate(dts, gts, cfg, n_jobs=1)
+    for category in set(dts["category"]):
+        assert metrics.loc[category, "AP"] == pytest.approx(1.0), category
