@@ -70,7 +70,7 @@ def test_export_writes_predictions_as_markers(tmp_path: Path) -> None:
             message.markers
             for _, _, _, message in reader.iter_decoded_messages(topics=[PREDICTIONS_TOPIC])
         ]
-    cubes = [cube for frame_markers in markers for cube in frame_markers if cube.action == 0]
+    cubes = [m for frame_markers in markers for m in frame_markers if m.type == 1]
     assert len(cubes) == 3
     centres = sorted((round(c.pose.position.x, 3), round(c.pose.position.y, 3)) for c in cubes)
     expected = sorted(zip(np.round(boxes.x[keep], 3), np.round(boxes.y[keep], 3), strict=True))

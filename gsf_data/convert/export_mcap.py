@@ -6,6 +6,15 @@ the OpenCV optical convention), `/tf` (map -> base_link per frame), `/<lidar>/po
 `/<camera>/image/compressed` + `/<camera>/camera_info`, `/boxes` (ground truth) and
 `/predictions` (from a run dir) as MarkerArray cubes. `gsf-data convert` of the file
 reproduces the log: that is what the names and fields are chosen for.
+
+Styling, so that a viewer tells truth from prediction at a glance: ground truth is green
+(grey where `valid` is false: ignored in scoring), predictions orange, every box with a
+text label above it (ground truth: category and track id; predictions: category and score).
+visualization_msgs/MarkerArray rather than foxglove.SceneUpdate: Foxglove, RViz and
+`ros2 bag play` all show it, and `gsf-data convert` reads it back (its cubes; the text
+markers are skipped). `/tf_static` carries rosbag2's `offered_qos_profiles` metadata with
+transient_local durability, so `ros2 bag play` latches it for late subscribers as the
+original publisher would.
 """
 
 from __future__ import annotations
@@ -28,6 +37,20 @@ if TYPE_CHECKING:
     from mcap.records import Schema
     from mcap_ros2.writer import Writer
 
+# (r, g, b) of the cubes; a cube's alpha is 0.8 so the points inside stay visible
+GROUND_TRUTH_RGB = (0.2, 0.8, 0.2)
+IGNORED_RGB = (0.6, 0.6, 0.6)
+PREDICTION_RGB = (1.0, 0.5, 0.0)
+CUBE, TEXT_VIEW_FACING, DELETEALL = 1, 9, 3
+LABEL_HEIGHT_M = 0.5  # text height of the labels above the boxes
+# rosbag2's record of a latched publisher (reliable, transient_local, keep last 1): what
+# `ros2 bag play` reads to offer /tf_static to late subscribers
+_INFINITE = "\n    sec: 2147483647\n    nsec: 4294967295"
+LATCHED_QOS = (
+    "- history: 1\n  depth: 1\n  reliability: 1\n  durability: 1\n"
+    f"  deadline:{_INFINITE}\n  lifespan:{_INFINITE}\n  liveliness: 1\n"
+    f"  liveliness_lease_duration:{_INFINITE}\n  avoid_ros_namespace_conventions: false"
+)
 EGO_FRAME = "base_link"
 WORLD_FRAME = "map"
 BOXES_TOPIC = "/boxes"
@@ -102,24 +125,31 @@ def camera_info(calib: SensorCalibration, ns: int) -> dict[str, Any]:
 
 
 def marker_array(boxes: Boxes, ns: int, scores: np.ndarray | None = None) -> dict[str, Any]:
-    """MarkerArray (dict): a DELETEALL, then one CUBE per box in base_link; ns = category,
-    text = track id, colour alpha = score (1 for ground truth)."""
-    markers: list[dict[str, Any]] = [{"header": _header(ns, EGO_FRAME), "action": 3}]
+    """MarkerArray (dict): a DELETEALL, then per box a CUBE (ns = category, text = track id)
+    and a TEXT_VIEW_FACING label above it, in base_link. scores: (N,) for predictions (orange,
+    labelled "category score"); None for ground truth (green, grey where not valid,
+    labelled "category track")."""
+    markers: list[dict[str, Any]] = [{"header": _header(ns, EGO_FRAME), "action": DELETEALL}]
     for i in range(len(boxes)):
         half = float(boxes.yaw[i]) / 2
+        category = str(boxes.category[i])
+        if scores is None:
+            ignored = boxes.valid is not None and not bool(boxes.valid[i])
+            rgb = IGNORED_RGB if ignored else GROUND_TRUTH_RGB
+            label = f"{category} {boxes.track_id[i]}"
+        else:
+            rgb, label = PREDICTION_RGB, f"{category} {float(scores[i]):.2f}"
+        centre = {"x": float(boxes.x[i]), "y": float(boxes.y[i]), "z": float(boxes.z[i])}
+        colour = {"r": rgb[0], "g": rgb[1], "b": rgb[2], "a": 0.8}
         markers.append(
             {
                 "header": _header(ns, EGO_FRAME),
-                "ns": str(boxes.category[i]),
+                "ns": category,
                 "id": i,
-                "type": 1,
+                "type": CUBE,
                 "action": 0,
                 "pose": {
-                    "position": {
-                        "x": float(boxes.x[i]),
-                        "y": float(boxes.y[i]),
-                        "z": float(boxes.z[i]),
-                    },
+                    "position": centre,
                     "orientation": {
                         "x": 0.0,
                         "y": 0.0,
@@ -132,13 +162,25 @@ def marker_array(boxes: Boxes, ns: int, scores: np.ndarray | None = None) -> dic
                     "y": float(boxes.width[i]),
                     "z": float(boxes.height[i]),
                 },
-                "color": {
-                    "r": 0.2,
-                    "g": 0.8,
-                    "b": 0.2,
-                    "a": 1.0 if scores is None else float(scores[i]),
-                },
+                "color": colour,
                 "text": str(boxes.track_id[i]),
+            }
+        )
+        above = dict(centre, z=centre["z"] + float(boxes.height[i]) / 2 + LABEL_HEIGHT_M)
+        markers.append(
+            {
+                "header": _header(ns, EGO_FRAME),
+                "ns": f"{category}/label",
+                "id": i,
+                "type": TEXT_VIEW_FACING,
+                "action": 0,
+                "pose": {
+                    "position": above,
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                },
+                "scale": {"x": 0.0, "y": 0.0, "z": LABEL_HEIGHT_M},
+                "color": dict(colour, a=1.0),
+                "text": label,
             }
         )
     return {"markers": markers}
@@ -247,6 +289,22 @@ class _LogWriter:
         self.schemas: dict[str, Schema] = {
             t: writer.register_msgdef(schema_name(t), definition(t)) for t in _MESSAGE_TYPES
         }
+        self._latch("/tf_static", "tf2_msgs/TFMessage")
+
+    def _latch(self, topic: str, message_type: str) -> None:
+        """Register `topic` with rosbag2's offered-QoS metadata of a latched publisher.
+
+        mcap_ros2's Writer registers channels without metadata on first write; registering
+        the channel here first (on its underlying mcap writer) and telling it the id is the
+        one way to give a channel metadata through it.
+        """
+        channel = self.writer._writer.register_channel(
+            topic=topic,
+            message_encoding="cdr",
+            schema_id=self.schemas[message_type].id,
+            metadata={"offered_qos_profiles": LATCHED_QOS},
+        )
+        self.writer._channel_ids[topic] = channel
 
     def _write(self, topic: str, message_type: str, message: dict[str, Any], ns: int) -> None:
         self.writer.write_message(topic, self.schemas[message_type], message, ns)
