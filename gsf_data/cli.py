@@ -23,6 +23,7 @@ from gsf_data.jobs.option_types import (
 )
 from gsf_data.jobs.scheduling_options import executor_options
 from gsf_data.jobs.shard_jobs import Executor
+from gsf_data.render.cli import render_command
 from gsf_data.store import strict_json
 from gsf_data.store.info import format_summary, summarize
 from gsf_data.store.splits import DEFAULT_SPLIT_RATIOS, SplitRatios, format_split_ratios
@@ -281,6 +282,7 @@ def lidar_stats_command(
 main.add_command(visibility_command)
 main.add_command(convert_command)
 main.add_command(export_mcap_command)
+main.add_command(render_command)
 
 
 def run() -> None:

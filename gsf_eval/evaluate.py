@@ -27,6 +27,7 @@ from gsf_eval.errors import EvaluationError
 from gsf_eval.ground_truth import GroundTruth, load_ground_truth
 from gsf_eval.matching import FALSE_POSITIVE, IGNORED, OUTSIDE, TRUE_POSITIVE, match_detections
 from gsf_eval.metrics import BucketMetrics, ClassMetrics, Evaluation
+from gsf_eval.outcomes import BoxOutcomes
 from gsf_eval.predictions import Predictions, load_predictions
 from gsf_eval.protocols.select import score_protocols
 from gsf_eval.run_dir import RunInfo, read_run
@@ -176,6 +177,7 @@ def evaluate(
         protocols=score_protocols(
             gt, pred, settings.protocols, category=settings.category, waymo_iou=settings.waymo_iou
         ),
+        outcomes=BoxOutcomes.of(gt.frames, gt.boxes, counted, pred.boxes, pred.score, matches),
     )
 
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from gsf_eval.average_precision import PrecisionRecall
 from gsf_eval.bootstrap import CONFIDENCE
+from gsf_eval.outcomes import BoxOutcomes
 from gsf_eval.protocols.select import ProtocolMetrics
 from gsf_eval.settings import EvalSettings
 
@@ -102,7 +103,8 @@ class Evaluation:
     frames_digest: sha256 of their keys in order (runs with one digest resample alike).
     warnings: things a reader must know (no detections, no ground truth of the class ...).
     protocols: the benchmark protocols' results by name ("nuscenes", "waymo"), each also an
-    object of metrics.json under its name.
+    object of metrics.json under its name. outcomes: what became of every box (matches.parquet,
+    the report's gallery).
     """
 
     settings: EvalSettings
@@ -114,6 +116,7 @@ class Evaluation:
     warnings: tuple[str, ...] = ()
     frames_digest: str = ""  # of the evaluated frame keys, in order: resamples pair across runs
     protocols: Mapping[str, ProtocolMetrics] = field(default_factory=dict)
+    outcomes: BoxOutcomes | None = field(default=None, compare=False, repr=False)
 
     def to_json(self) -> dict[str, Any]:
         """The metrics.json object; AP and depth error null where undefined."""

@@ -1,4 +1,5 @@
-"""The report's figures: AP against distance, precision against recall and grouped bars (PNG).
+"""The report's figures: AP against distance, precision against recall, grouped bars and the
+loss curve (PNG).
 
 Figures are drawn on matplotlib's Agg canvas directly (no pyplot), so plotting needs no
 display, keeps no global state between calls and is safe in worker processes.
@@ -16,6 +17,7 @@ from matplotlib.figure import Figure
 from gsf_data.store.atomic import atomic_path
 from gsf_eval.average_precision import PrecisionRecall
 from gsf_eval.metrics import BucketMetrics
+from gsf_eval.training_log import TrainingLog
 
 _DPI = 110
 
@@ -186,6 +188,32 @@ def plot_grouped_bars(
     axis.set_title(title)
     if series:
         axis.legend(loc="upper right", fontsize="small")
+    _save(figure, path)
+    return path
+
+
+def plot_loss_curve(log: TrainingLog, path: Path, *, title: str) -> Path:
+    """The training loss by step (each term faint, the total solid, a running mean over 5 % of
+    the steps dashed) and the validation loss at its passes, on a log scale."""
+    figure = Figure(figsize=(8.0, 4.6), dpi=_DPI)
+    FigureCanvasAgg(figure)
+    axis = figure.subplots(1, 1)
+    for name, values in log.terms.items():
+        axis.plot(log.steps, values, linewidth=0.7, alpha=0.35, label=name)
+    axis.plot(log.steps, log.loss, color="black", linewidth=1.0, label="training loss")
+    window = max(1, len(log) // 20)
+    if len(log) > 2 * window:
+        smooth = np.convolve(log.loss, np.ones(window) / window, mode="valid")
+        axis.plot(log.steps[window - 1 :], smooth, "k--", linewidth=1.2, label=f"mean of {window}")
+    if len(log.val_steps):
+        axis.plot(log.val_steps, log.val_loss, "o-", color="tab:red", label="validation loss")
+    if np.all(log.loss > 0):
+        axis.set_yscale("log")
+    axis.set_xlabel("training step")
+    axis.set_ylabel("loss")
+    axis.grid(True, alpha=0.3)
+    axis.set_title(title)
+    axis.legend(loc="upper right", fontsize="x-small", ncols=2)
     _save(figure, path)
     return path
 

@@ -4,16 +4,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gsf_data.store.atomic import atomic_write_bytes, write_json
+from gsf_data.store.atomic import atomic_path, atomic_write_bytes, write_json
+from gsf_data.store.dataset import Dataset
 from gsf_eval.evaluate import evaluate_run
+from gsf_eval.gallery import gallery_markdown, write_gallery
 from gsf_eval.ground_truth import GroundTruth
 from gsf_eval.metrics import ClassMetrics, Evaluation
-from gsf_eval.plots import plot_ap_vs_distance, plot_precision_recall
+from gsf_eval.outcomes import BoxOutcomes
+from gsf_eval.plots import plot_ap_vs_distance, plot_loss_curve, plot_precision_recall
 from gsf_eval.protocols.sections import plot_protocol, protocol_markdown, summary_lines
+from gsf_eval.run_dir import METRICS as TRAINING_LOG
 from gsf_eval.run_dir import RunInfo
 from gsf_eval.settings import EvalSettings
+from gsf_eval.training_log import read_training_log
 
 METRICS = "metrics.json"
+MATCHES = "matches.parquet"
+LOSS_CURVE = "loss_curve.png"
+GALLERY_FRAMES = 3  # per reason: most misses, most false positives
 REPORT = "report.md"
 AP_VS_DISTANCE = "ap_vs_distance.png"
 PR_CURVE = "pr_curve.png"
@@ -27,24 +35,59 @@ def report_run(
     split: str | None = None,
     visibility: Path | str | None = None,
     out: Path | str | None = None,
+    gallery: int = GALLERY_FRAMES,
 ) -> tuple[Evaluation, RunInfo, Path]:
-    """Evaluate a run and write its report to `out` (default RUN_DIR/eval); see evaluate_run."""
+    """Evaluate a run and write its report to `out` (default RUN_DIR/eval); see evaluate_run.
+
+    gallery: frames per reason (most misses, most false positives) drawn for the report's
+    gallery when the ground truth is a dataset (0: none).
+    """
     evaluation, run = evaluate_run(run_dir, settings, gt=gt, split=split, visibility=visibility)
     out_dir = Path(out) if out is not None else run.eval_dir
-    write_report(evaluation, out_dir, title=run.name)
+    dataset = gt.dataset if isinstance(gt, GroundTruth) else None
+    source = None if isinstance(gt, GroundTruth) else (gt if gt is not None else run.dataset)
+    if dataset is None and source is not None and Path(source).is_dir():
+        dataset = Dataset.open(source)
+    write_report(evaluation, out_dir, title=run.name, run=run, dataset=dataset, gallery=gallery)
     return evaluation, run, out_dir
 
 
-def write_report(evaluation: Evaluation, out_dir: Path, *, title: str) -> list[Path]:
-    """metrics.json, report.md, ap_vs_distance.png and pr_curve.png in `out_dir`, and each
-    benchmark protocol's figure (nuscenes.png, waymo.png)."""
+def write_report(
+    evaluation: Evaluation,
+    out_dir: Path,
+    *,
+    title: str,
+    run: RunInfo | None = None,
+    dataset: Dataset | None = None,
+    gallery: int = GALLERY_FRAMES,
+) -> list[Path]:
+    """metrics.json, matches.parquet, report.md, ap_vs_distance.png and pr_curve.png in
+    `out_dir`; each benchmark protocol's figure (nuscenes.png, waymo.png); with the run, its
+    loss curve (loss_curve.png, from metrics.jsonl); with the dataset, the gallery."""
     out_dir.mkdir(parents=True, exist_ok=True)
     settings = evaluation.settings
     head = evaluation.headline
     metrics = out_dir / METRICS
     write_json(metrics, evaluation.to_json())
+    written = [metrics]
+    if evaluation.outcomes is not None:
+        written.append(_write_matches(evaluation.outcomes, out_dir / MATCHES))
+    entries = []
+    if evaluation.outcomes is not None and dataset is not None and gallery > 0:
+        entries = write_gallery(evaluation.outcomes, dataset, out_dir, gallery)
+    loss_curve = None
+    log_path = None if run is None else run.path / TRAINING_LOG
+    if log_path is not None and log_path.is_file():
+        log = read_training_log(log_path)
+        if len(log):
+            loss_curve = plot_loss_curve(log, out_dir / LOSS_CURVE, title=f"{title}: training")
+            written.append(loss_curve)
     report = out_dir / REPORT
-    atomic_write_bytes(report, markdown_report(evaluation, title).encode())
+    text = markdown_report(evaluation, title)
+    text += "\n" + "\n".join(gallery_markdown(entries))
+    if loss_curve is not None:
+        text += f"\n## Training\n\n![loss curve]({LOSS_CURVE})\n"
+    atomic_write_bytes(report, text.encode())
     plots = [
         plot_ap_vs_distance(
             [(f"{title}: {head.category}", head.ap_by_distance)],
@@ -59,7 +102,16 @@ def write_report(evaluation: Evaluation, out_dir: Path, *, title: str) -> list[P
         ),
         *(plot_protocol(result, out_dir, title) for result in evaluation.protocols.values()),
     ]
-    return [metrics, report, *plots]
+    return [*written, report, *plots, *(out_dir / e.path for e in entries)]
+
+
+def _write_matches(outcomes: BoxOutcomes, path: Path) -> Path:
+    """matches.parquet (gsf_eval/outcomes.py), written whole or not at all."""
+    import pyarrow.parquet as pq
+
+    with atomic_path(path) as tmp:
+        pq.write_table(outcomes.table(), tmp, write_page_checksum=True)
+    return path
 
 
 def describe_settings(settings: EvalSettings) -> str:

@@ -35,6 +35,20 @@ _DISTORTION_MODELS = ("none", "plumb_bob")
 
 
 @dataclass(frozen=True, eq=False)
+class ImagePoints:
+    """N points seen by a camera: uv (N, 2) float64 image-area pixels (pixel (i, j) covers u in
+    [i, i + 1), v in [j, j + 1): OpenCV's coordinates plus half a pixel), depth (N,) metres
+    along the optical axis, projected (N,) bool in front of the camera and within the radius
+    where the distortion is trusted (uv is meaningless elsewhere), visible (N,) bool projected
+    and inside [0, W) x [0, H)."""
+
+    uv: np.ndarray
+    depth: np.ndarray
+    projected: np.ndarray
+    visible: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class CameraProjection:
     """A camera's projection, checked once per log.
 
@@ -51,6 +65,20 @@ class CameraProjection:
     width: int
     height: int
     max_radius: float
+
+    def project_ego(self, points_ego: np.ndarray) -> ImagePoints:
+        """Where (N, 3) ego-frame points land in the image, distortion included (`project`).
+
+        The renderings and notebooks draw through this, so their overlays sit where the
+        visibility job and scoring put the points.
+        """
+        points = np.asarray(points_ego, np.float64).reshape(-1, 3)
+        camera = points @ self.camera_from_ego[:3, :3].T + self.camera_from_ego[:3, 3]
+        uv = np.zeros((len(points), 2))
+        projected = _project_all(camera, self.K, self.distortion, self.max_radius, uv)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0)
+        inside &= uv[:, 1] < self.height
+        return ImagePoints(uv, camera[:, 2].copy(), projected, projected & inside)
 
     @property
     def ego_position(self) -> np.ndarray:
@@ -271,6 +299,24 @@ def project(
     u = K[0, 0] * ad + K[0, 1] * bd + K[0, 2] + 0.5
     v = K[1, 1] * bd + K[1, 2] + 0.5
     return u, v, True
+
+
+@numba.njit(cache=True)
+def _project_all(
+    camera: npt.NDArray[np.float64],
+    K: npt.NDArray[np.float64],
+    distortion: npt.NDArray[np.float64],
+    max_radius: float,
+    uv: npt.NDArray[np.float64],
+) -> npt.NDArray[np.bool_]:
+    """`project` for (N, 3) camera-frame points: uv (N, 2) filled, (N,) bool returned."""
+    ok = np.zeros(len(camera), dtype=np.bool_)
+    for i in range(len(camera)):
+        u, v, hit = project(camera[i, 0], camera[i, 1], camera[i, 2], K, distortion, max_radius)
+        uv[i, 0] = u
+        uv[i, 1] = v
+        ok[i] = hit
+    return ok
 
 
 @numba.njit(cache=True)

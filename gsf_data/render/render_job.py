@@ -1,0 +1,184 @@
+"""`gsf-data render`: frames of a dataset as pictures, optionally with a run's detections.
+
+Boxes are styled by what they are (`styles`): ground truth green (grey where `valid` is
+false), a run's detections orange; when the run has been scored (`gsf-eval report` writes
+RUN/eval/matches.parquet), true positives, false positives, misses and ignored boxes are told
+apart instead. Writes OUT/<log>_<frame_id>.png per frame, and with `gif` one animated
+OUT/<log>_<first>-<last>.gif of them all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from gsf_data.errors import DatasetError
+from gsf_data.progress import progress_bar
+from gsf_data.render.animation import write_gif
+from gsf_data.render.bev import BevGrid, BoxLayer
+from gsf_data.render.frame_render import ColourBy, View, render_frame
+from gsf_data.render.styles import Role
+from gsf_data.store.atomic import atomic_path
+from gsf_data.store.boxes import Boxes
+from gsf_data.store.dataset import Dataset
+from gsf_data.store.frame import Frame
+
+MATCHES = Path("eval") / "matches.parquet"
+PREDICTION_COLUMNS = [
+    "log_id", "frame_id", "category", "x", "y", "z", "length", "width", "height", "yaw", "score",
+]  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class RunBoxes:
+    """A run's detections (a pandas frame of predictions.parquet, indexed by row) and, where it
+    was scored, RUN/eval/matches.parquet (columns log_id, frame_id, kind, index, status: a
+    ground-truth box by its position among its frame's boxes, a detection by its row), None
+    otherwise."""
+
+    detections: object
+    matches: object | None
+
+
+def render_dataset(
+    dataset: Path | str,
+    out: Path | str,
+    *,
+    log_id: str | None = None,
+    frames: tuple[int, int] | None = None,
+    predictions: Path | str | None = None,
+    compare: Path | str | None = None,
+    colour_by: ColourBy = "height",
+    lidar: str | None = None,
+    extent_m: float = 60.0,
+    gif: bool = False,
+    progress: bool = True,
+) -> list[Path]:
+    """Render frames [start, stop) by frame id of one log (the first log, frame 0, by
+    default); returns the files written."""
+    ds = Dataset.open(dataset)
+    log = log_id if log_id is not None else ds.log_ids[0]
+    if log not in ds.log_ids:
+        raise DatasetError(f"{dataset}: no log {log!r}; logs: {list(ds.log_ids)}", field="log_id")
+    indices = _frame_indices(ds, log, frames or (0, 1), dataset)
+    other = Dataset.open(compare) if compare is not None else None
+    run = _run_boxes(Path(predictions)) if predictions is not None else None
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    grid = BevGrid(extent_m=extent_m)
+    written, pictures = [], []
+    for index in progress_bar(indices, desc="render", unit="frame", enabled=progress):
+        frame = ds.frame(index)
+        views = [View(frame, frame_layers(frame, run), str(dataset), lidar)]
+        if other is not None:
+            twin = other.frame(_twin(other, frame, compare))
+            views.insert(0, View(twin, frame_layers(twin, None), str(compare), lidar))
+        title = f"{dataset}  log {log}  frame {frame.frame_id}"
+        picture = render_frame(views, title=title, colour_by=colour_by, grid=grid)
+        path = out / f"{log}_{frame.frame_id:06d}.png"
+        with atomic_path(path) as tmp:
+            picture.save(tmp, format="png")
+        written.append(path)
+        pictures.append(picture)
+    if gif and pictures:
+        first, last = ds.frame(indices[0], components=[]), ds.frame(indices[-1], components=[])
+        written.append(write_gif(pictures, out / f"{log}_{first.frame_id}-{last.frame_id}.gif"))
+    return written
+
+
+def frame_layers(frame: Frame, run: RunBoxes | None) -> list[BoxLayer]:
+    """The frame's ground truth and the run's detections of it, in their roles."""
+    boxes = frame.boxes if frame.boxes is not None else Boxes.empty()
+    valid = boxes.valid if boxes.valid is not None else np.ones(len(boxes), dtype=bool)
+    gt_roles = np.where(valid, "ground_truth", "ignored").astype(object)
+    layers: list[BoxLayer] = []
+    if run is None:
+        return _layers(boxes, gt_roles)
+    import pandas as pd
+
+    detections = run.detections
+    assert isinstance(detections, pd.DataFrame)
+    mine = detections[
+        (detections["log_id"] == frame.log_id) & (detections["frame_id"] == frame.frame_id)
+    ]
+    predicted = Boxes.create(
+        np.array([f"pred-{r}" for r in mine.index], dtype=object),
+        mine["category"].astype(str).to_numpy(dtype=object),
+        mine[["x", "y", "z"]].to_numpy(np.float64),
+        mine[["length", "width", "height"]].to_numpy(np.float64),
+        mine["yaw"].to_numpy(np.float64),
+    )
+    pred_roles = np.full(len(mine), "prediction", dtype=object)
+    if run.matches is not None:
+        matches = run.matches
+        assert isinstance(matches, pd.DataFrame)
+        here = matches[
+            (matches["log_id"] == frame.log_id) & (matches["frame_id"] == frame.frame_id)
+        ]
+        by_row = dict(zip(here["row"], here["status"], strict=True))
+        pred_roles = np.array([by_row.get(r, "prediction") for r in mine.index], dtype=object)
+        by_track = dict(zip(here["track_id"], here["status"], strict=True))
+        gt_roles = np.array(
+            [by_track.get(t, role) for t, role in zip(boxes.track_id, gt_roles, strict=True)],
+            dtype=object,
+        )
+    layers += _layers(boxes, gt_roles)
+    layers += _layers(predicted, pred_roles)
+    return layers
+
+
+def _layers(boxes: Boxes, roles: np.ndarray) -> list[BoxLayer]:
+    out = []
+    for role in dict.fromkeys(roles.tolist()):
+        role_: Role = role
+        out.append(BoxLayer(boxes.select(roles == role), role_))
+    return out
+
+
+def _run_boxes(run_dir: Path) -> RunBoxes:
+    path = run_dir / "predictions.parquet"
+    if not path.is_file():
+        raise DatasetError(f"{path}: not found; expected the run's detections", field="run_dir")
+    try:
+        table = pq.read_table(path, columns=PREDICTION_COLUMNS, page_checksum_verification=True)
+    except (OSError, ValueError) as e:
+        raise DatasetError(
+            f"{path}: cannot read the detections ({e}); expected columns {PREDICTION_COLUMNS}"
+        ) from None
+    matches = None
+    if (run_dir / MATCHES).is_file():
+        matches = pq.read_table(run_dir / MATCHES, page_checksum_verification=True).to_pandas()
+    return RunBoxes(detections=table.to_pandas(), matches=matches)
+
+
+def _frame_indices(ds: Dataset, log: str, frames: tuple[int, int], where: Path | str) -> list[int]:
+    table = ds.read_component("frames", columns=["log_id", "frame_id"])
+    logs = table.column("log_id").to_numpy(zero_copy_only=False)
+    ids = table.column("frame_id").to_numpy()
+    chosen = np.flatnonzero((logs == log) & (ids >= frames[0]) & (ids < frames[1]))
+    if len(chosen) == 0:
+        have = ids[logs == log]
+        raise DatasetError(
+            f"{where}: log {log!r} has no frames with ids in [{frames[0]}, {frames[1]}); it has "
+            f"{int(have.min())} to {int(have.max())}",
+            field="frames",
+        )
+    return [int(i) for i in chosen]
+
+
+def _twin(other: Dataset, frame: Frame, where: Path | str | None) -> int:
+    """The index in `other` of the frame with `frame`'s key."""
+    table = other.read_component("frames", columns=["log_id", "frame_id"])
+    logs = table.column("log_id").to_numpy(zero_copy_only=False)
+    ids = table.column("frame_id").to_numpy()
+    hit = np.flatnonzero((logs == frame.log_id) & (ids == frame.frame_id))
+    if len(hit) == 0:
+        raise DatasetError(
+            f"{where}: no frame ({frame.log_id!r}, {frame.frame_id}) to compare with; expected "
+            "the dataset the rendered one was derived from (or one with the same frames)",
+            field="compare",
+        )
+    return int(hit[0])
