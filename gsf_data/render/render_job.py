@@ -118,12 +118,13 @@ def frame_layers(frame: Frame, run: RunBoxes | None) -> list[BoxLayer]:
         here = matches[
             (matches["log_id"] == frame.log_id) & (matches["frame_id"] == frame.frame_id)
         ]
-        by_row = dict(zip(here["row"], here["status"], strict=True))
+        scored = here[here["kind"] == "detection"]
+        by_row = dict(zip(scored["index"], scored["status"].astype(str), strict=True))
         pred_roles = np.array([by_row.get(r, "prediction") for r in mine.index], dtype=object)
-        by_track = dict(zip(here["track_id"], here["status"], strict=True))
+        truth = here[here["kind"] == "ground_truth"]
+        by_index = dict(zip(truth["index"], truth["status"].astype(str), strict=True))
         gt_roles = np.array(
-            [by_track.get(t, role) for t, role in zip(boxes.track_id, gt_roles, strict=True)],
-            dtype=object,
+            [by_index.get(i, role) for i, role in enumerate(gt_roles)], dtype=object
         )
     layers += _layers(boxes, gt_roles)
     layers += _layers(predicted, pred_roles)
