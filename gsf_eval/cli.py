@@ -173,17 +173,32 @@ def _settings(options: dict[str, Any]) -> EvalSettings:
     type=click.Path(path_type=Path),
     help="Directory for the report (default: RUN_DIR/eval).",
 )
-def report_command(run_dir: Path, out: Path | None, **options: Any) -> None:
+@click.option(
+    "--gallery",
+    default=3,
+    show_default=True,
+    type=NON_NEGATIVE_INT,
+    help="Frames per reason (most misses, most false positives) drawn in the report (0: none).",
+)
+def report_command(run_dir: Path, out: Path | None, gallery: int, **options: Any) -> None:
     """Evaluate RUN_DIR/predictions.parquet and write RUN_DIR/eval/.
 
-    Writes metrics.json, report.md, ap_vs_distance.png and pr_curve.png (and nuscenes.png,
-    waymo.png with --protocol), and prints a short table.
+    Writes metrics.json, matches.parquet (what became of every box), report.md,
+    ap_vs_distance.png, pr_curve.png, gallery/ (the frames with most misses and false
+    positives, seen from above), loss_curve.png (from the run's metrics.jsonl), and
+    nuscenes.png, waymo.png with --protocol; prints a short table.
     """
     from gsf_eval.report import report_run, summary_table
 
     gt, split, visibility = options.pop("gt"), options.pop("split"), options.pop("visibility")
     evaluation, _, out_dir = report_run(
-        run_dir, _settings(options), gt=gt, split=split, visibility=visibility, out=out
+        run_dir,
+        _settings(options),
+        gt=gt,
+        split=split,
+        visibility=visibility,
+        out=out,
+        gallery=gallery,
     )
     for warning in evaluation.warnings:
         click.echo(f"warning: {warning}", err=True)
