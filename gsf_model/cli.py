@@ -67,6 +67,11 @@ def main() -> None:
 )
 @click.option("--resume", is_flag=True, help="Continue from RUN_DIR/checkpoints/last.pt.")
 @click.option("--no-predict", is_flag=True, help="Skip predictions on the eval split at the end.")
+@click.option(
+    "--tensorboard",
+    is_flag=True,
+    help="Also log to RUN_DIR/tensorboard/ (train.tensorboard; needs gsf[tensorboard]).",
+)
 def train_command(
     config_path: str,
     data: Path,
@@ -79,6 +84,7 @@ def train_command(
     eval_split: str | None,
     resume: bool,
     no_predict: bool,
+    tensorboard: bool,
 ) -> None:
     """Train a model on the train split, choose best.pt on the selection split (val) and
     predict the eval split (test); under torchrun --nproc_per_node N it trains with DDP."""
@@ -86,7 +92,9 @@ def train_command(
 
     with user_errors(ValueError, KeyError):
         config = load_config(config_path).with_train(
-            selection_split=selection_split, eval_split=eval_split
+            selection_split=selection_split,
+            eval_split=eval_split,
+            tensorboard=True if tensorboard else None,
         )
         result = train(
             config,

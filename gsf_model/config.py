@@ -139,6 +139,7 @@ class TrainSettings:
     validation passes, 0: none); train_split (trained on); selection_split (validated on:
     its loss chooses best.pt); eval_split (predicted on with best.pt, and so scored). The
     defaults keep the split that chose the checkpoint out of the one that scores it.
+    tensorboard: also log metrics.jsonl's records as TensorBoard scalars (RUN/tensorboard/).
     """
 
     epochs: int = 10
@@ -155,6 +156,7 @@ class TrainSettings:
     train_split: str = "train"
     selection_split: str = "val"
     eval_split: str = "test"
+    tensorboard: bool = False
 
     @staticmethod
     def from_table(table: Mapping[str, Any], source: str) -> TrainSettings:

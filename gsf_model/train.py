@@ -18,7 +18,6 @@ step reached and the reason (`train_checks.stopped_record`).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -33,7 +32,6 @@ from torch.nn.parallel import DistributedDataParallel
 
 from gsf_data.errors import GsfError
 from gsf_data.progress import progress_bar
-from gsf_data.store import strict_json
 from gsf_data.store.dataset import Dataset
 from gsf_eval.run_dir import (
     BEST_CHECKPOINT,
@@ -49,6 +47,7 @@ from gsf_model.model import GSFModel
 from gsf_model.predict import run_inference
 from gsf_model.run_dir import atomic_torch_save, check_same_run, write_predictions, write_run_json
 from gsf_model.train_checks import check_finite_loss, check_training_inputs, stopped_record
+from gsf_model.training_log import TENSORBOARD_DIR, TrainingLog
 
 __all__ = ["TrainResult", "TrainSettings", "train", "validate"]
 
@@ -128,14 +127,15 @@ class _Job:
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.OneCycleLR
     state: TrainState = field(default_factory=TrainState)
+    log: TrainingLog = field(init=False)
+
+    def __post_init__(self) -> None:
+        board = self.run / TENSORBOARD_DIR if self.settings.tensorboard else None
+        self.log = TrainingLog(self.run / METRICS, board)
 
     @property
     def checkpoints(self) -> Path:
         return self.run / CHECKPOINTS_DIR
-
-    @property
-    def metrics(self) -> Path:
-        return self.run / METRICS
 
 
 def train(
@@ -170,6 +170,7 @@ def train(
     stop = job.total_steps if max_steps is None else min(job.total_steps, max_steps)
     try:
         losses = _train_until(job, stop, progress)
+        job.log.close()
         timings = {"train_s": job.state.train_s}
         if place.writes and predict:
             timings.update(_final_predictions(job, progress))
@@ -311,7 +312,7 @@ def _open_run_dir(job: _Job) -> None:
     "training" (rank 0)."""
     if job.place.writes:
         job.run.mkdir(parents=True, exist_ok=True)
-        _truncate_metrics(job.metrics, job.state.step)
+        job.log.truncate(job.state.step)
         write_run_json(job.run, _run_content(job, "training", {}))
 
 
@@ -351,7 +352,7 @@ def _run_epoch(job: _Job, stop: int, bar: Any) -> list[float]:
         if job.place.writes:
             terms = {k: float(v.detach()) for k, v in loss.items() if k != "total"}
             record = {"step": job.state.step, "epoch": epoch, "lr": lr, "loss": total}
-            _append(job.metrics, {**record, "losses": terms, "time_s": job.state.elapsed()})
+            job.log.append({**record, "losses": terms, "time_s": job.state.elapsed()})
         step = job.state.step
         if step % settings.checkpoint_every == 0 or step % job.steps_per_epoch == 0 or step == stop:
             _validate_and_save(job, epoch)
@@ -397,7 +398,7 @@ def _validate_and_save(job: _Job, epoch: int) -> None:
             settings.num_workers,
             job.place.device,
         )
-        _append(job.metrics, {"step": state.step, "epoch": epoch, **val})
+        job.log.append({"step": state.step, "epoch": epoch, **val})
         if val["val_loss"] < state.best_val:
             state.best_val = val["val_loss"]
             _save_checkpoint(job, BEST_CHECKPOINT)
@@ -481,20 +482,3 @@ def _weights_checkpoint(job: _Job, status: RunStatus) -> str:
         return BEST_CHECKPOINT
     due = status == "training" and job.val_samples is not None
     return BEST_CHECKPOINT if due else LAST_CHECKPOINT
-
-
-def _append(path: Path, record: dict[str, Any]) -> None:
-    with path.open("a") as f:
-        f.write(strict_json.dumps(record, str(path), indent=None) + "\n")
-
-
-def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop log lines past `step` (a resumed run recomputes them)."""
-    if not path.exists():
-        return
-    keep = [
-        line
-        for line in path.read_text().splitlines()
-        if line.strip() and json.loads(line).get("step", 0) <= step
-    ]
-    path.write_text("".join(line + "\n" for line in keep))
