@@ -1,9 +1,11 @@
 """The notebooks in notebooks/ run top to bottom on tiny generated data, and are committed
 without outputs.
 
-Each notebook reads its inputs from variables in its first cell; the test inserts a cell of
-assignments right after it (so the notebook's own defaults stay as they are on disk) and
-executes the whole notebook with nbclient, which raises on the first cell error.
+Each notebook reads its inputs from variables in its first cell, whose defaults point at what
+`make demo` writes (../demo_out/ from the notebooks' folder). The test lays out a tiny
+demo-shaped folder (demo_out/synth_hd_vis, synth_ld, run_hd_tiny, run_hd_on_ld beside a
+notebooks/ folder) and executes each notebook there with its defaults untouched, with nbclient,
+which raises on the first cell error.
 """
 
 from __future__ import annotations
@@ -27,24 +29,27 @@ NAMES = ("ap_vs_distance", "lidar_density", "sensor_ablation")
 
 
 @pytest.fixture(scope="module")
-def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """1 log x 3 frames with 64x36 cameras, its LD simulation, and one fake run per dataset."""
+def demo_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder shaped as `make demo` leaves the repository: demo_out/ with an HD dataset
+    (1 log x 3 frames, 64x36 cameras), its LD simulation and one run on each (fake
+    detections: the notebooks only read the run-dir contract), and an empty notebooks/."""
     from gsf_data.lidar.ld_job import simulate_lidar
     from gsf_data.lidar.ld_simulation import LdSpec
     from gsf_data.sim.synth_job import SynthSpec, synthesize
 
-    root = tmp_path_factory.mktemp("notebook_data")
-    hd, ld = root / "hd", root / "ld"
+    root = tmp_path_factory.mktemp("demo_like")
+    demo = root / "demo_out"
+    hd, ld = demo / "synth_hd_vis", demo / "synth_ld"
     synthesize(
         hd,
         SynthSpec(logs=1, frames=3, rig="panoramic", image_width=64, image_height=36),
         progress=False,
     )
     simulate_lidar(hd, ld, LdSpec(), progress=False)
-    sweep = root / "sweep"
-    for i, (name, data) in enumerate((("hd_lidar", hd), ("ld_lidar", ld))):
-        _fake_run(sweep / name, data, seed=i, latency_ms=10.0 + i)
-    return {"hd": hd, "ld": ld, "sweep": sweep}
+    for i, (name, data) in enumerate((("run_hd_tiny", hd), ("run_hd_on_ld", ld))):
+        _fake_run(demo / name, data, seed=i, latency_ms=10.0 + i)
+    (root / "notebooks").mkdir()
+    return root
 
 
 def _fake_run(run: Path, data: Path, *, seed: int, latency_ms: float) -> None:
@@ -79,22 +84,9 @@ def _fake_run(run: Path, data: Path, *, seed: int, latency_ms: float) -> None:
     (run / "run.json").write_text(json.dumps(info))
 
 
-def _inputs(name: str, data: dict[str, Path]) -> dict[str, Any]:
-    sweep = data["sweep"]
-    return {
-        "ap_vs_distance": {"RUN_DIRS": [str(sweep / "hd_lidar"), str(sweep / "ld_lidar")]},
-        "lidar_density": {"HD_DATASET": str(data["hd"]), "LD_DATASET": str(data["ld"])},
-        "sensor_ablation": {"SWEEP_DIR": str(sweep)},
-    }[name]
-
-
-def run_notebook(path: Path, inputs: dict[str, Any], cwd: Path) -> nbformat.NotebookNode:
-    """Execute `path` with `inputs` assigned after its first cell; raises on a cell error."""
+def run_notebook(path: Path, cwd: Path) -> nbformat.NotebookNode:
+    """Execute `path` as it is on disk, in `cwd`; raises on a cell error."""
     book = nbformat.read(path, as_version=4)
-    source = "\n".join(f"{key} = {value!r}" for key, value in inputs.items())
-    injected = nbformat.v4.new_code_cell(source)
-    injected.id = "injected-inputs"
-    book.cells.insert(1, injected)
     client = NotebookClient(
         book, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}
     )
@@ -103,8 +95,8 @@ def run_notebook(path: Path, inputs: dict[str, Any], cwd: Path) -> nbformat.Note
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_notebook_runs(name: str, tiny_data: dict[str, Path], tmp_path: Path) -> None:
-    book = run_notebook(NOTEBOOKS / f"{name}.ipynb", _inputs(name, tiny_data), tmp_path)
+def test_notebook_runs_on_the_demo_outputs(name: str, demo_root: Path) -> None:
+    book = run_notebook(NOTEBOOKS / f"{name}.ipynb", demo_root / "notebooks")
     outputs = [o for cell in book.cells if cell.cell_type == "code" for o in cell.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
     # every notebook draws at least one figure
