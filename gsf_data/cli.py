@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from gsf_data.convert.cli import convert_command, export_mcap_command
+from gsf_data.convert.cli import convert_command, export_mcap_command, export_rerun_command
 from gsf_data.errors import DatasetError
 from gsf_data.jobs import entry_point
 from gsf_data.jobs.entry_point import Program, user_errors
@@ -282,6 +282,7 @@ def lidar_stats_command(
 main.add_command(visibility_command)
 main.add_command(convert_command)
 main.add_command(export_mcap_command)
+main.add_command(export_rerun_command)
 main.add_command(render_command)
 
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Creates .venv (if missing) and installs gsf with every extra (model, sim, ray, tensorboard, dev), plus the
+# Creates .venv (if missing) and installs gsf with every extra (model, sim, ray, tensorboard, rerun, dev), plus the
 # one system library open3d needs. Used by `make demo` and `make test`; safe to rerun.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -29,6 +29,6 @@ if ! "$VENV/bin/python" -c 'import torch, sys; sys.exit(torch.__version__.split(
     echo "setup: installing torch==2.13.0"
     "${PIP[@]}" torch==2.13.0
 fi
-echo "setup: installing gsf with its model, sim, ray, tensorboard and dev extras"
-"${PIP[@]}" -e '.[model,sim,ray,tensorboard,dev]'
+echo "setup: installing gsf with its model, sim, ray, tensorboard, rerun and dev extras"
+"${PIP[@]}" -e '.[model,sim,ray,tensorboard,rerun,dev]'
 touch "$VENV/.installed"

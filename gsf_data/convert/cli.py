@@ -155,3 +155,40 @@ def export_mcap_command(
 
     count = export_mcap(dataset, out, log_id=log_id, frames=frames, predictions=run_dir)
     click.echo(f"wrote {out}: {count} frames")
+
+
+@click.command("export-rerun")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option(
+    "--out", "out", required=True, type=click.Path(path_type=Path), help=".rrd file to write."
+)
+@click.option(
+    "--frames",
+    "frames",
+    default=None,
+    type=FrameRange(),
+    help="Frame ids to export, START:STOP (default: all).",
+)
+@click.option(
+    "--log", "log_id", default=None, help="The log to export (needed when the dataset has several)."
+)
+@click.option(
+    "--predictions",
+    "run_dir",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Run dir whose detections to add (by role once `gsf-eval report` has scored it).",
+)
+def export_rerun_command(
+    dataset: Path,
+    out: Path,
+    frames: tuple[int, int] | None,
+    log_id: str | None,
+    run_dir: Path | None,
+) -> None:
+    """Write one log of DATASET as a Rerun recording: points, boxes, images, poses and a run's
+    detections on one timeline (open it with `rerun FILE.rrd`; needs gsf[rerun])."""
+    from gsf_data.convert.export_rerun import export_rerun
+
+    count = export_rerun(dataset, out, log_id=log_id, frames=frames, predictions=run_dir)
+    click.echo(f"wrote {out}: {count} frames")

@@ -208,7 +208,7 @@ def _predictions(run_dir: Path, log_id: str) -> dict[int, tuple[Boxes, np.ndarra
     return out
 
 
-def _log_frames(ds: Dataset, log_id: str, frames: tuple[int, int] | None) -> Iterator[int]:
+def log_frames(ds: Dataset, log_id: str, frames: tuple[int, int] | None) -> Iterator[int]:
     table = ds.read_component("frames", columns=["log_id", "frame_id"])
     logs = table.column("log_id").to_numpy(zero_copy_only=False)
     ids = table.column("frame_id").to_numpy()
@@ -236,8 +236,8 @@ def export_mcap(
     from gsf_data.store.atomic import atomic_path
 
     ds = Dataset.open(dataset)
-    log_id = _export_log(ds, dataset, log_id)
-    indices = list(_log_frames(ds, log_id, frames))
+    log_id = export_log(ds, dataset, log_id)
+    indices = list(log_frames(ds, log_id, frames))
     if not indices:
         raise ConversionError(f"{dataset}: log {log_id!r} has no frames in {frames}")
     calibration = ds.calibration(log_id)
@@ -256,7 +256,7 @@ def export_mcap(
     return count
 
 
-def _export_log(ds: Dataset, dataset: Path | str, log_id: str | None) -> str:
+def export_log(ds: Dataset, dataset: Path | str, log_id: str | None) -> str:
     """The log to export: `log_id`, or the dataset's only log; ConversionError otherwise."""
     if log_id is None:
         if len(ds.log_ids) != 1:

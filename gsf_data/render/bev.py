@@ -43,10 +43,12 @@ class BevGrid:
 
 @dataclass(frozen=True, eq=False)
 class BoxLayer:
-    """Boxes (ego frame) drawn in one role."""
+    """Boxes (ego frame) drawn in one role; labels: one text per box (class and track or
+    score) where a view shows them (Rerun), None for none."""
 
     boxes: Boxes
     role: Role
+    labels: tuple[str, ...] | None = None
 
 
 def draw_bev(

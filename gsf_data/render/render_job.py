@@ -65,7 +65,7 @@ def render_dataset(
         raise DatasetError(f"{dataset}: no log {log!r}; logs: {list(ds.log_ids)}", field="log_id")
     indices = _frame_indices(ds, log, frames or (0, 1), dataset)
     other = Dataset.open(compare) if compare is not None else None
-    run = _run_boxes(Path(predictions)) if predictions is not None else None
+    run = run_boxes(Path(predictions)) if predictions is not None else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     grid = BevGrid(extent_m=extent_m)
@@ -94,9 +94,12 @@ def frame_layers(frame: Frame, run: RunBoxes | None) -> list[BoxLayer]:
     boxes = frame.boxes if frame.boxes is not None else Boxes.empty()
     valid = boxes.valid if boxes.valid is not None else np.ones(len(boxes), dtype=bool)
     gt_roles = np.where(valid, "ground_truth", "ignored").astype(object)
+    gt_labels = np.array(
+        [f"{c} {t}" for c, t in zip(boxes.category, boxes.track_id, strict=True)], dtype=object
+    )
     layers: list[BoxLayer] = []
     if run is None:
-        return _layers(boxes, gt_roles)
+        return _layers(boxes, gt_roles, gt_labels)
     import pandas as pd
 
     detections = run.detections
@@ -126,20 +129,24 @@ def frame_layers(frame: Frame, run: RunBoxes | None) -> list[BoxLayer]:
         gt_roles = np.array(
             [by_index.get(i, role) for i, role in enumerate(gt_roles)], dtype=object
         )
-    layers += _layers(boxes, gt_roles)
-    layers += _layers(predicted, pred_roles)
+    pred_labels = np.array(
+        [f"{c} {v:.2f}" for c, v in zip(mine["category"], mine["score"], strict=True)], dtype=object
+    )
+    layers += _layers(boxes, gt_roles, gt_labels)
+    layers += _layers(predicted, pred_roles, pred_labels)
     return layers
 
 
-def _layers(boxes: Boxes, roles: np.ndarray) -> list[BoxLayer]:
+def _layers(boxes: Boxes, roles: np.ndarray, labels: np.ndarray) -> list[BoxLayer]:
     out = []
     for role in dict.fromkeys(roles.tolist()):
         role_: Role = role
-        out.append(BoxLayer(boxes.select(roles == role), role_))
+        chosen = roles == role
+        out.append(BoxLayer(boxes.select(chosen), role_, tuple(labels[chosen].tolist())))
     return out
 
 
-def _run_boxes(run_dir: Path) -> RunBoxes:
+def run_boxes(run_dir: Path) -> RunBoxes:
     path = run_dir / "predictions.parquet"
     if not path.is_file():
         raise DatasetError(f"{path}: not found; expected the run's detections", field="run_dir")
