@@ -257,6 +257,12 @@ def compare_command(run_dirs: tuple[Path, ...], out: Path, **options: Any) -> No
     "--camera",
     help="kitti: the camera whose frame labels are in (default: image_2, else the first).",
 )
+@click.option(
+    "--kitti-calib",
+    type=click.Path(path_type=Path),
+    help="kitti: the KITTI calib/ folder of a converted KITTI dataset; labels then go to "
+    "KITTI's rectified camera-0 frame, as its label files are.",
+)
 def export_command(
     run_dir: Path,
     fmt: str,
@@ -264,6 +270,7 @@ def export_command(
     dataset: Path | None,
     split: str | None,
     camera: str | None,
+    kitti_calib: Path | None,
 ) -> None:
     """Write RUN_DIR's detections in a benchmark's result format, for its own tools.
 
@@ -272,7 +279,9 @@ def export_command(
     """
     from gsf_eval.exports.export_run import export_run
 
-    notes = export_run(run_dir, fmt, out, dataset=dataset, split=split, camera=camera)
+    notes = export_run(
+        run_dir, fmt, out, dataset=dataset, split=split, camera=camera, kitti_calib=kitti_calib
+    )
     for note in notes:
         click.echo(f"note: {note}", err=True)
     click.echo(f"wrote {out}")

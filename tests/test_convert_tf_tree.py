@@ -58,3 +58,20 @@ def test_unconnected_frames_are_named() -> None:
     tree.add("odom", "wheel", np.eye(4), 0, static=True)
     with pytest.raises(LookupError, match="no tf path between 'map' and 'wheel'"):
         tree.lookup("map", "wheel", 0)
+
+
+def test_a_translation_beyond_any_vehicle_is_refused_naming_it() -> None:
+    """Found by the fuzzing of tf messages: two finite translations of 1e300 m composed to
+    inf; such a message is corrupt, and refused where it enters."""
+    from types import SimpleNamespace as NS
+
+    from gsf_data.convert.errors import ConversionError
+    from gsf_data.convert.tf_tree import pose_matrix
+
+    with pytest.raises(ConversionError, match=r"log.mcap /tf map -> f0.*within 1e\+12 m"):
+        pose_matrix(
+            NS(x=1e300, y=0.0, z=0.0), NS(x=0.0, y=0.0, z=0.0, w=1.0), "log.mcap /tf map -> f0"
+        )
+    # a vehicle a million km from its map origin is not
+    pose = pose_matrix(NS(x=1e9, y=0.0, z=0.0), NS(x=0.0, y=0.0, z=0.0, w=1.0), "ok")
+    assert pose[0, 3] == 1e9

@@ -155,6 +155,13 @@ def test_kitti_labels_reproduce_the_label_file(tmp_path: Path) -> None:
     # the projected 3D box against the annotated 2D box: a few pixels
     for key in ("left", "top", "right", "bottom"):
         assert mine[key] == pytest.approx(label[key], abs=15), key
+    # with KITTI's calib folder, the label file's own frame: camera 0, rectified
+    export(run, "kitti", tmp_path / "cam0", "--kitti-calib", str(root / "training" / "calib"))
+    (exact,) = read_kitti_labels(tmp_path / "cam0" / "000000.txt")
+    for key in ("x", "y", "z", "alpha", "rotation_y", "height", "width", "length"):
+        # the label file rounds to 0.01
+        assert exact[key] == pytest.approx(label[key], abs=0.006), key
+    assert exact["left"] == mine["left"]  # the 2D box is image_2's either way
 
 
 def test_kitti_labels_name_every_frame_and_a_camera(synth: Path, tmp_path: Path) -> None:

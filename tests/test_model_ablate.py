@@ -117,7 +117,7 @@ def test_sweep_trains_evaluates_compares_and_skips(
     assert _sweep_results().main([str(doc), f"other={out}"]) == 1  # no such block
 
     # the notebook made for a sweep's folder draws this one
-    run_notebook(NOTEBOOKS / "sensor_ablation.ipynb", {"SWEEP_DIR": str(out)}, tmp_path)
+    run_notebook(NOTEBOOKS / "sensor_ablation.ipynb", tmp_path, {"SWEEP_DIR": str(out)})
 
     checkpoint = out / "hd" / "seed-0" / "checkpoints" / "last.pt"
     before = checkpoint.stat().st_mtime_ns

@@ -84,9 +84,17 @@ def _fake_run(run: Path, data: Path, *, seed: int, latency_ms: float) -> None:
     (run / "run.json").write_text(json.dumps(info))
 
 
-def run_notebook(path: Path, cwd: Path) -> nbformat.NotebookNode:
-    """Execute `path` as it is on disk, in `cwd`; raises on a cell error."""
+def run_notebook(
+    path: Path, cwd: Path, inputs: dict[str, Any] | None = None
+) -> nbformat.NotebookNode:
+    """Execute `path` in `cwd`, as it is on disk or with `inputs` assigned after its first
+    cell; raises on a cell error."""
     book = nbformat.read(path, as_version=4)
+    if inputs:
+        source = "\n".join(f"{key} = {value!r}" for key, value in inputs.items())
+        injected = nbformat.v4.new_code_cell(source)
+        injected.id = "injected-inputs"
+        book.cells.insert(1, injected)
     client = NotebookClient(
         book, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}
     )

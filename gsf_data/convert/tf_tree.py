@@ -39,14 +39,18 @@ def slerp(q0: np.ndarray, q1: np.ndarray, fraction: float) -> np.ndarray:
 
 
 MIN_QUATERNION_NORM = 1e-6
+# No frame of a vehicle's tf tree sits farther than this from its parent (Earth-centred
+# coordinates are ~6.4e6 m): beyond it a translation is corrupt, and composing a chain of
+# such overflows to inf (found by tests/test_fuzz_decoders.py).
+MAX_TRANSLATION_M = 1e12
 
 
 def pose_matrix(translation: Any, rotation: Any, what: str) -> np.ndarray:
     """(4, 4) matrix of a translation (x, y, z) and rotation quaternion (x, y, z, w) message.
 
-    Raises ConversionError naming `what` (file, topic and frames) when a value is NaN or inf
-    or the quaternion is (nearly) zero (no rotation: tf2 rejects it too), so no pose is
-    silently NaN or skewed.
+    Raises ConversionError naming `what` (file, topic and frames) when a value is NaN or inf,
+    a translation is beyond MAX_TRANSLATION_M or the quaternion is (nearly) zero (no rotation:
+    tf2 rejects it too), so no pose is silently NaN, inf or skewed.
     """
     t = np.array([translation.x, translation.y, translation.z], dtype=np.float64)
     q = np.array([rotation.x, rotation.y, rotation.z, rotation.w], dtype=np.float64)
@@ -58,6 +62,11 @@ def pose_matrix(translation: Any, rotation: Any, what: str) -> np.ndarray:
         raise ConversionError(
             f"{what}: translation {t.tolist()} and rotation (x y z w) {q.tolist()}; expected "
             "finite numbers and a rotation quaternion (norm near 1)"
+        )
+    if np.abs(t).max() > MAX_TRANSLATION_M:
+        raise ConversionError(
+            f"{what}: translation {t.tolist()} m; expected coordinates within "
+            f"{MAX_TRANSLATION_M:g} m of the parent frame"
         )
     out = np.eye(4)
     out[:3, :3] = quaternion_to_matrix(q)  # normalised there, as ever

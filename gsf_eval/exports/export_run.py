@@ -22,6 +22,7 @@ def export_run(
     dataset: Path | str | None = None,
     split: str | None = None,
     camera: str | None = None,
+    kitti_calib: Path | str | None = None,
 ) -> list[str]:
     """Write RUN_DIR's detections to `out` in `fmt` (EXPORT_FORMATS): a JSON file (nuscenes),
     a directory of label files (kitti) or a feather file (av2). Returns notes for the user."""
@@ -30,7 +31,8 @@ def export_run(
     inputs = export_inputs(run_dir, dataset=dataset, split=split)
     out = Path(out)
     if fmt == "kitti":
-        return write_kitti_labels(inputs, out, camera)
+        calib = None if kitti_calib is None else Path(kitti_calib)
+        return write_kitti_labels(inputs, out, camera, calib)
     if fmt == "av2":
         return write_av2_detections(inputs, out)
     import json  # the one format that needs it

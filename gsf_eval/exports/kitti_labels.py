@@ -51,8 +51,18 @@ def kitti_type(category: str) -> str | None:
     return _TYPES.get(name) or _TYPES.get(nuscenes_class(name) or "")
 
 
-def write_kitti_labels(inputs: ExportInputs, out: Path, camera: str | None = None) -> list[str]:
-    """One file per evaluated frame in `out`; returns notes on what was left out."""
+def write_kitti_labels(
+    inputs: ExportInputs,
+    out: Path,
+    camera: str | None = None,
+    kitti_calib: Path | None = None,
+) -> list[str]:
+    """One file per evaluated frame in `out`; returns notes on what was left out.
+
+    kitti_calib: the KITTI calib/ folder of the converted frames: locations then go to
+    KITTI's rectified camera-0 frame (the label files' own), image_2's frame less its baseline
+    K^-1 P2[:, 3] read from calib/<frame>.txt (P3 for image_3).
+    """
     dataset, pred = inputs.dataset, inputs.pred
     cameras = dataset.camera_sensors
     chosen = camera or (DEFAULT_CAMERA if DEFAULT_CAMERA in cameras else None)
@@ -72,12 +82,20 @@ def write_kitti_labels(inputs: ExportInputs, out: Path, camera: str | None = Non
             continue
         calibration = dataset.calibration(str(log_id))[chosen]
         assert calibration.K is not None and calibration.width and calibration.height
-        for row, line in _log_lines(inputs, rows, calibration, left_out):
+        offsets = np.zeros((len(rows), 3))
+        if kitti_calib is not None:
+            offsets = _camera0_offsets(inputs, rows, kitti_calib, chosen)
+        for row, line in _log_lines(inputs, rows, calibration, left_out, offsets):
             lines[pred.boxes.frame[row]].append(line)
     out.mkdir(parents=True, exist_ok=True)
     for name, frame_lines in zip(inputs.frame_names(), lines, strict=True):
         atomic_write_bytes(out / f"{name}.txt", "".join(frame_lines).encode())
-    notes = [f"KITTI labels in the frame of camera {chosen!r}"]
+    frame_text = (
+        f"KITTI's rectified camera-0 frame (baselines from {kitti_calib})"
+        if kitti_calib is not None
+        else f"the frame of camera {chosen!r}"
+    )
+    notes = [f"KITTI labels in {frame_text}"]
     if left_out["type"]:
         notes.append(f"{left_out['type']} detections of categories without a KITTI type left out")
     if left_out["view"]:
@@ -90,8 +108,10 @@ def _log_lines(
     rows: np.ndarray,
     calibration: SensorCalibration,
     left_out: dict[str, int],
+    offsets: np.ndarray,
 ) -> Iterator[tuple[int, str]]:
-    """(row, line) of the detections `rows` of one log whose camera is `calibration`."""
+    """(row, line) of the detections `rows` of one log whose camera is `calibration`;
+    offsets (R, 3) metres subtracted from each location (camera 0's baseline, or zeros)."""
     boxes, score = inputs.pred.boxes, inputs.pred.score
     assert boxes.z is not None and boxes.height is not None
     cam_from_ego = inverse(calibration.ego_from_sensor)
@@ -102,7 +122,7 @@ def _log_lines(
     heading = np.stack([np.cos(boxes.yaw[rows]), np.sin(boxes.yaw[rows]), 0 * dims[:, 0]], axis=1)
     direction = heading @ rotation.T
     rotation_y = np.arctan2(-direction[:, 2], direction[:, 0])
-    centre_cam = centres @ rotation.T + shift
+    centre_cam = centres @ rotation.T + shift - offsets
     # KITTI's boxes stand on the camera's x-z plane: the bottom is half a height down its +y
     location = centre_cam + np.stack([0 * dims[:, 2], dims[:, 2] / 2, 0 * dims[:, 2]], axis=1)
     alpha = _wrap(rotation_y - np.arctan2(centre_cam[:, 0], centre_cam[:, 2]))
@@ -135,6 +155,33 @@ def _log_lines(
                 f"{score[row]:.6f}\n"
             ),
         )
+
+
+def _camera0_offsets(
+    inputs: ExportInputs, rows: np.ndarray, calib_dir: Path, camera: str
+) -> np.ndarray:
+    """(R, 3) the baseline K^-1 P[:, 3] of `camera` (P2 for image_2, P3 for image_3) from
+    calib_dir/<frame name>.txt of each detection's frame."""
+    from gsf_data.convert.sources.kitti import CAMERAS, read_calib
+
+    if camera not in CAMERAS:
+        raise EvaluationError(
+            f"--kitti-calib: camera {camera!r} is not a KITTI camera; expected one of "
+            f"{sorted(CAMERAS)}",
+            field="kitti_calib",
+        )
+    names = inputs.frame_names()
+    baselines: dict[int, np.ndarray] = {}
+    for frame in np.unique(inputs.pred.boxes.frame[rows]):
+        path = calib_dir / f"{names[frame]}.txt"
+        if not path.is_file():
+            raise EvaluationError(
+                f"{path}: not found; expected the KITTI calib file of frame {names[frame]!r}",
+                field="kitti_calib",
+            )
+        projection = read_calib(path)[CAMERAS[camera]].reshape(3, 4)
+        baselines[int(frame)] = np.linalg.solve(projection[:, :3], projection[:, 3])
+    return np.array([baselines[int(f)] for f in inputs.pred.boxes.frame[rows]])
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
