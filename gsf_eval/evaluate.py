@@ -177,7 +177,9 @@ def evaluate(
         protocols=score_protocols(
             gt, pred, settings.protocols, category=settings.category, waymo_iou=settings.waymo_iou
         ),
-        outcomes=BoxOutcomes.of(gt.frames, gt.boxes, counted, pred.boxes, pred.score, matches),
+        outcomes=BoxOutcomes.of(
+            gt.frames, gt.boxes, counted, pred.boxes, pred.score, matches, gt.dataset
+        ),
     )
 
 

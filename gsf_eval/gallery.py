@@ -51,8 +51,8 @@ def write_gallery(
     if not chosen:
         return []
     (out_dir / GALLERY).mkdir(parents=True, exist_ok=True)
-    positions = _dataset_positions(dataset)
     lidar = dataset.lidar_sensors[0] if dataset.lidar_sensors else None
+    positions = _dataset_positions(dataset) if lidar is not None else {}
     entries = []
     for rank, (reason, frame) in enumerate(chosen):
         log_id, frame_id = outcomes.frames.key(frame)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from gsf_data.store.dataset import Dataset
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.frame_index import FrameIndex
 from gsf_eval.matching import FALSE_POSITIVE, TRUE_POSITIVE, Matches
@@ -31,7 +32,8 @@ KINDS = ("ground_truth", "detection")
 class BoxOutcomes:
     """frames: the evaluated frames; gt (N,) boxes with gt_status (N,) int8 codes into
     GT_STATUS; pred (P,) detections (file order) with pred_status (P,) int8 codes into
-    PRED_STATUS and score (P,)."""
+    PRED_STATUS and score (P,); dataset: the ground truth's dataset, None for a bare table (the
+    reader that already holds its frame keys, for the gallery)."""
 
     frames: FrameIndex
     gt: BoxArrays
@@ -39,6 +41,7 @@ class BoxOutcomes:
     pred: BoxArrays
     pred_status: np.ndarray
     score: np.ndarray
+    dataset: Dataset | None = None
 
     @property
     def gt_frame(self) -> np.ndarray:
@@ -56,6 +59,7 @@ class BoxOutcomes:
         pred: BoxArrays,
         score: np.ndarray,
         matches: Matches,
+        dataset: Dataset | None = None,
     ) -> BoxOutcomes:
         """From the matching of every detection and the (N,) counted ground truth."""
         found = np.zeros(len(gt), dtype=bool)
@@ -64,7 +68,7 @@ class BoxOutcomes:
         pred_status = np.full(len(pred), 2, dtype=np.int8)
         pred_status[matches.status == TRUE_POSITIVE] = 0
         pred_status[matches.status == FALSE_POSITIVE] = 1
-        return BoxOutcomes(frames, gt, gt_status, pred, pred_status, score)
+        return BoxOutcomes(frames, gt, gt_status, pred, pred_status, score, dataset)
 
     def per_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """(F,) missed ground truth and (F,) false positives of each frame."""

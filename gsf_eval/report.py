@@ -44,10 +44,8 @@ def report_run(
     """
     evaluation, run = evaluate_run(run_dir, settings, gt=gt, split=split, visibility=visibility)
     out_dir = Path(out) if out is not None else run.eval_dir
-    dataset = gt.dataset if isinstance(gt, GroundTruth) else None
-    source = None if isinstance(gt, GroundTruth) else (gt if gt is not None else run.dataset)
-    if dataset is None and source is not None and Path(source).is_dir():
-        dataset = Dataset.open(source)
+    # the reader the evaluation read the ground truth through (frame keys cached)
+    dataset = evaluation.outcomes.dataset if evaluation.outcomes is not None else None
     write_report(evaluation, out_dir, title=run.name, run=run, dataset=dataset, gallery=gallery)
     return evaluation, run, out_dir
 
