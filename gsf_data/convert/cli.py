@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -121,27 +123,46 @@ def convert_command(
         raise SystemExit(1)
 
 
+def _log_export_options(out_help: str, predictions_help: str) -> Callable[[Any], Any]:
+    """What export-mcap and export-rerun share: DATASET, --out, --frames, --log, --predictions."""
+
+    def decorate(command: Any) -> Any:
+        options = [
+            click.argument("dataset", type=click.Path(path_type=Path)),
+            click.option(
+                "--out", "out", required=True, type=click.Path(path_type=Path), help=out_help
+            ),
+            click.option(
+                "--frames",
+                "frames",
+                default=None,
+                type=FrameRange(),
+                help="Frame ids to export, START:STOP (default: all).",
+            ),
+            click.option(
+                "--log",
+                "log_id",
+                default=None,
+                help="The log to export (needed when the dataset has several).",
+            ),
+            click.option(
+                "--predictions",
+                "run_dir",
+                type=click.Path(path_type=Path),
+                default=None,
+                help=predictions_help,
+            ),
+        ]
+        for option in reversed(options):
+            command = option(command)
+        return command
+
+    return decorate
+
+
 @click.command("export-mcap")
-@click.argument("dataset", type=click.Path(path_type=Path))
-@click.option(
-    "--out", "out", required=True, type=click.Path(path_type=Path), help="MCAP file to write."
-)
-@click.option(
-    "--frames",
-    "frames",
-    default=None,
-    type=FrameRange(),
-    help="Frame ids to export, START:STOP (default: all).",
-)
-@click.option(
-    "--log", "log_id", default=None, help="The log to export (needed when the dataset has several)."
-)
-@click.option(
-    "--predictions",
-    "run_dir",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Run dir whose predictions.parquet to add as MarkerArray.",
+@_log_export_options(
+    "MCAP file to write.", "Run dir whose predictions.parquet to add as MarkerArray."
 )
 def export_mcap_command(
     dataset: Path,
@@ -158,26 +179,9 @@ def export_mcap_command(
 
 
 @click.command("export-rerun")
-@click.argument("dataset", type=click.Path(path_type=Path))
-@click.option(
-    "--out", "out", required=True, type=click.Path(path_type=Path), help=".rrd file to write."
-)
-@click.option(
-    "--frames",
-    "frames",
-    default=None,
-    type=FrameRange(),
-    help="Frame ids to export, START:STOP (default: all).",
-)
-@click.option(
-    "--log", "log_id", default=None, help="The log to export (needed when the dataset has several)."
-)
-@click.option(
-    "--predictions",
-    "run_dir",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Run dir whose detections to add (by role once `gsf-eval report` has scored it).",
+@_log_export_options(
+    ".rrd file to write.",
+    "Run dir whose detections to add (by role once `gsf-eval report` has scored it).",
 )
 def export_rerun_command(
     dataset: Path,

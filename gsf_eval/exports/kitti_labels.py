@@ -166,7 +166,7 @@ def _camera0_offsets(
 
     if camera not in CAMERAS:
         raise EvaluationError(
-            f"--kitti-calib: camera {camera!r} is not a KITTI camera; expected one of "
+            f"camera {camera!r} is not a KITTI camera (needed to read its calib files); expected "
             f"{sorted(CAMERAS)}",
             field="kitti_calib",
         )
