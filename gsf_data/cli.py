@@ -20,6 +20,7 @@ from gsf_data.jobs.option_types import (
     ImageSize,
     exclusive,
     finite_float,
+    requires,
 )
 from gsf_data.jobs.scheduling_options import executor_options
 from gsf_data.jobs.shard_jobs import Executor
@@ -201,6 +202,24 @@ def synth_command(
     help="Keep the columns with azimuth_idx % k == phase.",
 )
 @click.option(
+    "--azimuth-step",
+    "azimuth_step_deg",  # LdSpec's field, so that its errors name this option
+    default=None,
+    type=finite_float(0.0, 180.0, low_open=True),
+    metavar="DEG",
+    help="Instead of --azimuth-subsample: keep, per ring, the native column nearest every DEG "
+    "degrees (the paper's LD is 2 on any sensor; every 10th column is 2 only from 0.2 deg).",
+)
+@click.option(
+    "--azimuth-step-phase",
+    "azimuth_phase_deg",
+    default=0.0,
+    show_default=True,
+    type=finite_float(0.0, 360.0),
+    metavar="DEG",
+    help="With --azimuth-step: the first target angle, degrees.",
+)
+@click.option(
     "--pd-map",
     default="builtin:ld",
     show_default=True,
@@ -212,6 +231,9 @@ def synth_command(
 @click.option("--seed", default=0, show_default=True, type=SEED, help="Seed of the random drops.")
 @executor_options
 @exclusive("beams", "keep_beams", "target_elevations_deg")
+@exclusive("azimuth_subsample", "azimuth_step_deg")
+@exclusive("azimuth_phase", "azimuth_step_deg")
+@requires("azimuth_phase_deg", "azimuth_step_deg")
 def simulate_lidar_command(
     src: Path,
     dst: Path,
@@ -220,6 +242,8 @@ def simulate_lidar_command(
     target_elevations_deg: tuple[float, ...] | None,
     azimuth_subsample: int,
     azimuth_phase: int,
+    azimuth_step_deg: float | None,
+    azimuth_phase_deg: float,
     pd_map: str,
     lidar: str | None,
     seed: int,
@@ -235,8 +259,11 @@ def simulate_lidar_command(
             beams=beams if keep_beams is None and target_elevations_deg is None else None,
             keep_beams=keep_beams,
             target_elevations_deg=target_elevations_deg,
-            azimuth_subsample=azimuth_subsample,
-            azimuth_phase=azimuth_phase,
+            # a target step chooses the columns alone (the two exclude each other)
+            azimuth_subsample=1 if azimuth_step_deg is not None else azimuth_subsample,
+            azimuth_phase=0 if azimuth_step_deg is not None else azimuth_phase,
+            azimuth_step_deg=azimuth_step_deg,
+            azimuth_phase_deg=azimuth_phase_deg,
             pd_map=pd_map,
             seed=seed,
             sensor=lidar,

@@ -117,20 +117,20 @@ def _recount(boxes: Boxes, scan: LidarScan, calibration: SensorCalibration, sens
 
 
 def _ld_calibration(simulator: LdScanSimulator, log: dict[str, list[Any]]) -> SensorCalibration:
-    """The simulated sensor's calibration: kept beams, k times wider azimuth columns.
+    """The simulated sensor's calibration: kept beams, k times wider azimuth columns (or the
+    target step's).
 
     The kept beams are those of the log's first scan that has any: an empty scan of a LiDAR
     without a beam table shows none, and a log that starts with one still has beams.
     """
     source = simulator.calibration
     beams = next((b for b in log["beams"] if len(b)), np.zeros(0))
-    k = simulator.spec.azimuth_subsample
     step = simulator.source_step  # calibrated, or estimated from the log's first source scan
     return dataclasses.replace(
         source,
         model=f"ld-sim({source.model or 'unknown'})",
         beam_elevations=np.sort(beams),
-        azimuth_step=None if step is None else step * k,
+        azimuth_step=simulator.spec.ld_step(step),
     )
 
 
@@ -183,7 +183,9 @@ def _describe(
     }
     if spec.keep_beams is None and spec.target_elevations_deg is None:
         info["beams"] = spec.beams
-    if "azimuth_step_deg" in source_info:
+    if spec.azimuth_step_deg is not None:
+        info["azimuth_step_deg"] = spec.azimuth_step_deg
+    elif "azimuth_step_deg" in source_info:
         info["azimuth_step_deg"] = source_info["azimuth_step_deg"] * spec.azimuth_subsample
     return OutputDescription(
         sensors={"lidar": {sensor: info}},

@@ -31,9 +31,13 @@ from gsf_data.store.sensor_calibration import SensorCalibration
 class LdSpec:
     """What to simulate (recorded in the derived dataset's manifest).
 
-    Exactly one of beams / keep_beams / target_elevations_deg selects the rings.
-    azimuth_subsample: keep columns with azimuth_idx % k == azimuth_phase. pd_map: "none",
-    "builtin:ld" or a map file. sensor: the LiDAR to simulate (None: the only one).
+    Exactly one of beams / keep_beams / target_elevations_deg selects the rings. Columns:
+    azimuth_subsample keeps those with azimuth_idx % k == azimuth_phase; or azimuth_step_deg
+    (with azimuth_subsample 1) keeps, per ring, the native column nearest each of the target
+    angles azimuth_phase_deg + j * azimuth_step_deg, so the LD step is the target whatever the
+    source's (every 10th column of a 0.2 deg sensor is 2 deg, of KITTI's 0.17 deg HDL-64E
+    1.79 deg). pd_map: "none", "builtin:ld" or a map file. sensor: the LiDAR to simulate
+    (None: the only one).
     """
 
     beams: int | None = 13
@@ -44,8 +48,34 @@ class LdSpec:
     pd_map: str = "builtin:ld"
     seed: int = 0
     sensor: str | None = None
+    azimuth_step_deg: float | None = None
+    azimuth_phase_deg: float = 0.0
+
+    def ld_step(self, source_step: float | None) -> float | None:
+        """The LD scan's column width in radians, for a source step of `source_step`."""
+        if self.azimuth_step_deg is not None:
+            return float(np.radians(self.azimuth_step_deg))
+        return None if source_step is None else source_step * self.azimuth_subsample
 
     def __post_init__(self) -> None:
+        step = self.azimuth_step_deg
+        if step is not None:
+            if not (np.isfinite(step) and 0 < step <= 180):
+                raise GsfError(
+                    f"expected degrees in (0, 180], got {step}", field="azimuth_step_deg"
+                )
+            if self.azimuth_subsample != 1 or self.azimuth_phase != 0:
+                raise GsfError(
+                    f"a target step of {step} deg chooses the columns; expected no subsample "
+                    f"(1, phase 0) beside it, got {self.azimuth_subsample}, phase "
+                    f"{self.azimuth_phase}",
+                    field="azimuth_subsample",
+                )
+            if not 0 <= self.azimuth_phase_deg < step:
+                raise GsfError(
+                    f"expected degrees in [0, {step}), got {self.azimuth_phase_deg}",
+                    field="azimuth_phase_deg",
+                )
         if self.azimuth_subsample < 1:
             raise GsfError(
                 f"expected >= 1, got {self.azimuth_subsample}", field="azimuth_subsample"
@@ -96,6 +126,8 @@ class LdScanSimulator:
         # _ring_lookups' cache: the (rings, kept) layout and its tables
         self._layout: tuple[int, bytes] | None = None
         self._tables: tuple[np.ndarray, np.ndarray] | None = None
+        # _target_columns' cache: (width, source step) and its lookup
+        self._targets: tuple[tuple[int, float], np.ndarray, int] | None = None
 
     def _select(self, elevations: np.ndarray) -> np.ndarray:
         s = self.spec
@@ -161,6 +193,15 @@ class LdScanSimulator:
             self.azimuth_step(scan)  # the LD calibration needs the source's step
         width = self._width or (int(columns.max()) + 1 if len(columns) else 1)
         new_ring_of, ring_kept = self._ring_lookups(len(table), kept)
+        kernel_columns, k, phase = columns, self.spec.azimuth_subsample, self._phase
+        span, multiple = np.uint64(max(width - self.spec.azimuth_phase, 0)), self._multiple
+        if self.spec.azimuth_step_deg is not None:
+            # each source column to its target index (-1: not kept); then the kernel keeps
+            # every column in [0, targets) (k = 1, M = ceil(2^64 / 1) mod 2^64 = 0)
+            lookup, targets = self._target_columns(width, self.azimuth_step(scan))
+            inside = (columns >= 0) & (columns < width)
+            kernel_columns = np.where(inside, lookup[np.clip(columns, 0, width - 1)], -1)
+            k, phase, span, multiple = 1, np.int64(0), np.uint64(targets), np.uint64(0)
         pd_map = self.pd_map
         # the incidence-aware map needs whole-scan normals first; the others run fused
         fused = pd_map if pd_map is not None and not pd_map.uses_incidence else None
@@ -170,13 +211,13 @@ class LdScanSimulator:
             scan.z,
             scan.intensity,
             ring,
-            columns,
+            kernel_columns,
             ring_kept,
             new_ring_of,
-            self.spec.azimuth_subsample,
-            self._phase,
-            np.uint64(max(width - self.spec.azimuth_phase, 0)),
-            self._multiple,
+            k,
+            phase,
+            span,
+            multiple,
             fused is not None,
             _NO_TABLE if fused is None else fused.range_centres,
             _NO_TABLE if fused is None else fused.intensity_centres,
@@ -227,6 +268,30 @@ class LdScanSimulator:
         known = self._kept_elevations
         elevations = known if known is not None else np.zeros(0)
         return SimulatedScan(out, "field" if scan.ring is not None else "empty", 1.0, elevations)
+
+    def _target_columns(self, width: int, source_step: float) -> tuple[np.ndarray, int]:
+        """(width,) int64 target index of each native column (-1: not kept), and the number
+        of targets: the column nearest each angle phase + j * step within the sweep."""
+        key = (width, float(source_step))
+        if self._targets is not None and self._targets[0] == key:
+            return self._targets[1], self._targets[2]
+        assert self.spec.azimuth_step_deg is not None
+        step = np.radians(self.spec.azimuth_step_deg)
+        if step < source_step * (1 - 1e-9):
+            raise GsfError(
+                f"a target step of {self.spec.azimuth_step_deg} deg is finer than the source's "
+                f"columns ({np.degrees(source_step):.4f} deg); expected a coarser step",
+                field="azimuth_step_deg",
+            )
+        angles = np.radians(self.spec.azimuth_phase_deg) + step * np.arange(
+            int(np.floor(width * source_step / step)) + 1
+        )
+        nearest = np.round(angles / source_step).astype(np.int64)
+        nearest = nearest[nearest < width]
+        lookup = np.full(width, -1, np.int64)
+        lookup[nearest] = np.arange(len(nearest))
+        self._targets = (key, lookup, len(nearest))
+        return lookup, len(nearest)
 
     def _ring_lookups(self, rings: int, kept: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(new ring of each source ring, ring kept), cached per beam layout.

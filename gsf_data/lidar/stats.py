@@ -2,9 +2,11 @@
 
 Angular step and beams come from calibration (the azimuth step is estimated from the first
 scan with points where calibration lacks it, and beams counted from its ring field; unknown,
-None, when no scan has enough points); points per scan from the scans themselves; points per
-object from the boxes' `num_lidar_points_by_sensor`, over valid boxes of the chosen
-categories. Empty scans count as scans of 0 points.
+None, when no scan has enough points); the achieved step is measured in that first scan (the
+median gap between neighbouring azimuths of a ring), which shows what a subsample really
+gives on a sensor whose native step is not a divisor of the target; points per scan from
+the scans themselves; points per object from the boxes' `num_lidar_points_by_sensor`, over
+valid boxes of the chosen categories. Empty scans count as scans of 0 points.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ class LidarStats:
 
     sensor: str
     angular_step_deg: float | None  # None: no calibration, and no scan to estimate it from
+    achieved_step_deg: float | None  # measured in the first scan with points; None: none
     beams: int
     scans: int
     max_points_per_scan: int
@@ -57,10 +60,12 @@ def lidar_stats(ds: Dataset, sensor: str, categories: tuple[str, ...] | None = N
     elevations = calibration.beam_elevations
     beams = 0 if elevations is None else len(elevations)
     with_points = np.flatnonzero(points > 0)
-    if (step is None or elevations is None) and len(with_points):
+    achieved = None
+    if len(with_points):
         # what calibration lacks is read off the first scan with points (empty scans show
-        # neither columns nor beams)
+        # neither columns nor beams), and so is the step the scan really has
         first = ds.frame(int(with_points[0]), [component]).lidar[sensor]
+        achieved = achieved_step(first.x, first.y, first.ring)
         if step is None:
             try:
                 step = estimate_azimuth_step(first.x, first.y, first.ring)
@@ -84,6 +89,7 @@ def lidar_stats(ds: Dataset, sensor: str, categories: tuple[str, ...] | None = N
     return LidarStats(
         sensor=sensor,
         angular_step_deg=None if step is None else round(float(np.rad2deg(step)), 6),
+        achieved_step_deg=None if achieved is None else round(float(np.rad2deg(achieved)), 4),
         beams=beams,
         scans=len(points),
         max_points_per_scan=int(points.max()) if len(points) else 0,
@@ -97,17 +103,37 @@ def lidar_stats(ds: Dataset, sensor: str, categories: tuple[str, ...] | None = N
     )
 
 
+def achieved_step(x: np.ndarray, y: np.ndarray, ring: np.ndarray | None) -> float | None:
+    """The azimuth step (radians) a scan has: per ring, the median gap between the sorted
+    azimuths of its points (gaps of missing returns do not move a median), the median over
+    rings; None with fewer than 3 points in every ring. A scan without rings counts as one."""
+    azimuth = np.arctan2(np.asarray(y, np.float64), np.asarray(x, np.float64))
+    rings = np.zeros(len(azimuth), np.int64) if ring is None else np.asarray(ring, np.int64)
+    gaps = []
+    for r in np.unique(rings):
+        sorted_az = np.sort(azimuth[rings == r])
+        if len(sorted_az) < 3:
+            continue
+        # returns of one column differ by rounding only: a gap counts from 1e-4 rad
+        diffs = np.diff(sorted_az)
+        diffs = diffs[diffs > 1e-4]
+        if len(diffs):
+            gaps.append(float(np.median(diffs)))
+    return float(np.median(gaps)) if gaps else None
+
+
 def format_table(rows: list[LidarStats]) -> str:
     """The paper's table (plus mean, p10/p90 and the share of objects without points)."""
     header = (
-        "| LiDAR | angular step | beams | max points/scan | median points/object | "
-        "mean | p10 | p90 | objects with 0 points |"
+        "| LiDAR | angular step | achieved step | beams | max points/scan | "
+        "median points/object | mean | p10 | p90 | objects with 0 points |"
     )
-    lines = [header, "|---|---|---|---|---|---|---|---|---|"]
+    lines = [header, "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         step = "unknown" if r.angular_step_deg is None else f"{r.angular_step_deg:g} deg"
+        achieved = "n/a" if r.achieved_step_deg is None else f"{r.achieved_step_deg:.3g} deg"
         lines.append(
-            f"| {r.sensor} | {step} | {r.beams} | {r.max_points_per_scan:,} | "
+            f"| {r.sensor} | {step} | {achieved} | {r.beams} | {r.max_points_per_scan:,} | "
             f"{r.median_points_per_object:g} | {r.mean_points_per_object:.1f} | "
             f"{r.p10_points_per_object:g} | {r.p90_points_per_object:g} | "
             f"{100 * r.share_objects_without_points:.1f} % |"
