@@ -1,6 +1,6 @@
 """LD by target angular step (`simulate-lidar --azimuth-step DEG`): the paper's 2 deg from a
-sensor whose native step is no divisor of it (KITTI's HDL-64E, about 0.17 deg), where every
-10th column gives 1.73 deg and too many points."""
+sensor whose native step is no divisor of it (KITTI's HDL-64E, about 0.179 deg), where every
+10th column gives 1.79 deg and too many points."""
 
 from __future__ import annotations
 
@@ -20,12 +20,12 @@ from gsf_data.sim.synth_job import SyntheticLog, SynthSpec, synthesize
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.lidar_scan import LidarScan
 
-COLUMNS = 2083  # KITTI's HDL-64E: 360 / 2083 = 0.1728 deg a column
+COLUMNS = 2006  # KITTI's HDL-64E: 360 / 2006 = 0.1795 deg a column (the shared scan's 0.1794)
 STEP = 2 * np.pi / COLUMNS
 
 
 def kitti_like_scan() -> tuple[LidarScan, object]:
-    """A full sweep of 64 rings x 2083 columns at 10 m, and its calibration."""
+    """A full sweep of 64 rings x 2006 columns at 10 m, and its calibration."""
     calibration = SyntheticLog(SynthSpec(logs=1, frames=1, rig="none"), 0).calibration()[0]
     calibration = dataclasses.replace(calibration, azimuth_step=STEP)
     elevations = np.asarray(calibration.beam_elevations)
@@ -63,10 +63,10 @@ def test_target_step_keeps_the_nearest_native_column_per_target() -> None:
     np.testing.assert_array_equal(out.x, scan.x[expected])
     np.testing.assert_array_equal(nearest[out.azimuth_idx], scan.azimuth_idx[expected])
     assert achieved_step(out.x, out.y, out.ring) == pytest.approx(np.radians(2.0), rel=0.06)
-    # every 10th column instead: 1.73 deg and 13 x 209 points
+    # every 10th column instead: 1.79 deg and 13 x 201 points
     by_ten = LdSpec(beams=13, azimuth_subsample=10, pd_map="none")
     ten = LdScanSimulator(by_ten, calibration, None)(scan, np.uint64(0)).scan
-    assert len(ten) == 13 * 209
+    assert len(ten) == 13 * 201
     assert achieved_step(ten.x, ten.y, ten.ring) == pytest.approx(10 * STEP, rel=1e-3)
 
 
