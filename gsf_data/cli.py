@@ -305,6 +305,31 @@ def lidar_stats_command(
         click.echo(format_table(rows))
 
 
+@main.command("views")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    help="Write the SQL to this file (default: print it).",
+)
+def views_command(dataset: Path, out: Path | None) -> None:
+    """Print DuckDB views that open every component of DATASET by name, its parents' included.
+
+    `duckdb -c ".read views.sql" -c "SELECT count(*) FROM boxes"`: a derived dataset's views
+    read the files that hold each component wherever in the parent chain they are.
+    """
+    from gsf_data.store.atomic import atomic_write_bytes
+    from gsf_data.store.dataset import Dataset
+    from gsf_data.store.sql_views import duckdb_views
+
+    sql = duckdb_views(Dataset.open(dataset))
+    if out is None:
+        click.echo(sql, nl=False)
+    else:
+        atomic_write_bytes(out, sql.encode())
+        click.echo(f"wrote {out}")
+
+
 # commands whose options live beside their work
 main.add_command(visibility_command)
 main.add_command(convert_command)
