@@ -121,6 +121,71 @@ VISIBILITY = pa.schema(
 )
 
 
+# What each column measures, written into its Arrow field's metadata ("unit", "frame") so that
+# one shard explains itself to any Parquet reader; every file also carries the format's name
+# and version and the writing gsf's version in its schema metadata (docs/format.md).
+_SENSOR_M = {"unit": "m", "frame": "sensor"}
+_EGO_M = {"unit": "m", "frame": "ego"}
+_MEANING: dict[str, dict[str, dict[str, str]]] = {
+    "frames": {
+        "timestamp_ns": {"unit": "ns"},
+        "world_from_ego": {"unit": "m", "frame": "world_from_ego, 4x4 row-major"},
+    },
+    "calibration": {
+        "ego_from_sensor": {"unit": "m", "frame": "ego_from_sensor, 4x4 row-major"},
+        "K": {"unit": "px", "frame": "camera (OpenCV), 3x3 row-major"},
+        "width": {"unit": "px"},
+        "height": {"unit": "px"},
+        "beam_elevations": {"unit": "rad", "frame": "sensor, ring 0 lowest"},
+        "azimuth_step": {"unit": "rad"},
+        "min_range": {"unit": "m"},
+        "max_range": {"unit": "m"},
+    },
+    "lidar": {
+        "timestamp_ns": {"unit": "ns"},
+        "x": _SENSOR_M,
+        "y": _SENSOR_M,
+        "z": _SENSOR_M,
+        "intensity": {"unit": "sensor units"},
+        "ring": {"unit": "beam index, 0 lowest"},
+        "azimuth_idx": {"unit": "azimuth column"},
+    },
+    "camera": {"timestamp_ns": {"unit": "ns"}, "width": {"unit": "px"}, "height": {"unit": "px"}},
+    "boxes": {
+        **{name: _EGO_M for name in ("x", "y", "z")},
+        **{name: {"unit": "m"} for name in ("length", "width", "height")},
+        "yaw": {"unit": "rad", "frame": "ego, about +z from +x"},
+        "visibility": {"unit": "fraction"},
+    },
+    "visibility": {"visible_fraction": {"unit": "fraction"}},
+}
+
+
+def _described(name: str, schema: pa.Schema) -> pa.Schema:
+    """`schema` with each column's meaning in its field metadata and the format in its own."""
+    from gsf import __version__
+
+    meanings = _MEANING.get(name, {})
+    fields = [f.with_metadata(meanings[f.name]) if f.name in meanings else f for f in schema]
+    return pa.schema(
+        fields,
+        metadata={
+            "gsf.format": FORMAT_NAME,
+            "gsf.format_version": str(FORMAT_VERSION),
+            "gsf.version": __version__,
+            "gsf.component": name,
+        },
+    )
+
+
+FRAMES = _described("frames", FRAMES)
+CALIBRATION = _described("calibration", CALIBRATION)
+LIDAR = _described("lidar", LIDAR)
+CAMERA = _described("camera", CAMERA)
+BOXES = _described("boxes", BOXES)
+VISIBILITY = _described("visibility", VISIBILITY)
+
+
 def component_schema(component: str) -> pa.Schema:
     """The schema of a component named as in the manifest: "frames", "lidar/<sensor>", ..."""
     head = component.split("/", 1)[0]
