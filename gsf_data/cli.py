@@ -220,6 +220,14 @@ def synth_command(
     help="With --azimuth-step: the first target angle, degrees.",
 )
 @click.option(
+    "--intensity-scale",
+    default=None,
+    type=finite_float(0.0, low_open=True),
+    metavar="F",
+    help="Multiply the scans' intensities by F to get reflectance in [0, 1] for the detection "
+    "map (default: by the calibration's intensity units; needed where they are unknown).",
+)
+@click.option(
     "--pd-map",
     default="builtin:ld",
     show_default=True,
@@ -244,6 +252,7 @@ def simulate_lidar_command(
     azimuth_phase: int,
     azimuth_step_deg: float | None,
     azimuth_phase_deg: float,
+    intensity_scale: float | None,
     pd_map: str,
     lidar: str | None,
     seed: int,
@@ -264,6 +273,7 @@ def simulate_lidar_command(
             azimuth_phase=0 if azimuth_step_deg is not None else azimuth_phase,
             azimuth_step_deg=azimuth_step_deg,
             azimuth_phase_deg=azimuth_phase_deg,
+            intensity_scale=intensity_scale,
             pd_map=pd_map,
             seed=seed,
             sensor=lidar,

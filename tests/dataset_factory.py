@@ -50,6 +50,7 @@ def make_calibration(image_size: tuple[int, int] = (8, 6)) -> list[SensorCalibra
             azimuth_step=2 * np.pi / 512,
             min_range=0.5,
             max_range=80.0,
+            intensity_units="reflectance",
         ),
         SensorCalibration(
             sensor=CAMERA,

@@ -21,13 +21,17 @@ from gsf_data.store.validate import validate
 
 
 def write_before_source_id(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A dataset as gsf wrote it before frames had source_id."""
-    old = pa.schema([f for f in schema.FRAMES if f.name != "source_id"])
+    """A dataset as gsf wrote it before frames had source_id and calibration its intensity
+    units."""
+    added = {"frames": ["source_id"], "calibration": ["intensity_units", "intensity_scale"]}
     original = conform.conform_component
 
     def without_source_id(name: str, table: pa.Table, where: str) -> pa.Table:
-        if name == "frames":
-            return conform.conform_table(table.drop_columns(["source_id"]), old, where)
+        if name in added:
+            dropped = table.drop_columns([c for c in added[name] if c in table.column_names])
+            fresh = schema.component_schema(name)
+            old = pa.schema([f for f in fresh if f.name not in added[name]])
+            return conform.conform_table(dropped, old, where)
         return original(name, table, where)
 
     monkeypatch.setattr(shard, "conform_component", without_source_id)
@@ -51,6 +55,10 @@ def test_a_dataset_from_before_source_id_validates_and_reads(
         "frame_id",
     ]
     assert ds.frame(0).source_id is None
+    calibration = ds.read_component("calibration")
+    assert calibration.column("intensity_units").null_count == calibration.num_rows
+    lidar = next(c for c in ds.calibration(ds.log_ids[0]).values() if c.kind == "lidar")
+    assert lidar.intensity_units is None and lidar.reflectance_factor is None  # unknown
 
 
 def test_source_ids_written_and_read_back(tmp_path: Path) -> None:

@@ -99,6 +99,8 @@ class FrameAssembler:
         self._intrinsics: dict[str, tuple[str, CameraIntrinsics]] = {}
         self._frames_of_sensor: dict[str, str] = {}
         self._ring_flip: dict[str, bool] = {}
+        # each LiDAR's intensity units, from the type of its first cloud's intensity field
+        self._intensity_units: dict[str, str] = {}
         self._calibration: list[SensorCalibration] | None = None
         self._ego: str | None = None
         self._next_frame_id = 0
@@ -299,6 +301,7 @@ class FrameAssembler:
         intensity = (
             cloud.intensity if cloud.intensity is not None else np.zeros(len(cloud), np.float32)
         )
+        self._intensity_units.setdefault(name, cloud.intensity_units)
         axes = cloud.xyz.T
         # the cloud holds only finite points already (decode_cloud drops and counts the rest)
         scan = LidarScan(
@@ -345,6 +348,7 @@ class FrameAssembler:
                     kind="lidar",
                     ego_from_sensor=ego_from(frame, lidar.name),
                     model=lidar.topic,
+                    intensity_units=self._intensity_units.get(lidar.name, "unknown"),
                 )
             )
         for cam in self.map.cameras:

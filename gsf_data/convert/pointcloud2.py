@@ -115,7 +115,9 @@ class DecodedCloud:
     time: (N,) float64 per-point time in the driver's unit (seconds or ns offsets), or None;
     azimuth_idx: (N,) int32 azimuth column (gsf's own exports), or None;
     fields: every field name of the message;
-    dropped: points left out because x, y, z or intensity was NaN or inf.
+    dropped: points left out because x, y, z or intensity was NaN or inf;
+    intensity_units: how the intensity field is scaled, read off its type
+    (`intensity_units_of`): "uint8", "uint16", "reflectance" or "unknown".
     """
 
     xyz: np.ndarray
@@ -125,6 +127,7 @@ class DecodedCloud:
     azimuth_idx: np.ndarray | None
     fields: tuple[str, ...]
     dropped: int = 0
+    intensity_units: str = "unknown"
 
     def __len__(self) -> int:
         return len(self.xyz)
@@ -250,7 +253,22 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
         azimuth_idx=other(azimuth_name, np.int32),
         fields=tuple(names),
         dropped=n - count,
+        intensity_units=intensity_units_of(points.dtype, intensity_name),
     )
+
+
+def intensity_units_of(dtype: np.dtype, name: str | None) -> str:
+    """A PointCloud2 intensity's units by its field type: an 8-bit field is 0-255 ("uint8"),
+    a 16-bit one "uint16"; a float named "reflectance" is reflectance; any other float is
+    "unknown" (drivers disagree: Velodyne's ROS driver sends 0-255 as float, others [0, 1])."""
+    if name is None:
+        return "unknown"
+    kind = dtype[name]
+    if kind == np.uint8:
+        return "uint8"
+    if kind == np.uint16:
+        return "uint16"
+    return "reflectance" if name == "reflectance" else "unknown"
 
 
 # stand-ins for an absent ring or azimuth field, so the gather compiles for few argument types

@@ -148,9 +148,12 @@ def simulate_lidar(
     ds = Dataset.open(src)
     sensor = resolve_sensor(ds, spec.sensor)
     spec = dataclasses.replace(spec, sensor=sensor)
-    load_pd_map(spec.pd_map)  # a bad map fails here, before any work
-    # a bad beam choice fails here too, on the first log's calibration
+    pd_map = load_pd_map(spec.pd_map)  # a bad map fails here, before any work
+    # so do a bad beam choice (on the first log's calibration) and a map over intensities of
+    # unknown units (on every log's)
     LdScanSimulator(spec, ds.calibration(ds.log_ids[0])[sensor], None)
+    for log_id in ds.log_ids:
+        LdScanSimulator(spec, ds.calibration(log_id)[sensor], pd_map)
     return run_writing_job(
         dst,
         OutputClaim(COMMAND, as_json(dataclasses.asdict(spec)), parent=src),

@@ -11,16 +11,15 @@ source point, so the result is the same whatever the worker count or order.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numba
 import numpy as np
-import numpy.typing as npt
 
 from gsf_data.counter_rng import stream_key, uniform
 from gsf_data.errors import GsfError
 from gsf_data.geometry.spherical import azimuth_columns, estimate_azimuth_step
 from gsf_data.lidar.beams import select_beams
+from gsf_data.lidar.incidence import incidence_deg
 from gsf_data.lidar.pd_map import DetectionProbabilityMap, blend, locate_centre
 from gsf_data.lidar.ring_recovery import RingRecovery, recover_rings
 from gsf_data.store.lidar_scan import LidarScan
@@ -36,8 +35,10 @@ class LdSpec:
     (with azimuth_subsample 1) keeps, per ring, the native column nearest each of the target
     angles azimuth_phase_deg + j * azimuth_step_deg, so the LD step is the target whatever the
     source's (every 10th column of a 0.2 deg sensor is 2 deg, of KITTI's 0.17 deg HDL-64E
-    1.79 deg). pd_map: "none", "builtin:ld" or a map file. sensor: the LiDAR to simulate
-    (None: the only one).
+    1.79 deg). pd_map: "none", "builtin:ld" or a map file, its intensity axis reflectance:
+    intensities are multiplied by intensity_scale, else by the calibration's reflectance
+    factor (its units'), before the lookup; a map over a scan of unknown units is refused.
+    sensor: the LiDAR to simulate (None: the only one).
     """
 
     beams: int | None = 13
@@ -50,6 +51,7 @@ class LdSpec:
     sensor: str | None = None
     azimuth_step_deg: float | None = None
     azimuth_phase_deg: float = 0.0
+    intensity_scale: float | None = None
 
     def ld_step(self, source_step: float | None) -> float | None:
         """The LD scan's column width in radians, for a source step of `source_step`."""
@@ -58,6 +60,9 @@ class LdSpec:
         return None if source_step is None else source_step * self.azimuth_subsample
 
     def __post_init__(self) -> None:
+        scale = self.intensity_scale
+        if scale is not None and not (np.isfinite(scale) and scale > 0):
+            raise GsfError(f"expected a factor > 0, got {scale}", field="intensity_scale")
         step = self.azimuth_step_deg
         if step is not None:
             if not (np.isfinite(step) and 0 < step <= 180):
@@ -107,6 +112,15 @@ class LdScanSimulator:
         self.spec = spec
         self.calibration = calibration
         self.pd_map = pd_map
+        factor = spec.intensity_scale or calibration.reflectance_factor
+        if pd_map is not None and factor is None:
+            raise GsfError(
+                f"LiDAR {calibration.sensor!r}: its intensity units are "
+                f"{calibration.intensity_units or 'unknown'} and a detection map reads "
+                "reflectance; expected the factor from its intensities to reflectance in [0, 1]",
+                field="intensity_scale",
+            )
+        self.reflectance = float(factor or 1.0)
         # an empty beam table (what a log of empty scans may leave) says nothing either
         table = calibration.beam_elevations
         self.table = table if table is not None and len(table) else None
@@ -222,14 +236,15 @@ class LdScanSimulator:
             _NO_TABLE if fused is None else fused.range_centres,
             _NO_TABLE if fused is None else fused.intensity_centres,
             _NO_TABLE_2D if fused is None else fused.probability,
+            self.reflectance,
             key,
         )
         invalid += skipped
         if pd_map is not None and pd_map.uses_incidence and len(index):
             x, y, z = out_columns[:3]
             distance = np.sqrt(x.astype(np.float64) ** 2 + y**2 + z**2)
-            incidence = _incidence_deg(scan, ring, columns)[index]
-            probability = pd_map(distance, out_columns[3], incidence)
+            incidence = incidence_deg(scan, ring, columns)[index]
+            probability = pd_map(distance, out_columns[3] * self.reflectance, incidence)
             survive = _survivors(index, probability, key)
             out_columns = [c[survive] for c in out_columns]
         x, y, z, intensity, new_ring, new_column = out_columns
@@ -338,6 +353,7 @@ def _simulate(
     range_centres: np.ndarray,
     intensity_centres: np.ndarray,
     probability: np.ndarray,
+    reflectance: float,
     key: np.uint64,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """The LD scan of the finite points on a kept ring and a kept column that (with use_map)
@@ -346,7 +362,8 @@ def _simulate(
     x, y, z, intensity: (N,) float32 (metres); ring, columns: (N,) integers; ring_kept,
     new_ring_of: the tables of LdScanSimulator._ring_lookups; k, phase: the azimuth subsample
     and phase, span: width - phase (width: columns in the sweep), multiple: ceil(2^64 / k)
-    mod 2^64 (see LdScanSimulator.__init__). Returns (index, x, y, z, intensity, ring,
+    mod 2^64 (see LdScanSimulator.__init__); reflectance: the factor from intensity to the
+    map's reflectance axis. Returns (index, x, y, z, intensity, ring,
     column, invalid): the (K,) int64 source index of each LD point, its float32 columns,
     int16 renumbered ring and int32 column (source column // k), and how many non-finite
     points the whole scan has. Each survival draw is indexed by the source point, as
@@ -401,7 +418,7 @@ def _simulate(
             # inlined, and the per-point call costs 3x the maths
             r = np.sqrt(np.float64(x[i]) ** 2 + np.float64(y[i]) ** 2 + np.float64(z[i]) ** 2)
             a, fx = locate_centre(range_centres, r)
-            b, fy = locate_centre(intensity_centres, np.float64(intensity[i]))
+            b, fy = locate_centre(intensity_centres, np.float64(intensity[i]) * reflectance)
             p = blend(probability, a, fx, b, fy)
             if not uniform(key, np.uint64(i)) < p:
                 continue
@@ -434,50 +451,3 @@ def _ring_elevations(scan: LidarScan, rings: int) -> np.ndarray:
         ]
     )
     return medians
-
-
-def _incidence_deg(scan: LidarScan, ring: np.ndarray, columns: np.ndarray) -> np.ndarray:
-    """(N,) angle (degrees) between each beam and the surface normal, from the range image."""
-    return _incidence_kernel(
-        scan.x,
-        scan.y,
-        scan.z,
-        ring.astype(np.int64),
-        columns.astype(np.int64),
-        int(ring.max()) + 1,
-        int(columns.max()) + 1,
-    )
-
-
-@numba.njit(cache=True)
-def _incidence_kernel(
-    x: npt.NDArray[np.floating[Any]],
-    y: npt.NDArray[np.floating[Any]],
-    z: npt.NDArray[np.floating[Any]],
-    ring: npt.NDArray[np.int64],
-    column: npt.NDArray[np.int64],
-    rings: int,
-    columns: int,
-) -> npt.NDArray[np.float64]:
-    """Normals from the cross product of the horizontal and vertical neighbours in the range
-    image; 0 degrees (head-on) where a neighbour is missing."""
-    image = np.full((rings, columns), -1, np.int64)
-    for i in range(x.shape[0]):
-        image[ring[i], column[i]] = i
-    out = np.zeros(x.shape[0])
-    for i in range(x.shape[0]):
-        r, c = ring[i], column[i]
-        right = image[r, (c + 1) % columns]
-        up = image[r + 1, c] if r + 1 < rings else -1
-        if right < 0 or up < 0:
-            continue
-        ax, ay, az = x[right] - x[i], y[right] - y[i], z[right] - z[i]
-        bx, by, bz = x[up] - x[i], y[up] - y[i], z[up] - z[i]
-        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-        norm_n = np.sqrt(nx * nx + ny * ny + nz * nz)
-        norm_d = np.sqrt(x[i] * x[i] + y[i] * y[i] + z[i] * z[i])
-        if norm_n == 0 or norm_d == 0:
-            continue
-        cos = abs(nx * x[i] + ny * y[i] + nz * z[i]) / (norm_n * norm_d)
-        out[i] = np.degrees(np.arccos(min(cos, 1.0)))
-    return out

@@ -10,7 +10,10 @@ a factor interpolated over incidence-angle bins. Files:
   cell, the cells covering a full grid: each cell spans one range bin and one intensity bin
   (between consecutive edges of all the cells), once.
 
-Intensity is in the dataset's own units; the builtin profile assumes [0, 1] reflectance.
+The intensity axis is reflectance in [0, 1] (`intensity_units = "reflectance"`, the only
+units a map declares; a JSON map may say so with that key): `simulate-lidar` takes each scan's
+intensities to reflectance by its calibration's factor (uint8 0-255 / 255 ...) before the
+lookup, and refuses a scan whose units are unknown unless given the factor.
 
 A bad table is a GsfError naming the file and the cell: the JSON path
 (`probability[2][3] = 'abc'`) or the CSV line and column, and the value; cells missing from
@@ -33,7 +36,8 @@ import numpy as np
 from gsf_data.errors import GsfError
 
 JSON_KEYS = ("range_edges", "intensity_edges", "probability")
-JSON_OPTIONAL_KEYS = ("name", "incidence_edges_deg", "incidence_factor")
+JSON_OPTIONAL_KEYS = ("name", "incidence_edges_deg", "incidence_factor", "intensity_units")
+MAP_INTENSITY_UNITS = "reflectance"
 CSV_COLUMNS = ("range_min", "range_max", "intensity_min", "intensity_max", "probability")
 # missing CSV cells listed by name in an error, before "and N more"
 _LISTED_CELLS = 6
@@ -265,6 +269,12 @@ def _from_json(path: Path) -> DetectionProbabilityMap:
         raise GsfError(
             f"{'missing keys ' + str(missing) if missing else 'unknown keys ' + str(unknown)}; "
             f"expected {list(JSON_KEYS)} and optionally {list(JSON_OPTIONAL_KEYS[1:])}"
+        )
+
+    if data.get("intensity_units", MAP_INTENSITY_UNITS) != MAP_INTENSITY_UNITS:
+        raise GsfError(
+            f"intensity_units is {data['intensity_units']!r}; expected {MAP_INTENSITY_UNITS!r} "
+            "(a map's intensity axis is reflectance in [0, 1])"
         )
 
     def optional(key: str) -> np.ndarray | None:

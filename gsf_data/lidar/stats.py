@@ -30,6 +30,10 @@ class LidarStats:
     sensor: str
     angular_step_deg: float | None  # None: no calibration, and no scan to estimate it from
     achieved_step_deg: float | None  # measured in the first scan with points; None: none
+    intensity_units: str  # the calibration's (sensor_calibration.INTENSITY_UNITS)
+    # the first scan's median and 90th percentile intensity as reflectance; None: unknown units
+    median_reflectance: float | None
+    p90_reflectance: float | None
     beams: int
     scans: int
     max_points_per_scan: int
@@ -61,11 +65,15 @@ def lidar_stats(ds: Dataset, sensor: str, categories: tuple[str, ...] | None = N
     beams = 0 if elevations is None else len(elevations)
     with_points = np.flatnonzero(points > 0)
     achieved = None
+    factor = calibration.reflectance_factor
+    reflectance: np.ndarray | None = None
     if len(with_points):
         # what calibration lacks is read off the first scan with points (empty scans show
         # neither columns nor beams), and so is the step the scan really has
         first = ds.frame(int(with_points[0]), [component]).lidar[sensor]
         achieved = achieved_step(first.x, first.y, first.ring)
+        if factor is not None:
+            reflectance = first.intensity.astype(np.float64) * factor
         if step is None:
             try:
                 step = estimate_azimuth_step(first.x, first.y, first.ring)
@@ -90,6 +98,9 @@ def lidar_stats(ds: Dataset, sensor: str, categories: tuple[str, ...] | None = N
         sensor=sensor,
         angular_step_deg=None if step is None else round(float(np.rad2deg(step)), 6),
         achieved_step_deg=None if achieved is None else round(float(np.rad2deg(achieved)), 4),
+        intensity_units=calibration.intensity_units or "unknown",
+        median_reflectance=None if reflectance is None else float(np.median(reflectance)),
+        p90_reflectance=None if reflectance is None else float(np.percentile(reflectance, 90)),
         beams=beams,
         scans=len(points),
         max_points_per_scan=int(points.max()) if len(points) else 0,
@@ -122,13 +133,20 @@ def achieved_step(x: np.ndarray, y: np.ndarray, ring: np.ndarray | None) -> floa
     return float(np.median(gaps)) if gaps else None
 
 
+def _intensity(r: LidarStats) -> str:
+    if r.median_reflectance is None or r.p90_reflectance is None:
+        return f"{r.intensity_units}; n/a"
+    return f"{r.intensity_units}; {r.median_reflectance:.3f}, {r.p90_reflectance:.3f}"
+
+
 def format_table(rows: list[LidarStats]) -> str:
     """The paper's table (plus mean, p10/p90 and the share of objects without points)."""
     header = (
         "| LiDAR | angular step | achieved step | beams | max points/scan | "
-        "median points/object | mean | p10 | p90 | objects with 0 points |"
+        "median points/object | mean | p10 | p90 | objects with 0 points | "
+        "intensity (units; median, p90 reflectance) |"
     )
-    lines = [header, "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [header, "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         step = "unknown" if r.angular_step_deg is None else f"{r.angular_step_deg:g} deg"
         achieved = "n/a" if r.achieved_step_deg is None else f"{r.achieved_step_deg:.3g} deg"
@@ -136,6 +154,6 @@ def format_table(rows: list[LidarStats]) -> str:
             f"| {r.sensor} | {step} | {achieved} | {r.beams} | {r.max_points_per_scan:,} | "
             f"{r.median_points_per_object:g} | {r.mean_points_per_object:.1f} | "
             f"{r.p10_points_per_object:g} | {r.p90_points_per_object:g} | "
-            f"{100 * r.share_objects_without_points:.1f} % |"
+            f"{100 * r.share_objects_without_points:.1f} % | {_intensity(r)} |"
         )
     return "\n".join(lines)

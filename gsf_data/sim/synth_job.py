@@ -133,6 +133,7 @@ class SyntheticLog:
                 azimuth_step=lidar.azimuth_step,
                 min_range=lidar.min_range,
                 max_range=lidar.max_range,
+                intensity_units="reflectance",  # the world's materials are reflectances
             )
         ]
         for cam in self.cameras:

@@ -32,6 +32,7 @@ from gsf_data.store.keys import (
 )
 from gsf_data.store.manifest import MANIFEST_FILE, FileRecord, Manifest, ShardEntry
 from gsf_data.store.parquet_file import read_parquet, write_parquet
+from gsf_data.store.parquet_read import read_table
 from gsf_data.store.shard import ShardRecord, committed_shard
 from gsf_data.store.staging import STAGING_DIR, commit_path
 
@@ -101,7 +102,12 @@ def finalize(
         _check_against_parent(root, records, parent_ds)
 
     components: dict[str, tuple[FileRecord, ...]] = {}
-    staged = [read_parquet(root / r.calibration.path) for r in records if r.calibration]
+    # a resumed run's older staged files may predate a column: fill it in by component
+    staged = [
+        read_table(root / r.calibration.path, component=comp.CALIBRATION)
+        for r in records
+        if r.calibration
+    ]
     if staged:
         table = merge_staged(staged, f"{root / STAGING_DIR / 'calibration'}")
         components[comp.CALIBRATION] = (write_parquet(root, comp.CALIBRATION_FILE, table, None),)

@@ -36,7 +36,7 @@ from gsf_data.store.page_checksums import PageChecksumError, verify_pages
 from gsf_data.store.schema import ADDED_COLUMNS, component_schema
 
 # the components whose schema holds a column of ADDED_COLUMNS
-_WITH_ADDED_COLUMNS = ("frames",)
+_WITH_ADDED_COLUMNS = ("frames", "calibration")
 
 # what pyarrow raises on a damaged or unreadable file (a footer whose column names are no
 # longer UTF-8 fails in pyarrow's Python layer)

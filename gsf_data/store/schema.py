@@ -32,7 +32,7 @@ FRAMES = pa.schema(
 
 # Nullable columns a later revision of the format added at the end of a component: files
 # written before lack them, and read as all-null columns.
-ADDED_COLUMNS = frozenset({"source_id"})
+ADDED_COLUMNS = frozenset({"source_id", "intensity_units", "intensity_scale"})
 
 CALIBRATION = pa.schema(
     [
@@ -52,6 +52,10 @@ CALIBRATION = pa.schema(
         pa.field("azimuth_step", pa.float64()),  # radians per azimuth column
         pa.field("min_range", pa.float64()),
         pa.field("max_range", pa.float64()),
+        # how the LiDAR's intensity is scaled (sensor_calibration.INTENSITY_UNITS) and the
+        # factor to reflectance in [0, 1]; null for cameras and where unknown
+        pa.field("intensity_units", pa.string()),
+        pa.field("intensity_scale", pa.float64()),
     ]
 )
 
@@ -140,6 +144,7 @@ _MEANING: dict[str, dict[str, dict[str, str]]] = {
         "azimuth_step": {"unit": "rad"},
         "min_range": {"unit": "m"},
         "max_range": {"unit": "m"},
+        "intensity_scale": {"unit": "reflectance per sensor unit"},
     },
     "lidar": {
         "timestamp_ns": {"unit": "ns"},

@@ -10,6 +10,11 @@ import numpy as np
 from gsf_data.store.array_fields import checked_array, checked_matrix
 from gsf_data.store.component import SENSOR_KINDS, SensorKind
 
+INTENSITY_UNITS = ("reflectance", "uint8", "uint16", "unknown")
+"""How a LiDAR's intensity is scaled: reflectance in [0, 1] (KITTI, the synthetic world), a
+byte 0-255 (nuScenes, Argoverse 2, most drivers' uint8 fields), a 16-bit count, or unknown."""
+_UNIT_FACTORS = {"reflectance": 1.0, "uint8": 1.0 / 255.0, "uint16": 1.0 / 65535.0}
+
 
 @dataclass(frozen=True, eq=False)
 class SensorCalibration:
@@ -20,7 +25,10 @@ class SensorCalibration:
     Cameras (OpenCV frame): K (3, 3) float64 intrinsics in pixels, width/height pixels,
     distortion_model (e.g. "none", "plumb_bob") and distortion (D,) float64 coefficients.
     LiDARs: beam_elevations (B,) float64 radians, ring 0 first (lowest); azimuth_step radians
-    per azimuth column; min_range/max_range metres. Fields not applying to a kind are None.
+    per azimuth column; min_range/max_range metres; intensity_units: how the intensity is
+    scaled, one of INTENSITY_UNITS (None: unknown), and intensity_scale the factor that takes
+    it to reflectance in [0, 1] (None: the units' own, `reflectance_factor`). Fields not
+    applying to a kind are None.
     """
 
     sensor: str
@@ -36,6 +44,17 @@ class SensorCalibration:
     azimuth_step: float | None = None
     min_range: float | None = None
     max_range: float | None = None
+    intensity_units: str | None = None
+    intensity_scale: float | None = None
+
+    @property
+    def reflectance_factor(self) -> float | None:
+        """What the LiDAR's intensities are multiplied by to give reflectance in [0, 1]: the
+        recorded scale, else the units' own (reflectance 1, uint8 1/255, uint16 1/65535);
+        None where the units are unknown and no scale is recorded."""
+        if self.intensity_scale is not None:
+            return self.intensity_scale
+        return _UNIT_FACTORS.get(self.intensity_units or "unknown")
 
     def __post_init__(self) -> None:
         if self.kind not in SENSOR_KINDS:
@@ -66,7 +85,18 @@ class SensorCalibration:
                 if int(value) <= 0:
                     raise ValueError(f"{where}.{name}: expected a positive size, got {value}")
                 object.__setattr__(self, name, int(value))
-        for name in ("azimuth_step", "min_range", "max_range"):
+        if self.intensity_units is not None and self.intensity_units not in INTENSITY_UNITS:
+            raise ValueError(
+                f"{where}.intensity_units: expected one of {INTENSITY_UNITS}, got "
+                f"{self.intensity_units!r}"
+            )
+        if self.intensity_scale is not None and not (
+            math.isfinite(float(self.intensity_scale)) and float(self.intensity_scale) > 0
+        ):
+            raise ValueError(
+                f"{where}.intensity_scale: expected a finite factor > 0, got {self.intensity_scale}"
+            )
+        for name in ("azimuth_step", "min_range", "max_range", "intensity_scale"):
             value = getattr(self, name)
             if value is not None:
                 if not math.isfinite(float(value)):

@@ -222,6 +222,8 @@ def calibration_table(log_id: str, calibrations: Iterable[SensorCalibration]) ->
             arrays.optional_numbers([c.azimuth_step for c in cals], pa.float64()),
             arrays.optional_numbers([c.min_range for c in cals], pa.float64()),
             arrays.optional_numbers([c.max_range for c in cals], pa.float64()),
+            arrays.strings([c.intensity_units for c in cals]),
+            arrays.optional_numbers([c.intensity_scale for c in cals], pa.float64()),
         ],
         schema=schema.CALIBRATION,
     )
@@ -361,6 +363,8 @@ def calibrations_from_table(table: pa.Table) -> dict[str, dict[str, SensorCalibr
             azimuth_step=row["azimuth_step"],
             min_range=row["min_range"],
             max_range=row["max_range"],
+            intensity_units=row.get("intensity_units"),
+            intensity_scale=row.get("intensity_scale"),
         )
     return result
 

@@ -190,11 +190,14 @@ def _read_keys(
     readable: set[Path],
     errors: list[str],
     columns: tuple[str, ...] | None = FRAME_KEY,
+    component: str | None = None,
 ) -> pa.Table:
-    """Columns of a file that opened (all for None), page checksums verified; a file that
-    cannot be read is reported once and raises _Unreadable for the checks needing it."""
+    """Columns of a file that opened (all for None), page checksums verified (and, for a
+    `component`, columns a later format revision added filled in); a file that cannot be read
+    is reported once and raises _Unreadable for the checks needing it."""
     try:
-        return read_table(_readable(path, readable), None if columns is None else list(columns))
+        chosen = None if columns is None else list(columns)
+        return read_table(_readable(path, readable), chosen, component=component)
     except DatasetError as e:
         errors.append(str(e))
         readable.discard(path)
@@ -316,7 +319,7 @@ def _check_calibration(
             continue
         path = level.root / files[0].path
         try:
-            table = _read_keys(path, readable, errors, None)
+            table = _read_keys(path, readable, errors, None, component="calibration")
         except _Unreadable:
             return
         try:

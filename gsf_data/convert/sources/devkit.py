@@ -355,7 +355,10 @@ def devkit_frames(
                     points[:, :3], points[:, 3], timestamp_ns=s.timestamp_ns, ring=ring
                 )
                 calibrations.append(
-                    SensorCalibration(s.name, "lidar", s.ego_from_sensor, model=channel)
+                    # nuScenes and Lyft sweeps store the intensity as 0-255
+                    SensorCalibration(
+                        s.name, "lidar", s.ego_from_sensor, model=channel, intensity_units="uint8"
+                    )
                 )
             elif s.modality == "camera" and s.K is not None:
                 image = image_file(s.path, s.timestamp_ns)

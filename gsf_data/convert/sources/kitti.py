@@ -163,6 +163,7 @@ def kitti_frames(path: Path) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
                 ego_from_sensor=np.eye(4),
                 model="Velodyne HDL-64E",
                 beam_elevations=elevations if np.all(np.diff(elevations) >= 0) else None,
+                intensity_units="reflectance",  # KITTI's fourth float is reflectance in [0, 1]
             )
         ]
         images = {}
