@@ -443,7 +443,7 @@ def main() -> None:
     print(f"{'  load ground truth (dataset reader)':<46}{gt_s:>9.3f}")
     print(f"{'  load predictions':<46}{pred_s:>9.3f}")
     print(f"{'  evaluate: match, AP, all rings, depth':<46}{ours_s:>9.3f}{ours_mib:>10.1f}")
-    print(f"{'  write metrics.json, report.md, 2 plots':<46}{write_s:>9.3f}")
+    print(f"{'  write metrics.json, matches, report.md, plots':<46}{write_s:>9.3f}")
     print(f"{'report end to end, --gt boxes.parquet':<46}{bare_s:>9.3f}")
     print(f"{'evaluate, shapely baseline (same arrays)':<46}{base_s:>9.3f}{base_mib:>10.1f}")
     print(f"ratio baseline / ours, evaluate: {base_s / ours_s:.1f}x")

@@ -12,6 +12,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -29,7 +30,6 @@ from gsf_eval.matching import FALSE_POSITIVE, IGNORED, OUTSIDE, TRUE_POSITIVE, m
 from gsf_eval.metrics import BucketMetrics, ClassMetrics, Evaluation
 from gsf_eval.outcomes import BoxOutcomes
 from gsf_eval.predictions import Predictions, load_predictions
-from gsf_eval.protocols.select import score_protocols
 from gsf_eval.run_dir import RunInfo, read_run
 from gsf_eval.settings import EvalSettings
 from gsf_eval.visibility import (
@@ -174,12 +174,23 @@ def evaluate(
         predictions=pred.source,
         warnings=tuple(warnings),
         frames_digest=gt.frames.digest(),
-        protocols=score_protocols(
-            gt, pred, settings.protocols, category=settings.category, waymo_iou=settings.waymo_iou
-        ),
+        protocols=_protocols(gt, pred, settings),
         outcomes=BoxOutcomes.of(
             gt.frames, gt.boxes, counted, pred.boxes, pred.score, matches, gt.dataset
         ),
+    )
+
+
+def _protocols(gt: GroundTruth, pred: Predictions, settings: EvalSettings) -> dict[str, Any]:
+    """The benchmark protocols' results (none unless asked: their modules load only then)."""
+    if not settings.uses_protocol_columns:
+        return {}
+    from gsf_eval.protocols.select import score_protocols
+
+    return dict(
+        score_protocols(
+            gt, pred, settings.protocols, category=settings.category, waymo_iou=settings.waymo_iou
+        )
     )
 
 

@@ -20,6 +20,7 @@ from gsf_data.render.styles import Role
 from gsf_data.store.atomic import atomic_path
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.dataset import Dataset
+from gsf_data.store.frame_lookup import frame_positions
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.outcomes import GT_STATUS, PRED_STATUS, BoxOutcomes
 
@@ -52,7 +53,7 @@ def write_gallery(
         return []
     (out_dir / GALLERY).mkdir(parents=True, exist_ok=True)
     lidar = dataset.lidar_sensors[0] if dataset.lidar_sensors else None
-    positions = _dataset_positions(dataset) if lidar is not None else {}
+    positions = frame_positions(dataset) if lidar is not None else {}
     entries = []
     for rank, (reason, frame) in enumerate(chosen):
         log_id, frame_id = outcomes.frames.key(frame)
@@ -125,13 +126,3 @@ def _boxes(boxes: BoxArrays) -> Boxes:
         np.stack([boxes.length, boxes.width, height], axis=1),
         boxes.yaw,
     )
-
-
-def _dataset_positions(dataset: Dataset) -> dict[tuple[str, int], int]:
-    """Every frame's position in the dataset by (log_id, frame_id)."""
-    positions: dict[tuple[str, int], int] = {}
-    for shard in range(len(dataset.shard_names)):
-        keys = dataset.shard_frame_keys(shard)
-        for log_id, frame_id in zip(keys.log_id, keys.frame_id, strict=True):
-            positions[(str(log_id), int(frame_id))] = len(positions)
-    return positions

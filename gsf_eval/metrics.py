@@ -5,15 +5,17 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from gsf_eval.average_precision import PrecisionRecall
 from gsf_eval.bootstrap import CONFIDENCE
 from gsf_eval.outcomes import BoxOutcomes
-from gsf_eval.protocols.select import ProtocolMetrics
 from gsf_eval.settings import EvalSettings
+
+if TYPE_CHECKING:  # the protocols' modules load only when a protocol is scored
+    from gsf_eval.protocols.select import ProtocolMetrics
 
 
 @dataclass(frozen=True)

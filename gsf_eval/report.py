@@ -3,20 +3,22 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gsf_data.store.atomic import atomic_path, atomic_write_bytes, write_json
 from gsf_data.store.dataset import Dataset
 from gsf_eval.evaluate import evaluate_run
-from gsf_eval.gallery import gallery_markdown, write_gallery
 from gsf_eval.ground_truth import GroundTruth
 from gsf_eval.metrics import ClassMetrics, Evaluation
 from gsf_eval.outcomes import BoxOutcomes
 from gsf_eval.plots import plot_ap_vs_distance, plot_loss_curve, plot_precision_recall
-from gsf_eval.protocols.sections import plot_protocol, protocol_markdown, summary_lines
 from gsf_eval.run_dir import METRICS as TRAINING_LOG
 from gsf_eval.run_dir import RunInfo
 from gsf_eval.settings import EvalSettings
 from gsf_eval.training_log import read_training_log
+
+if TYPE_CHECKING:  # loaded only when a gallery is drawn
+    from gsf_eval.gallery import GalleryEntry
 
 METRICS = "metrics.json"
 MATCHES = "matches.parquet"
@@ -70,8 +72,10 @@ def write_report(
     written = [metrics]
     if evaluation.outcomes is not None:
         written.append(_write_matches(evaluation.outcomes, out_dir / MATCHES))
-    entries = []
+    entries: list[GalleryEntry] = []
     if evaluation.outcomes is not None and dataset is not None and gallery > 0:
+        from gsf_eval.gallery import write_gallery  # the renderer loads only to draw
+
         entries = write_gallery(evaluation.outcomes, dataset, out_dir, gallery)
     loss_curve = None
     log_path = None if run is None else run.path / TRAINING_LOG
@@ -82,7 +86,10 @@ def write_report(
             written.append(loss_curve)
     report = out_dir / REPORT
     text = markdown_report(evaluation, title)
-    text += "\n" + "\n".join(gallery_markdown(entries))
+    if entries:
+        from gsf_eval.gallery import gallery_markdown
+
+        text += "\n" + "\n".join(gallery_markdown(entries))
     if loss_curve is not None:
         text += f"\n## Training\n\n![loss curve]({LOSS_CURVE})\n"
     atomic_write_bytes(report, text.encode())
@@ -98,9 +105,18 @@ def write_report(
             out_dir / PR_CURVE,
             title=f"{title}: precision-recall, BEV IoU >= {settings.iou_threshold:g}",
         ),
-        *(plot_protocol(result, out_dir, title) for result in evaluation.protocols.values()),
+        *_protocol_plots(evaluation, out_dir, title),
     ]
     return [*written, report, *plots, *(out_dir / e.path for e in entries)]
+
+
+def _protocol_plots(evaluation: Evaluation, out_dir: Path, title: str) -> list[Path]:
+    """Each benchmark protocol's figure (their modules load only when one was scored)."""
+    if not evaluation.protocols:
+        return []
+    from gsf_eval.protocols.sections import plot_protocol
+
+    return [plot_protocol(result, out_dir, title) for result in evaluation.protocols.values()]
 
 
 def _write_matches(outcomes: BoxOutcomes, path: Path) -> Path:
@@ -145,8 +161,11 @@ def summary_table(evaluation: Evaluation) -> str:
         if r.num_gt
     )
     lines.append(f"{head.category} AP (%) by distance (m): {rings or 'no ground truth'}")
-    for result in evaluation.protocols.values():
-        lines += summary_lines(result)
+    if evaluation.protocols:
+        from gsf_eval.protocols.sections import summary_lines
+
+        for result in evaluation.protocols.values():
+            lines += summary_lines(result)
     return "\n".join(lines)
 
 
@@ -203,8 +222,11 @@ def markdown_report(evaluation: Evaluation, title: str) -> str:
         f"![precision-recall]({PR_CURVE})",
         "",
     ]
-    for result in evaluation.protocols.values():
-        out += protocol_markdown(result)
+    if evaluation.protocols:
+        from gsf_eval.protocols.sections import protocol_markdown
+
+        for result in evaluation.protocols.values():
+            out += protocol_markdown(result)
     return "\n".join(out)
 
 

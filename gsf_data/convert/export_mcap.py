@@ -19,7 +19,6 @@ original publisher would.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,10 +27,11 @@ import numpy as np
 from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.pointcloud2 import encode_points
 from gsf_data.convert.ros2_schemas import definition, schema_name
-from gsf_data.geometry.quaternion import matrix_to_quaternion
+from gsf_data.geometry.quaternion import matrix_to_quaternion, yaw_quaternions
 from gsf_data.progress import progress_bar
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
+from gsf_data.store.frame_lookup import log_frame_indices
 
 if TYPE_CHECKING:
     from mcap.records import Schema
@@ -130,8 +130,8 @@ def marker_array(boxes: Boxes, ns: int, scores: np.ndarray | None = None) -> dic
     labelled "category score"); None for ground truth (green, grey where not valid,
     labelled "category track")."""
     markers: list[dict[str, Any]] = [{"header": _header(ns, EGO_FRAME), "action": DELETEALL}]
+    quaternions = yaw_quaternions(boxes.yaw)
     for i in range(len(boxes)):
-        half = float(boxes.yaw[i]) / 2
         category = str(boxes.category[i])
         if scores is None:
             ignored = boxes.valid is not None and not bool(boxes.valid[i])
@@ -153,8 +153,8 @@ def marker_array(boxes: Boxes, ns: int, scores: np.ndarray | None = None) -> dic
                     "orientation": {
                         "x": 0.0,
                         "y": 0.0,
-                        "z": float(np.sin(half)),
-                        "w": float(np.cos(half)),
+                        "z": float(quaternions[i, 2]),
+                        "w": float(quaternions[i, 3]),
                     },
                 },
                 "scale": {
@@ -208,15 +208,6 @@ def _predictions(run_dir: Path, log_id: str) -> dict[int, tuple[Boxes, np.ndarra
     return out
 
 
-def log_frames(ds: Dataset, log_id: str, frames: tuple[int, int] | None) -> Iterator[int]:
-    table = ds.read_component("frames", columns=["log_id", "frame_id"])
-    logs = table.column("log_id").to_numpy(zero_copy_only=False)
-    ids = table.column("frame_id").to_numpy()
-    for index in np.flatnonzero(logs == log_id):
-        if frames is None or frames[0] <= ids[index] < frames[1]:
-            yield int(index)
-
-
 def export_mcap(
     dataset: Path | str,
     out: Path | str,
@@ -237,7 +228,7 @@ def export_mcap(
 
     ds = Dataset.open(dataset)
     log_id = export_log(ds, dataset, log_id)
-    indices = list(log_frames(ds, log_id, frames))
+    indices = list(log_frame_indices(ds, log_id, frames))
     if not indices:
         raise ConversionError(f"{dataset}: log {log_id!r} has no frames in {frames}")
     calibration = ds.calibration(log_id)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from gsf_data.convert.errors import ConversionError
+from gsf_data.geometry.quaternion import yaw_quaternions
 from gsf_data.geometry.se3 import transform_points
 from gsf_data.progress import progress_bar
 from gsf_data.render.render_job import RunBoxes, frame_layers, run_boxes
@@ -25,6 +26,7 @@ from gsf_data.render.styles import STYLES, point_colours
 from gsf_data.store.atomic import atomic_path
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.frame import Frame
+from gsf_data.store.frame_lookup import log_frame_indices
 
 APPLICATION = "gsf"
 
@@ -45,11 +47,11 @@ def export_rerun(
         raise ConversionError(
             "export-rerun needs rerun-sdk; install gsf's extra (pip install 'gsf[rerun]')"
         ) from None
-    from gsf_data.convert.export_mcap import export_log, log_frames
+    from gsf_data.convert.export_mcap import export_log
 
     ds = Dataset.open(dataset)
     log = export_log(ds, dataset, log_id)
-    indices = list(log_frames(ds, log, frames))
+    indices = log_frame_indices(ds, log, frames)
     if not indices:
         raise ConversionError(f"{dataset}: log {log!r} has no frames in {frames}", field="frames")
     run = run_boxes(Path(predictions)) if predictions is not None else None
@@ -106,17 +108,12 @@ def _log_frame(recording: Any, frame: Frame, run: RunBoxes | None, rr: Any) -> N
         boxes = layer.boxes
         if len(boxes) == 0:
             continue
-        half_yaw = boxes.yaw / 2
-        quaternions = np.stack(
-            [np.zeros(len(boxes)), np.zeros(len(boxes)), np.sin(half_yaw), np.cos(half_yaw)],
-            axis=1,
-        )  # (x, y, z, w) about +z
         recording.log(
             f"world/ego/boxes/{layer.role}",
             rr.Boxes3D(
                 centers=boxes.centres,
                 half_sizes=boxes.dims / 2,
-                quaternions=quaternions,
+                quaternions=yaw_quaternions(boxes.yaw),
                 labels=layer.labels,
                 colors=STYLES[layer.role].rgb,
             ),

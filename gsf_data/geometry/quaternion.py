@@ -44,6 +44,13 @@ def quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
     return out
 
 
+def yaw_quaternions(yaw: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (x, y, z, w) of (N,) rotations about +z by `yaw` radians."""
+    half = np.asarray(yaw, dtype=np.float64) / 2
+    zeros = np.zeros(len(half))
+    return np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=1)
+
+
 def matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
     """(4,) unit quaternion (x, y, z, w), w >= 0, of a (3, 3) rotation matrix."""
     m = np.asarray(rotation, dtype=np.float64)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow.parquet as pq
 
 from gsf_data.errors import DatasetError
@@ -25,6 +26,7 @@ from gsf_data.store.atomic import atomic_path
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.frame import Frame
+from gsf_data.store.frame_lookup import frame_positions, log_frame_indices
 
 MATCHES = Path("eval") / "matches.parquet"
 PREDICTION_COLUMNS = [
@@ -32,15 +34,38 @@ PREDICTION_COLUMNS = [
 ]  # fmt: skip
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False)
 class RunBoxes:
     """A run's detections (a pandas frame of predictions.parquet, indexed by row) and, where it
     was scored, RUN/eval/matches.parquet (columns log_id, frame_id, kind, index, status: a
     ground-truth box by its position among its frame's boxes, a detection by its row), None
     otherwise."""
 
-    detections: object
-    matches: object | None
+    detections: pd.DataFrame
+    matches: pd.DataFrame | None
+
+    def __post_init__(self) -> None:
+        # each frame's rows, found once: a frame's lookup must not scan the whole run
+        self._rows = _rows_by_frame(self.detections)
+        self._match_rows = None if self.matches is None else _rows_by_frame(self.matches)
+
+    def detections_of(self, key: tuple[str, int]) -> pd.DataFrame:
+        rows: pd.DataFrame = self.detections.iloc[self._rows.get(key, [])]
+        return rows
+
+    def matches_of(self, key: tuple[str, int]) -> pd.DataFrame | None:
+        if self.matches is None or self._match_rows is None:
+            return None
+        rows: pd.DataFrame = self.matches.iloc[self._match_rows.get(key, [])]
+        return rows
+
+
+def _rows_by_frame(table: pd.DataFrame) -> dict[tuple[str, int], list[int]]:
+    rows: dict[tuple[str, int], list[int]] = {}
+    logs = table["log_id"].astype(str).tolist()
+    for i, (log, frame) in enumerate(zip(logs, table["frame_id"].tolist(), strict=True)):
+        rows.setdefault((log, int(frame)), []).append(i)
+    return rows
 
 
 def render_dataset(
@@ -63,8 +88,17 @@ def render_dataset(
     log = log_id if log_id is not None else ds.log_ids[0]
     if log not in ds.log_ids:
         raise DatasetError(f"{dataset}: no log {log!r}; logs: {list(ds.log_ids)}", field="log_id")
-    indices = _frame_indices(ds, log, frames or (0, 1), dataset)
+    span = frames or (0, 1)
+    indices = log_frame_indices(ds, log, span)
+    if not indices:
+        have = [f for lg, f in frame_positions(ds) if lg == log]
+        raise DatasetError(
+            f"{dataset}: log {log!r} has no frames with ids in [{span[0]}, {span[1]}); it has "
+            f"{min(have)} to {max(have)}",
+            field="frames",
+        )
     other = Dataset.open(compare) if compare is not None else None
+    twins = frame_positions(other) if other is not None else {}
     run = run_boxes(Path(predictions)) if predictions is not None else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -74,7 +108,14 @@ def render_dataset(
         frame = ds.frame(index)
         views = [View(frame, frame_layers(frame, run), str(dataset), lidar)]
         if other is not None:
-            twin = other.frame(_twin(other, frame, compare))
+            if (frame.log_id, frame.frame_id) not in twins:
+                raise DatasetError(
+                    f"{compare}: no frame ({frame.log_id!r}, {frame.frame_id}) to compare with; "
+                    "expected the dataset the rendered one was derived from (or one with the "
+                    "same frames)",
+                    field="compare",
+                )
+            twin = other.frame(twins[(frame.log_id, frame.frame_id)])
             views.insert(0, View(twin, frame_layers(twin, None), str(compare), lidar))
         title = f"{dataset}  log {log}  frame {frame.frame_id}"
         picture = render_frame(views, title=title, colour_by=colour_by, grid=grid)
@@ -100,13 +141,8 @@ def frame_layers(frame: Frame, run: RunBoxes | None) -> list[BoxLayer]:
     layers: list[BoxLayer] = []
     if run is None:
         return _layers(boxes, gt_roles, gt_labels)
-    import pandas as pd
-
-    detections = run.detections
-    assert isinstance(detections, pd.DataFrame)
-    mine = detections[
-        (detections["log_id"] == frame.log_id) & (detections["frame_id"] == frame.frame_id)
-    ]
+    key = (frame.log_id, frame.frame_id)
+    mine = run.detections_of(key)
     predicted = Boxes.create(
         np.array([f"pred-{r}" for r in mine.index], dtype=object),
         mine["category"].astype(str).to_numpy(dtype=object),
@@ -115,12 +151,8 @@ def frame_layers(frame: Frame, run: RunBoxes | None) -> list[BoxLayer]:
         mine["yaw"].to_numpy(np.float64),
     )
     pred_roles = np.full(len(mine), "prediction", dtype=object)
-    if run.matches is not None:
-        matches = run.matches
-        assert isinstance(matches, pd.DataFrame)
-        here = matches[
-            (matches["log_id"] == frame.log_id) & (matches["frame_id"] == frame.frame_id)
-        ]
+    here = run.matches_of(key)
+    if here is not None:
         scored = here[here["kind"] == "detection"]
         by_row = dict(zip(scored["index"], scored["status"].astype(str), strict=True))
         pred_roles = np.array([by_row.get(r, "prediction") for r in mine.index], dtype=object)
@@ -160,33 +192,3 @@ def run_boxes(run_dir: Path) -> RunBoxes:
     if (run_dir / MATCHES).is_file():
         matches = pq.read_table(run_dir / MATCHES, page_checksum_verification=True).to_pandas()
     return RunBoxes(detections=table.to_pandas(), matches=matches)
-
-
-def _frame_indices(ds: Dataset, log: str, frames: tuple[int, int], where: Path | str) -> list[int]:
-    table = ds.read_component("frames", columns=["log_id", "frame_id"])
-    logs = table.column("log_id").to_numpy(zero_copy_only=False)
-    ids = table.column("frame_id").to_numpy()
-    chosen = np.flatnonzero((logs == log) & (ids >= frames[0]) & (ids < frames[1]))
-    if len(chosen) == 0:
-        have = ids[logs == log]
-        raise DatasetError(
-            f"{where}: log {log!r} has no frames with ids in [{frames[0]}, {frames[1]}); it has "
-            f"{int(have.min())} to {int(have.max())}",
-            field="frames",
-        )
-    return [int(i) for i in chosen]
-
-
-def _twin(other: Dataset, frame: Frame, where: Path | str | None) -> int:
-    """The index in `other` of the frame with `frame`'s key."""
-    table = other.read_component("frames", columns=["log_id", "frame_id"])
-    logs = table.column("log_id").to_numpy(zero_copy_only=False)
-    ids = table.column("frame_id").to_numpy()
-    hit = np.flatnonzero((logs == frame.log_id) & (ids == frame.frame_id))
-    if len(hit) == 0:
-        raise DatasetError(
-            f"{where}: no frame ({frame.log_id!r}, {frame.frame_id}) to compare with; expected "
-            "the dataset the rendered one was derived from (or one with the same frames)",
-            field="compare",
-        )
-    return int(hit[0])

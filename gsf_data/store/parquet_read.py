@@ -35,9 +35,6 @@ from gsf_data.store.manifest import FileRecord
 from gsf_data.store.page_checksums import PageChecksumError, verify_pages
 from gsf_data.store.schema import ADDED_COLUMNS, component_schema
 
-# the components whose schema holds a column of ADDED_COLUMNS
-_WITH_ADDED_COLUMNS = ("frames", "calibration")
-
 # what pyarrow raises on a damaged or unreadable file (a footer whose column names are no
 # longer UTF-8 fails in pyarrow's Python layer)
 READ_ERRORS = (pa.ArrowException, OSError, UnicodeDecodeError)
@@ -150,11 +147,15 @@ def with_added_columns(
 ) -> pa.Table:
     """`table` read from a file written before some of schema.ADDED_COLUMNS existed, with
     those (of `columns`, all for None) as all-null columns, in the requested order."""
-    if component is None or component.partition("/")[0] not in _WITH_ADDED_COLUMNS:
+    if component is None:
+        return table
+    try:
+        fields = component_schema(component)
+    except ValueError:  # a file named for messages only, not a component
         return table
     missing = [
         f
-        for f in component_schema(component)
+        for f in fields
         if f.name in ADDED_COLUMNS
         and f.name not in table.column_names
         and (columns is None or f.name in columns)

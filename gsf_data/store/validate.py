@@ -319,7 +319,7 @@ def _check_calibration(
             continue
         path = level.root / files[0].path
         try:
-            table = _read_keys(path, readable, errors, None, component="calibration")
+            table = _read_keys(path, readable, errors, None, component=comp.CALIBRATION)
         except _Unreadable:
             return
         try:

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.feather as feather
 
+from gsf_data.geometry.quaternion import yaw_quaternions
 from gsf_data.store.atomic import atomic_path
 from gsf_eval.exports.inputs import ExportInputs
 from gsf_eval.protocols.classes import nuscenes_class
@@ -54,8 +54,7 @@ def write_av2_detections(inputs: ExportInputs, path: Path) -> list[str]:
     boxes, pred = inputs.pred.boxes, inputs.pred
     assert boxes.z is not None and boxes.height is not None
     frames = inputs.truth.frames
-    half = boxes.yaw / 2
-    zeros = np.zeros(len(boxes))
+    quaternions = yaw_quaternions(boxes.yaw)  # (x, y, z, w)
     table = pa.table(
         {
             "tx_m": boxes.x,
@@ -64,10 +63,10 @@ def write_av2_detections(inputs: ExportInputs, path: Path) -> list[str]:
             "length_m": boxes.length,
             "width_m": boxes.width,
             "height_m": boxes.height,
-            "qw": np.cos(half),
-            "qx": zeros,
-            "qy": zeros,
-            "qz": np.sin(half),
+            "qw": quaternions[:, 3],
+            "qx": quaternions[:, 0],
+            "qy": quaternions[:, 1],
+            "qz": quaternions[:, 2],
             "score": pred.score,
             "log_id": pa.array(frames.logs[frames.log_code[boxes.frame]].tolist(), pa.string()),
             "timestamp_ns": inputs.timestamp_ns[boxes.frame],

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gsf_data.geometry.box_corners import box_corners
-from gsf_data.geometry.se3 import inverse
+from gsf_data.geometry.se3 import inverse, wrap_angle
 from gsf_data.store.atomic import atomic_write_bytes
 from gsf_data.store.sensor_calibration import SensorCalibration
 from gsf_eval.errors import EvaluationError
@@ -125,7 +125,7 @@ def _log_lines(
     centre_cam = centres @ rotation.T + shift - offsets
     # KITTI's boxes stand on the camera's x-z plane: the bottom is half a height down its +y
     location = centre_cam + np.stack([0 * dims[:, 2], dims[:, 2] / 2, 0 * dims[:, 2]], axis=1)
-    alpha = _wrap(rotation_y - np.arctan2(centre_cam[:, 0], centre_cam[:, 2]))
+    alpha = wrap_angle(rotation_y - np.arctan2(centre_cam[:, 0], centre_cam[:, 2]))
     K = calibration.K
     assert K is not None and calibration.width is not None and calibration.height is not None
     width, height = float(calibration.width), float(calibration.height)
@@ -182,10 +182,6 @@ def _camera0_offsets(
         projection = read_calib(path)[CAMERAS[camera]].reshape(3, 4)
         baselines[int(frame)] = np.linalg.solve(projection[:, :3], projection[:, 3])
     return np.array([baselines[int(f)] for f in inputs.pred.boxes.frame[rows]])
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return np.asarray((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
 def read_kitti_labels(path: Path) -> list[dict[str, float | str]]:

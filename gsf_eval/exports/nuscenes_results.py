@@ -20,6 +20,7 @@ import numpy as np
 from gsf_data.geometry.quaternion import matrix_to_quaternion
 from gsf_eval.exports.inputs import ExportInputs
 from gsf_eval.protocols.classes import nuscenes_class
+from gsf_eval.protocols.frame_boxes import to_global
 
 MAX_BOXES_PER_SAMPLE = 500  # the devkit refuses more
 
@@ -33,13 +34,7 @@ def nuscenes_results(
     assert boxes.z is not None and boxes.height is not None and truth.world_from_ego is not None
     names = np.array([nuscenes_class(str(c)) for c in boxes.category], dtype=object)
     kept = np.flatnonzero(names != None)  # noqa: E711 - elementwise on an object array
-    pose = truth.world_from_ego[boxes.frame[kept]]
-    centres = np.einsum("nij,nj->ni", pose[:, :3, :3], boxes.centres()[kept]) + pose[:, :3, 3]
-    c, s = np.cos(boxes.yaw[kept]), np.sin(boxes.yaw[kept])
-    about_z = np.zeros((len(kept), 3, 3))
-    about_z[:, 0, 0], about_z[:, 0, 1], about_z[:, 1, 0], about_z[:, 1, 1] = c, -s, s, c
-    about_z[:, 2, 2] = 1.0
-    rotations = pose[:, :3, :3] @ about_z
+    _, centres, rotations = to_global(boxes.take(kept), truth.world_from_ego)
     tokens = inputs.frame_names()
     results: dict[str, list[dict[str, Any]]] = {token: [] for token in tokens}
     # best first, so that a frame over the devkit's limit keeps its most confident boxes

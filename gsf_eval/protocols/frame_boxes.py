@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gsf_data.geometry.quaternion import quaternions_to_matrices, yaw_quaternions
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.errors import EvaluationError
 from gsf_eval.ground_truth import GroundTruth
@@ -46,6 +47,18 @@ class GlobalBoxes:
         )
 
 
+def to_global(
+    boxes: BoxArrays, world_from_ego: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boxes (ego frame, with z) through their frames' (F, 4, 4) poses: (N, 3) offsets (the
+    centre less the ego position, global axes: the devkit's ego_translation), (N, 3) centres
+    and (N, 3, 3) rotations (the pose's times the box's yaw about +z), global frame."""
+    pose = world_from_ego[boxes.frame]
+    offset = np.einsum("nij,nj->ni", pose[:, :3, :3], boxes.centres())
+    rotations = pose[:, :3, :3] @ quaternions_to_matrices(yaw_quaternions(boxes.yaw))
+    return offset, offset + pose[:, :3, 3], rotations
+
+
 def global_boxes(
     boxes: BoxArrays, world_from_ego: np.ndarray | None, cls: np.ndarray
 ) -> GlobalBoxes:
@@ -56,21 +69,14 @@ def global_boxes(
     if world_from_ego is None:
         xy = np.stack([boxes.x, boxes.y], axis=1)
         return GlobalBoxes(boxes.frame, cls, xy, size, boxes.yaw, np.hypot(boxes.x, boxes.y))
-    pose = world_from_ego[boxes.frame]
-    rotation = pose[:, :3, :3]
-    # ego_translation in the devkit: the box centre less the ego position, global axes
-    offset = np.einsum("nij,nj->ni", rotation, boxes.centres())
-    heading = np.einsum(
-        "nij,nj->ni",
-        rotation,
-        np.stack([np.cos(boxes.yaw), np.sin(boxes.yaw), np.zeros(len(boxes))], axis=1),
-    )
+    offset, centres, rotations = to_global(boxes, world_from_ego)
     return GlobalBoxes(
         frame=boxes.frame,
         cls=cls,
-        xy=offset[:, :2] + pose[:, :2, 3],
+        xy=centres[:, :2],
         size=size,
-        yaw=np.arctan2(heading[:, 1], heading[:, 0]),
+        # the box's +x axis in the global frame, seen from above (the devkit's quaternion_yaw)
+        yaw=np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0]),
         ego_dist=np.hypot(offset[:, 0], offset[:, 1]),
     )
 

@@ -34,6 +34,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from gsf_data.geometry.se3 import wrap_angle
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.ground_truth import GroundTruth
 from gsf_eval.matching import FALSE_POSITIVE, TRUE_POSITIVE, match_detections
@@ -218,8 +219,7 @@ def evaluate_waymo(
 
 def heading_accuracy(gt_yaw: np.ndarray, pred_yaw: np.ndarray) -> np.ndarray:
     """(K,) 1 - |dyaw| / pi in [0, 1], dyaw wrapped to [-pi, pi]."""
-    diff = np.abs(np.mod(pred_yaw - gt_yaw + np.pi, 2 * np.pi) - np.pi)
-    return np.asarray(1.0 - diff / np.pi)
+    return np.asarray(1.0 - np.abs(wrap_angle(pred_yaw - gt_yaw)) / np.pi)
 
 
 @dataclass(frozen=True, eq=False)
