@@ -424,6 +424,7 @@ def test_a_users_own_table_is_checked(tmp_path: Path, logs: list[Log]) -> None:
             "ring": [[0, 1, 2], [], None],
             "azimuth_idx": [[7, 8, 9], [], [10, 11]],
             "num_invalid_dropped": [0, 1, 0],
+            "time_offset_ns": [[100, 200, 300], [], [400, 500]],
         }
     )
     chunked = pa.concat_tables([table.slice(0, 1), table.slice(1, 2)])
@@ -436,6 +437,8 @@ def test_a_users_own_table_is_checked(tmp_path: Path, logs: list[Log]) -> None:
     assert len(scans[1]) == 0 and scans[1].num_invalid_dropped == 1
     assert scans[2].x.tolist() == [5.0] and scans[2].ring is None
     assert scans[2].azimuth_idx.tolist() == [11]
+    assert scans[0].time_offset_ns.tolist() == [100, 300]
+    assert scans[2].time_offset_ns.tolist() == [500]
     assert [s.num_invalid_dropped for s in scans] == [1, 1, 1]
 
     frames = log_components(logs[0])["frames"].slice(0, 3)

@@ -3,12 +3,12 @@ and no stored point is NaN or inf.
 
 Every "lidar/<sensor>" table a shard is written from passes `conform_component`, whoever built
 it (convert, synth, simulate-lidar, a Python user's own table), so this is where the format's
-promise is kept: a point whose x, y, z or intensity is NaN, inf or null is dropped from all six
-point lists of its row together (x, y, z, intensity, ring, azimuth_idx) and counted in the
-row's `num_invalid_dropped`. Tables without such points (the usual case, as the sources drop
-and count them first) are returned as they are, after one vectorized pass over the values.
-The readers use `check_point_lists` on every row group they decode, so a damaged file that
-still decodes cannot give a scan whose lists disagree.
+promise is kept: a point whose x, y, z or intensity is NaN, inf or null is dropped from all
+point lists of its row together (x, y, z, intensity, ring, azimuth_idx, time_offset_ns) and
+counted in the row's `num_invalid_dropped`. Tables without such points (the usual case, as the
+sources drop and count them first) are returned as they are, after one vectorized pass over
+the values. The readers use `check_point_lists` on every row group they decode, so a damaged
+file that still decodes cannot give a scan whose lists disagree.
 
 Everything works on the Arrow buffers with numpy: pyarrow.compute costs a conversion process
 ~0.07 s to import.
@@ -27,7 +27,7 @@ from gsf_data.store import arrow as arrays
 # per-point columns that every point has; a point is invalid when one of them is not finite
 POINT_COLUMNS = ("x", "y", "z", "intensity")
 # per-point columns that are null for a whole row when the sensor does not give them
-BEAM_COLUMNS = ("ring", "azimuth_idx")
+OPTIONAL_POINT_COLUMNS = ("ring", "azimuth_idx", "time_offset_ns")
 _INT32_MAX = np.iinfo(np.int32).max
 
 
@@ -123,7 +123,7 @@ def check_point_lists(table: pa.Table, where: str) -> dict[str, list[_ListChunk]
     table: a "lidar/<sensor>" table (its schema's columns); where: names the table (file,
     component, row group) in the error. Returns the columns' chunks for reuse.
     """
-    columns = {name: _chunks(table, name) for name in (*POINT_COLUMNS, *BEAM_COLUMNS)}
+    columns = {name: _chunks(table, name) for name in (*POINT_COLUMNS, *OPTIONAL_POINT_COLUMNS)}
     points = _lengths(columns["x"])
     for name, chunks in columns.items():
         lengths = _lengths(chunks)
@@ -136,9 +136,9 @@ def check_point_lists(table: pa.Table, where: str) -> dict[str, list[_ListChunk]
             raise DatasetError(
                 f"{where}: row {row}: column {name!r} holds {int(lengths[row])} values but 'x' "
                 f"holds {int(points[row])}; expected one value per point in each of "
-                f"{', '.join((*POINT_COLUMNS, *BEAM_COLUMNS))}"
+                f"{', '.join((*POINT_COLUMNS, *OPTIONAL_POINT_COLUMNS))}"
             )
-        if name in BEAM_COLUMNS and any(c.value_valid is not None for c in chunks):
+        if name in OPTIONAL_POINT_COLUMNS and any(c.value_valid is not None for c in chunks):
             raise DatasetError(
                 f"{where}: column {name!r} holds null values inside a list; expected a value "
                 "for every point, or a null list for a scan without them"
@@ -175,7 +175,7 @@ def drop_invalid_points(table: pa.Table, where: str) -> pa.Table:
     for name in POINT_COLUMNS:
         values = arrays.numeric(flat[name][keep], table.schema.field(name).type.value_type)
         out[name] = arrays.list_array(offsets, values, None)
-    for name in BEAM_COLUMNS:
+    for name in OPTIONAL_POINT_COLUMNS:
         out[name] = _beam_column(table, name, columns[name], points, keep)
     out["num_invalid_dropped"] = arrays.numeric(counts, pa.int32())
     return pa.Table.from_arrays(
@@ -186,7 +186,8 @@ def drop_invalid_points(table: pa.Table, where: str) -> pa.Table:
 def _beam_column(
     table: pa.Table, name: str, chunks: list[_ListChunk], points: np.ndarray, keep: np.ndarray
 ) -> pa.Array:
-    """A ring / azimuth_idx column with the kept points only; null rows stay null (empty)."""
+    """An optional per-point column (ring, azimuth_idx, time_offset_ns) with the kept points
+    only; null rows stay null (empty)."""
     kind = table.schema.field(name).type.value_type
     valid = np.concatenate([c.valid for c in chunks]) if chunks else np.zeros(0, bool)
     # the row's values where it has them, placeholders where it is null: aligned with `keep`

@@ -17,6 +17,8 @@ class LidarScan:
     ring: (N,) int16 beam index, 0 = lowest elevation, or None where unknown.
     azimuth_idx: (N,) int32 azimuth column index, or None where unknown.
     timestamp_ns: int64 ns; num_invalid_dropped: points dropped for NaN/inf coordinates.
+    time_offset_ns: (N,) int32 ns at which each point was measured after timestamp_ns (a
+    spinning LiDAR's sweep takes ~100 ms), or None where the source does not say.
     """
 
     x: np.ndarray
@@ -27,6 +29,7 @@ class LidarScan:
     azimuth_idx: np.ndarray | None
     timestamp_ns: int
     num_invalid_dropped: int = 0
+    time_offset_ns: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         arrays: dict[str, np.ndarray] = {}
@@ -37,6 +40,10 @@ class LidarScan:
         if self.azimuth_idx is not None:
             arrays["azimuth_idx"] = checked_array(
                 self.azimuth_idx, np.int32, "LidarScan.azimuth_idx"
+            )
+        if self.time_offset_ns is not None:
+            arrays["time_offset_ns"] = checked_array(
+                self.time_offset_ns, np.int32, "LidarScan.time_offset_ns"
             )
         same_length(arrays, "LidarScan")
         for name, array in arrays.items():
@@ -57,10 +64,12 @@ class LidarScan:
         timestamp_ns: int,
         ring: np.ndarray | None = None,
         azimuth_idx: np.ndarray | None = None,
+        time_offset_ns: np.ndarray | None = None,
     ) -> LidarScan:
         """Build a scan from (N, 3) sensor-frame points, dropping and counting non-finite ones.
 
-        xyz: (N, 3) metres in the sensor frame; intensity: (N,); ring, azimuth_idx: (N,) or None.
+        xyz: (N, 3) metres in the sensor frame; intensity: (N,); ring, azimuth_idx,
+        time_offset_ns: (N,) or None.
         A point is dropped when any of x, y, z or intensity is NaN or inf.
         """
         xyz = np.asarray(xyz)
@@ -80,6 +89,7 @@ class LidarScan:
             azimuth_idx=None if azimuth_idx is None else np.asarray(azimuth_idx)[keep],
             timestamp_ns=timestamp_ns,
             num_invalid_dropped=dropped,
+            time_offset_ns=None if time_offset_ns is None else np.asarray(time_offset_ns)[keep],
         )
 
     def __len__(self) -> int:

@@ -32,7 +32,7 @@ FRAMES = pa.schema(
 
 # Nullable columns a later revision of the format added at the end of a component: files
 # written before lack them, and read as all-null columns.
-ADDED_COLUMNS = frozenset({"source_id", "intensity_units", "intensity_scale"})
+ADDED_COLUMNS = frozenset({"source_id", "intensity_units", "intensity_scale", "time_offset_ns"})
 
 CALIBRATION = pa.schema(
     [
@@ -72,6 +72,8 @@ LIDAR = pa.schema(
         pa.field("ring", pa.list_(pa.int16())),
         pa.field("azimuth_idx", pa.list_(pa.int32())),
         pa.field("num_invalid_dropped", pa.int32(), nullable=False),
+        # when each point was measured, after the scan's timestamp_ns (null: not recorded)
+        pa.field("time_offset_ns", pa.list_(pa.int32())),
     ]
 )
 
@@ -154,6 +156,7 @@ _MEANING: dict[str, dict[str, dict[str, str]]] = {
         "intensity": {"unit": "sensor units"},
         "ring": {"unit": "beam index, 0 lowest"},
         "azimuth_idx": {"unit": "azimuth column"},
+        "time_offset_ns": {"unit": "ns after the scan's timestamp_ns"},
     },
     "camera": {"timestamp_ns": {"unit": "ns"}, "width": {"unit": "px"}, "height": {"unit": "px"}},
     "boxes": {

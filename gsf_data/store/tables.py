@@ -20,6 +20,7 @@ from gsf_data.store import arrow as arrays
 from gsf_data.store import schema
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.camera_image import CameraImage
+from gsf_data.store.lidar_points import OPTIONAL_POINT_COLUMNS
 from gsf_data.store.lidar_scan import LidarScan
 from gsf_data.store.sensor_calibration import SensorCalibration
 from gsf_data.store.visibility import Visibility
@@ -94,6 +95,7 @@ def lidar_table(
             _lists([s.ring for s in scans], pa.int16()),
             _lists([s.azimuth_idx for s in scans], pa.int32()),
             arrays.numeric([s.num_invalid_dropped for s in scans], pa.int32()),
+            _lists([s.time_offset_ns for s in scans], pa.int32()),
         ],
         schema=schema.LIDAR,
     )
@@ -251,13 +253,14 @@ def lidar_scan_from_row(table: pa.Table, row: int) -> LidarScan:
         azimuth_idx=_list_row(table.column("azimuth_idx"), row),
         timestamp_ns=table.column("timestamp_ns")[row].as_py(),
         num_invalid_dropped=table.column("num_invalid_dropped")[row].as_py(),
+        time_offset_ns=_list_row(table.column("time_offset_ns"), row),
     )
 
 
 def lidar_scans_from_table(table: pa.Table) -> list[LidarScan]:
     """Every scan of a "lidar/<sensor>" table, in row order."""
     points = {name: _required_list_rows(table, name) for name in ("x", "y", "z", "intensity")}
-    per_beam = {name: _list_rows(table.column(name)) for name in ("ring", "azimuth_idx")}
+    per_beam = {name: _list_rows(table.column(name)) for name in OPTIONAL_POINT_COLUMNS}
     timestamps = table.column("timestamp_ns").to_numpy()
     dropped = table.column("num_invalid_dropped").to_numpy()
     return [
@@ -270,6 +273,7 @@ def lidar_scans_from_table(table: pa.Table) -> list[LidarScan]:
             azimuth_idx=per_beam["azimuth_idx"][i],
             timestamp_ns=int(timestamps[i]),
             num_invalid_dropped=int(dropped[i]),
+            time_offset_ns=per_beam["time_offset_ns"][i],
         )
         for i in range(table.num_rows)
     ]
