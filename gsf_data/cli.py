@@ -234,7 +234,11 @@ def synth_command(
     help="Probability-of-detection map: builtin:ld, none, or a .json/.csv table.",
 )
 @click.option(
-    "--lidar", default=None, metavar="NAME", help="The LiDAR to simulate (default: the only one)."
+    "--lidar",
+    "sensor",  # LdSpec's field, so that its errors name this option
+    default=None,
+    metavar="NAME",
+    help="The LiDAR to simulate (default: the only one).",
 )
 @click.option("--seed", default=0, show_default=True, type=SEED, help="Seed of the random drops.")
 @executor_options
@@ -254,7 +258,7 @@ def simulate_lidar_command(
     azimuth_phase_deg: float,
     intensity_scale: float | None,
     pd_map: str,
-    lidar: str | None,
+    sensor: str | None,
     seed: int,
     executor: Executor,
 ) -> None:
@@ -276,7 +280,7 @@ def simulate_lidar_command(
             intensity_scale=intensity_scale,
             pd_map=pd_map,
             seed=seed,
-            sensor=lidar,
+            sensor=sensor,
         )
         manifest = simulate_lidar(src, dst, spec, executor=executor)
     rings = manifest.provenance.get("ring_sources", {})

@@ -32,7 +32,7 @@ from gsf_data.jobs.shard_jobs import Executor
 @click.option(
     "--from",
     "from_kind",
-    type=click.Choice(["mcap", "ros1", "ros2", "kitti", "nuscenes"]),
+    type=click.Choice(["mcap", "ros1", "ros2", "kitti", "nuscenes", "av2"]),
     default=None,
     help="Input kind (default: recognised from content).",
 )
@@ -74,7 +74,8 @@ def convert_command(
     strict: bool,
     frames_per_shard: int,
 ) -> None:
-    """Convert MCAP files, ROS 1/2 bags, a KITTI root or nuScenes/Lyft tables into a dataset."""
+    """Convert MCAP files, ROS 1/2 bags, a KITTI root, nuScenes/Lyft tables or Argoverse 2 logs
+    into a dataset."""
     from gsf_data.convert.convert_job import convert
     from gsf_data.convert.input_plan import plan_inputs
     from gsf_data.convert.topic_map import load_topic_map
@@ -108,6 +109,8 @@ def convert_command(
         if r.identity_poses:
             line += "; no pose source (tf above the ego frame or odometry): identity poses"
         click.echo(line)
+        for note in r.notes:
+            click.echo(f"  {note}")
         if r.skipped:
             click.echo("  skipped topics: " + ", ".join(f"{t} ({k})" for t, k in r.skipped))
         if r.missing_files:

@@ -228,6 +228,10 @@ def _frames_of(
         from gsf_data.convert.sources.devkit import devkit_frames
 
         return devkit_frames(Path(plan.path), stats)
+    if plan.kind == "av2":
+        from gsf_data.convert.sources.av2 import av2_frames
+
+        return av2_frames(Path(plan.path), stats)
     return _log_frames(plan, stats)
 
 
@@ -288,6 +292,7 @@ def convert_input(
         result.identity_poses = assembler.stats.identity_poses
         result.labels_without_frame = assembler.stats.labels_without_frame
     result.missing_files = list(stats.get("missing_files", []))
+    result.notes = list(stats.get("notes", []))
     if calibration:
         result.sensors = _sensor_info(calibration)
     write_result(root, identity, result)

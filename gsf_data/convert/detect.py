@@ -1,5 +1,5 @@
 """Recognising inputs by content: MCAP magic, ROS 1 bag header, ROS 2 bag folder metadata,
-KITTI object-benchmark root, nuScenes/Lyft devkit tables.
+KITTI object-benchmark root, nuScenes/Lyft devkit tables, Argoverse 2 logs.
 
 `detect` says what an input is; `check_input` checks that an input is what its kind (given
 or detected) says, by the same marks, so a file of another kind is reported as such ("not an
@@ -19,8 +19,9 @@ MCAP_FULL_MAGIC = b"\x89MCAP0\r\n"  # the magic bytes at both ends of an MCAP fi
 ROS1_MAGIC = b"#ROSBAG V2.0"
 ROS1_FULL_MAGIC = ROS1_MAGIC + b"\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"  # a ROS 2 bag's .db3 storage file
-InputKind = Literal["mcap", "ros1", "ros2", "kitti", "nuscenes"]
-"""What an input is: an MCAP file, a ROS 1 bag, a ROS 2 bag folder, a KITTI root, devkit tables."""
+InputKind = Literal["mcap", "ros1", "ros2", "kitti", "nuscenes", "av2"]
+"""What an input is: an MCAP file, a ROS 1 bag, a ROS 2 bag folder, a KITTI root, devkit
+tables, Argoverse 2 sensor-dataset logs."""
 KINDS: tuple[InputKind, ...] = get_args(InputKind)
 
 # leading bytes of the files most often given by mistake, to say what a file is instead
@@ -121,10 +122,19 @@ def detect(path: Path) -> InputKind:
         return "kitti"
     if devkit_table_dir(path) is not None:
         return "nuscenes"
+    if _has_av2_log(path):
+        return "av2"
     raise ConversionError(
-        f"{path}: folder is not a ROS 2 bag (metadata.yaml), a KITTI root (velodyne/, calib/) "
-        "or nuScenes/Lyft tables (sample_data.json)"
+        f"{path}: folder is not a ROS 2 bag (metadata.yaml), a KITTI root (velodyne/, calib/), "
+        "nuScenes/Lyft tables (sample_data.json) or Argoverse 2 logs (sensors/lidar/, "
+        "city_SE3_egovehicle.feather)"
     )
+
+
+def _has_av2_log(path: Path) -> bool:
+    from gsf_data.convert.sources.av2 import is_av2_log
+
+    return any(is_av2_log(p) for p in (path, *path.glob("*"), *path.glob("*/*")) if p.is_dir())
 
 
 def kitti_root(path: Path) -> Path:
@@ -223,5 +233,14 @@ def check_input(path: Path, kind: str) -> None:
             raise ConversionError(
                 f"{path}: no nuScenes/Lyft tables (sample_data.json) or sample.json found"
             )
+    elif kind == "av2":
+        if path.is_file():
+            raise ConversionError(
+                f"{path}: is a file ({describe_head(read_head(path))}); expected an Argoverse 2 "
+                "log folder or a folder of logs"
+            )
+        from gsf_data.convert.sources.av2 import av2_logs
+
+        av2_logs(path)
     else:
         raise ConversionError(f"{path}: unknown input kind {kind!r}; expected one of {KINDS}")

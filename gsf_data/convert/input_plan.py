@@ -39,6 +39,10 @@ class InputPlan:
     split: str | None = None
 
 
+DATASET_KINDS = ("kitti", "nuscenes", "av2")
+"""Inputs that are datasets in their own layout (their own labels, no topic map)."""
+
+
 def _log_id(path: Path, taken: set[str]) -> str:
     stem = path.name
     for suffix in (".mcap", ".bag", ".db3"):
@@ -82,7 +86,7 @@ def plan_inputs(
     for index, path in enumerate(paths):
         path = Path(path)
         kind = from_kind or detect(path)
-        if from_kind in ("kitti", "nuscenes") or kind in ("kitti", "nuscenes"):
+        if kind in DATASET_KINDS:
             if labels is not None:
                 raise ConversionError(
                     f"{path}: labels from a file apply to MCAP and bag logs; {kind} inputs "
@@ -192,6 +196,12 @@ def input_sensors(plan: InputPlan) -> SensorSet | None:
 
         root = kitti_root(Path(plan.path))
         return (LIDAR,), tuple(sorted(c for c in CAMERAS if (root / c).is_dir()))
+    if plan.kind == "av2":
+        from gsf_data.convert.sources import av2
+
+        logs = av2.av2_logs(Path(plan.path))
+        cameras = {name for log in logs for name in av2.camera_names(log.path)}
+        return tuple(sorted(av2.LIDARS)), tuple(sorted(cameras))
     return None
 
 

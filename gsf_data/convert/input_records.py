@@ -42,6 +42,7 @@ class InputResult:
     sensors: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     missing_files: list[str] = field(default_factory=list)
     labels_without_frame: int = 0
+    notes: list[str] = field(default_factory=list)  # what a source checked, one line each
 
     @staticmethod
     def from_json(data: Any) -> InputResult | None:

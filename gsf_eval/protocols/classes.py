@@ -2,10 +2,11 @@
 
 gsf datasets keep their source's category names: the synthetic world and KITTI write short
 names ("car", "pedestrian", "cyclist"), converted nuScenes logs the devkit's general
-categories ("vehicle.car", "human.pedestrian.adult"). Each protocol scores its own classes, so
-both kinds of name are mapped here, once; a category a protocol has no class for is left out
-of that protocol (neither ground truth nor detection), as the benchmarks' own tools do with
-classes outside their challenge.
+categories ("vehicle.car", "human.pedestrian.adult"), converted Argoverse 2 logs AV2's
+categories in lower case ("regular_vehicle", "construction_cone"). Each protocol scores its
+own classes, so every kind of name is mapped here, once; a category a protocol has no class
+for is left out of that protocol (neither ground truth nor detection), as the benchmarks' own
+tools do with classes outside their challenge.
 """
 
 from __future__ import annotations
@@ -45,8 +46,26 @@ _NUSCENES_GENERAL = {
     "movable_object.trafficcone": "traffic_cone",
     "movable_object.barrier": "barrier",
 }
+# Argoverse 2 categories (lower case) with a nuScenes detection class; AV2's names that equal
+# a class name (bus, truck, pedestrian, bicycle, motorcycle) map through the short names. A
+# ridden bicycle or motorcycle is the vehicle's class, as nuScenes labels the pair.
+_AV2_NUSCENES = {
+    "regular_vehicle": "car",
+    "large_vehicle": "truck",
+    "box_truck": "truck",
+    "truck_cab": "truck",
+    "school_bus": "bus",
+    "articulated_bus": "bus",
+    "vehicular_trailer": "trailer",
+    "official_signaler": "pedestrian",
+    "bicyclist": "bicycle",
+    "motorcyclist": "motorcycle",
+    "construction_cone": "traffic_cone",
+}
 # short names (synthetic, KITTI, gsf's own heads); a KITTI "Cyclist" is a ridden bicycle
-_NUSCENES_SHORT = {name: name for name in NUSCENES_CLASS_RANGE} | {"cyclist": "bicycle"}
+_NUSCENES_SHORT = (
+    {name: name for name in NUSCENES_CLASS_RANGE} | {"cyclist": "bicycle"} | _AV2_NUSCENES
+)
 
 WAYMO_CLASSES = ("vehicle", "pedestrian", "cyclist")
 # Waymo's IoU thresholds per class (its detection metrics' standard configuration)
@@ -68,6 +87,14 @@ _WAYMO = {
         if short == "pedestrian"
     },
     "vehicle.bicycle": "cyclist",
+    # Argoverse 2: the vehicles as nuScenes groups them, a ridden bicycle a cyclist
+    **{
+        name: "vehicle"
+        for name, short in _AV2_NUSCENES.items()
+        if short in ("car", "truck", "bus", "trailer")
+    },
+    "official_signaler": "pedestrian",
+    "bicyclist": "cyclist",
 }
 
 

@@ -1,0 +1,397 @@
+"""Argoverse 2 sensor-dataset logs (`<split>/<log_id>/`, AV2's own feather layout) as frames.
+
+AV2 conventions: each sweep `sensors/lidar/<timestamp_ns>.feather` holds the points of both
+roof LiDARs (two Velodyne VLP-32C: `laser_number` 0-31 the `up_lidar`, 32-63 the
+`down_lidar`) in the ego frame, float16 x, y, z metres, uint8 intensity 0-255 and int32
+`offset_ns` after the sweep's timestamp. gsf stores each unit as its own LiDAR, its points
+moved into that unit's frame by `calibration/egovehicle_SE3_sensor.feather` (ego_from_sensor,
+quaternions (w, x, y, z)); rings come from `laser_number` through the VLP-32C's beam table
+(AV2 numbers the lasers in firing order, not by elevation). `city_SE3_egovehicle.feather` is
+world_from_ego per timestamp; `annotations.feather` holds cuboids in the ego frame at each
+sweep's timestamp. Camera images `sensors/cameras/<name>/<timestamp_ns>.jpg` join the sweep
+they are nearest to (within half a sweep), with `calibration/intrinsics.feather`.
+
+One frame per sweep; the log id is the log folder's name; the split is the name of the folder
+above the log (train, val, test), else train.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.feather as feather
+
+from gsf_data.convert.errors import ConversionError, CorruptInputError
+from gsf_data.convert.images import image_file
+from gsf_data.convert.sources.devkit import devkit_pose
+from gsf_data.geometry.points_in_boxes import count_points_in_boxes_xyz
+from gsf_data.geometry.se3 import inverse, transform_points
+from gsf_data.store.boxes import Boxes
+from gsf_data.store.frame import Frame
+from gsf_data.store.lidar_scan import LidarScan
+from gsf_data.store.sensor_calibration import SensorCalibration
+
+LIDARS = ("up_lidar", "down_lidar")  # laser_number // 32
+LASERS_PER_UNIT = 32
+SPLITS = ("train", "val", "test")
+SWEEP_INTERVAL_NS = 100_000_000
+POSE_TOLERANCE_NS = 5_000_000  # AV2 records a pose at every sweep's timestamp
+# elevation (degrees) of each VLP-32C laser by AV2's laser_number % 32: the product's table,
+# as the shared log's far returns (> 10 m) show it laser by laser to 0.02 deg
+VLP32C_ELEVATION_DEG = np.array(
+    [
+        7.0, -1.667, 1.667, -0.667, 15.0, -0.333, 3.333, 0.667,
+        1.333, 0.0, 1.0, 2.333, 0.333, -1.0, 4.667, 10.333,
+        -6.148, -15.639, -3.0, -2.0, -4.0, -8.843, -4.667, -3.333,
+        -2.667, -5.333, -1.333, -7.254, -3.667, -11.31, -2.333, -25.0,
+    ]
+)  # fmt: skip
+# ring (0 = lowest elevation) of each laser_number % 32
+RING_OF_LASER = np.argsort(np.argsort(VLP32C_ELEVATION_DEG, kind="stable"), kind="stable")
+# a laser whose far returns sit further than this from its table elevation means the
+# calibration or the laser numbering is not what this module assumes
+LASER_CHECK_DEG = 1.0
+LASER_CHECK_RANGE = 10.0  # metres: nearer returns smear with the laser's height in the head
+CAMERA_TOLERANCE_NS = SWEEP_INTERVAL_NS // 2
+
+
+@dataclass(frozen=True)
+class Av2Log:
+    """One log folder and the split its path names."""
+
+    path: Path
+    split: str
+
+    @property
+    def log_id(self) -> str:
+        return self.path.name
+
+
+def is_av2_log(path: Path) -> bool:
+    """Whether `path` is an AV2 log folder (sensors/lidar/ and city_SE3_egovehicle.feather)."""
+    return (path / "sensors" / "lidar").is_dir() and (
+        path / "city_SE3_egovehicle.feather"
+    ).is_file()
+
+
+def av2_logs(path: Path) -> list[Av2Log]:
+    """The logs at `path`: one log folder, a split folder of logs, or a root of split folders;
+    ConversionError when there are none."""
+    path = Path(path)
+    if is_av2_log(path):
+        candidates = [path]
+    else:
+        candidates = sorted(p for p in path.glob("*") if p.is_dir() and is_av2_log(p))
+        candidates += sorted(p for p in path.glob("*/*") if p.is_dir() and is_av2_log(p))
+    if not candidates:
+        raise ConversionError(
+            f"{path}: no Argoverse 2 log found; expected a log folder holding sensors/lidar/ "
+            "and city_SE3_egovehicle.feather, or <split>/<log_id>/ folders of them"
+        )
+    return [Av2Log(p, p.parent.name if p.parent.name in SPLITS else "train") for p in candidates]
+
+
+def read_feather(path: Path, columns: dict[str, str]) -> pa.Table:
+    """The feather file at `path`, checked to hold `columns` (name -> what it is, for errors)."""
+    if not path.is_file():
+        raise ConversionError(f"{path}: missing; expected an Argoverse 2 feather file")
+    try:
+        table = feather.read_table(path)
+    except (OSError, pa.ArrowInvalid) as e:
+        raise CorruptInputError(str(path), None, f"not a readable feather file ({e})") from None
+    missing = [
+        f"{name} ({what})" for name, what in columns.items() if name not in table.column_names
+    ]
+    if missing:
+        raise ConversionError(f"{path}: no column {', '.join(missing)}; found {table.column_names}")
+    return table
+
+
+_POSE_COLUMNS = {name: "pose" for name in ("qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")}
+
+
+def poses_of(table: pa.Table, path: Path) -> np.ndarray:
+    """(R, 4, 4) a_from_b of a table's qw qx qy qz tx_m ty_m tz_m rows."""
+    values = np.column_stack([table.column(c).to_numpy() for c in _POSE_COLUMNS]).astype(float)
+    out = np.empty((len(values), 4, 4))
+    for i, row in enumerate(values):
+        try:
+            out[i] = devkit_pose(row[:4], row[4:])
+        except ValueError as e:
+            raise ConversionError(f"{path}: row {i}: {e}") from None
+    return out
+
+
+def sensor_poses(log: Path) -> dict[str, np.ndarray]:
+    """ego_from_sensor (4, 4) by sensor name, from calibration/egovehicle_SE3_sensor.feather."""
+    path = log / "calibration" / "egovehicle_SE3_sensor.feather"
+    table = read_feather(path, {"sensor_name": "sensor"} | _POSE_COLUMNS)
+    names = table.column("sensor_name").to_pylist()
+    poses = dict(zip(names, poses_of(table, path), strict=True))
+    absent = [name for name in LIDARS if name not in poses]
+    if absent:
+        raise ConversionError(f"{path}: no row for {', '.join(absent)}; found {names}")
+    return poses
+
+
+def camera_names(log: Path) -> list[str]:
+    """The cameras with images under the log's sensors/cameras/, sorted."""
+    folder = log / "sensors" / "cameras"
+    return sorted(p.name for p in folder.glob("*") if p.is_dir() and any(p.glob("*.jpg")))
+
+
+def camera_calibrations(
+    log: Path, ego_from: dict[str, np.ndarray]
+) -> dict[str, SensorCalibration]:
+    """The calibration of every camera with images under sensors/cameras/, by name."""
+    folder = log / "sensors" / "cameras"
+    cameras = camera_names(log)
+    if not cameras:
+        return {}
+    path = log / "calibration" / "intrinsics.feather"
+    columns = ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "k3", "width_px", "height_px")
+    table = read_feather(path, {"sensor_name": "camera"} | {c: "intrinsics" for c in columns})
+    rows = {row["sensor_name"]: row for row in table.to_pylist()}
+    out = {}
+    for name in cameras:
+        if name not in rows or name not in ego_from:
+            where = path if name not in rows else log / "calibration/egovehicle_SE3_sensor.feather"
+            raise ConversionError(f"{where}: no row for camera {name} (its images are in {folder})")
+        row = rows[name]
+        out[name] = SensorCalibration(
+            sensor=name,
+            kind="camera",
+            ego_from_sensor=ego_from[name],
+            model="Argoverse 2",
+            K=np.array(
+                [[row["fx_px"], 0.0, row["cx_px"]], [0.0, row["fy_px"], row["cy_px"]], [0, 0, 1]]
+            ),
+            width=int(row["width_px"]),
+            height=int(row["height_px"]),
+            # AV2's radial k1 k2 k3 is OpenCV's plumb_bob without tangential terms
+            distortion_model="plumb_bob",
+            distortion=np.array([row["k1"], row["k2"], 0.0, 0.0, row["k3"]]),
+        )
+    return out
+
+
+def lidar_calibrations(ego_from: dict[str, np.ndarray]) -> list[SensorCalibration]:
+    """Both VLP-32C units, beam table ascending (ring 0 lowest), intensities a byte 0-255."""
+    elevations = np.deg2rad(np.sort(VLP32C_ELEVATION_DEG))
+    return [
+        SensorCalibration(
+            sensor=name,
+            kind="lidar",
+            ego_from_sensor=ego_from[name],
+            model="Velodyne VLP-32C",
+            beam_elevations=elevations,
+            intensity_units="uint8",
+        )
+        for name in LIDARS
+    ]
+
+
+_SWEEP_COLUMNS = {
+    "x": "metres, ego frame",
+    "y": "metres, ego frame",
+    "z": "metres, ego frame",
+    "intensity": "0-255",
+    "laser_number": "0-63",
+}
+
+
+def read_sweep(
+    path: Path, ego_from: dict[str, np.ndarray], timestamp_ns: int
+) -> tuple[dict[str, LidarScan], dict[str, np.ndarray]]:
+    """Each unit's scan (sensor frame) and its finite points in the ego frame ((N, 3), for
+    counting box points as AV2 does)."""
+    table = read_feather(path, _SWEEP_COLUMNS)
+    xyz = np.column_stack([table.column(c).to_numpy().astype(np.float32) for c in "xyz"])
+    intensity = table.column("intensity").to_numpy().astype(np.float32)
+    laser = table.column("laser_number").to_numpy().astype(np.int64)
+    offsets = (
+        table.column("offset_ns").to_numpy().astype(np.int32)
+        if "offset_ns" in table.column_names
+        else None
+    )
+    if len(laser) and (laser.min() < 0 or laser.max() >= LASERS_PER_UNIT * len(LIDARS)):
+        raise ConversionError(
+            f"{path}: laser_number {int(laser.max())}: expected 0-63 (two 32-laser units)"
+        )
+    scans, ego_points = {}, {}
+    for unit, name in enumerate(LIDARS):
+        mine = laser // LASERS_PER_UNIT == unit
+        sensor_xyz = transform_points(inverse(ego_from[name]), xyz[mine].astype(np.float64))
+        ring = RING_OF_LASER[laser[mine] % LASERS_PER_UNIT].astype(np.int16)
+        check_laser_elevations(path, name, sensor_xyz, laser[mine] % LASERS_PER_UNIT)
+        scan = LidarScan.from_points(
+            sensor_xyz.astype(np.float32),
+            intensity[mine],
+            timestamp_ns=timestamp_ns,
+            ring=ring,
+            time_offset_ns=None if offsets is None else offsets[mine],
+        )
+        finite = np.isfinite(xyz[mine]).all(axis=1) & np.isfinite(intensity[mine])
+        scans[name], ego_points[name] = scan, xyz[mine][finite]
+    return scans, ego_points
+
+
+def check_laser_elevations(path: Path, sensor: str, xyz: np.ndarray, laser: np.ndarray) -> None:
+    """ConversionError where a laser's far returns are not at its table elevation: the rings
+    would be wrong (another sensor, another numbering, or a calibration of another vehicle)."""
+    horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
+    far = horizontal > LASER_CHECK_RANGE
+    elevation = np.rad2deg(np.arctan2(xyz[far, 2], horizontal[far]))
+    for number in np.unique(laser[far]):
+        mine = elevation[laser[far] == number]
+        if len(mine) < 50:
+            continue  # too few returns to tell (a laser aimed at the vehicle's own roof)
+        measured, expected = float(np.median(mine)), float(VLP32C_ELEVATION_DEG[number])
+        if abs(measured - expected) > LASER_CHECK_DEG:
+            raise ConversionError(
+                f"{path}: {sensor} laser {int(number)}: far returns at {measured:.2f} deg "
+                f"elevation in the {sensor} frame; expected {expected:.2f} deg (the VLP-32C "
+                "table by AV2 laser_number): the calibration or the laser numbering differs"
+            )
+
+
+def read_boxes(
+    annotations: pa.Table | None, timestamp_ns: int, ego_points: dict[str, np.ndarray]
+) -> tuple[Boxes | None, np.ndarray]:
+    """The cuboids at `timestamp_ns` (ego frame) with their points counted per unit, and the
+    annotation's own num_interior_pts (for the check); (None, empty) without annotations."""
+    if annotations is None:
+        return None, np.zeros(0, np.int64)
+    rows = annotations.filter(pa.compute.equal(annotations.column("timestamp_ns"), timestamp_ns))
+    n = rows.num_rows
+    centres = np.column_stack([rows.column(c).to_numpy() for c in ("tx_m", "ty_m", "tz_m")])
+    dims = np.column_stack([rows.column(c).to_numpy() for c in ("length_m", "width_m", "height_m")])
+    qw, qx, qy, qz = (rows.column(c).to_numpy() for c in ("qw", "qx", "qy", "qz"))
+    # heading of the cuboid's +x axis (AV2 cuboids turn about the ego's z only)
+    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy**2 + qz**2))
+    counts = {
+        name: count_points_in_boxes_xyz(
+            points[:, 0], points[:, 1], points[:, 2], centres.reshape(n, 3), dims.reshape(n, 3), yaw
+        )
+        for name, points in ego_points.items()
+    }
+    boxes = Boxes.create(
+        np.array(rows.column("track_uuid").to_pylist(), dtype=object),
+        np.array([c.lower() for c in rows.column("category").to_pylist()], dtype=object),
+        centres.reshape(n, 3),
+        dims.reshape(n, 3),
+        yaw,
+        num_lidar_points_by_sensor=counts,
+    )
+    interior = (
+        rows.column("num_interior_pts").to_numpy()
+        if "num_interior_pts" in rows.column_names
+        else np.full(n, -1)
+    )
+    return boxes, interior
+
+
+_ANNOTATION_COLUMNS = {
+    "timestamp_ns": "ns",
+    "track_uuid": "track",
+    "category": "class",
+    "length_m": "size",
+    "width_m": "size",
+    "height_m": "size",
+    **{c: "pose" for c in ("qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")},
+}
+
+
+class _Images:
+    """Each camera's image files by timestamp, to find the one nearest a sweep."""
+
+    def __init__(self, log: Path, cameras: list[str]) -> None:
+        self.folder = log / "sensors" / "cameras"
+        self.files: dict[str, tuple[np.ndarray, list[Path]]] = {}
+        for name in cameras:
+            paths = sorted((self.folder / name).glob("*.jpg"), key=lambda p: p.stem)
+            stamps = np.array([int(p.stem) for p in paths if p.stem.isdigit()], np.int64)
+            order = np.argsort(stamps)
+            self.files[name] = (stamps[order], [paths[i] for i in order])
+
+    def nearest(self, name: str, timestamp_ns: int) -> tuple[Path, int]:
+        """The image of camera `name` nearest `timestamp_ns`, and its timestamp."""
+        stamps, paths = self.files[name]
+        best = int(np.argmin(np.abs(stamps - timestamp_ns))) if len(stamps) else -1
+        if best < 0 or abs(int(stamps[best]) - timestamp_ns) > CAMERA_TOLERANCE_NS:
+            raise ConversionError(
+                f"{self.folder / name}: no image within {CAMERA_TOLERANCE_NS / 1e6:.0f} ms of "
+                f"sweep {timestamp_ns}; expected <timestamp_ns>.jpg images beside every sweep"
+            )
+        return paths[best], int(stamps[best])
+
+
+def av2_frames(
+    path: Path, stats: dict[str, Any]
+) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
+    """(frame, its log's calibration) for every sweep of every log at `path`, in time order.
+
+    stats["notes"] gets, per log, how many cuboids' recounted points equal num_interior_pts.
+    """
+    for log in av2_logs(path):
+        yield from _log_frames(log, stats)
+
+
+def _log_frames(
+    log: Av2Log, stats: dict[str, Any]
+) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
+    sweeps = sorted(
+        (p for p in (log.path / "sensors" / "lidar").glob("*.feather") if p.stem.isdigit()),
+        key=lambda p: int(p.stem),
+    )
+    if not sweeps:
+        raise ConversionError(f"{log.path / 'sensors' / 'lidar'}: no <timestamp_ns>.feather sweeps")
+    ego_from = sensor_poses(log.path)
+    cameras = camera_calibrations(log.path, ego_from)
+    calibrations = lidar_calibrations(ego_from) + list(cameras.values())
+    pose_path = log.path / "city_SE3_egovehicle.feather"
+    pose_table = read_feather(pose_path, {"timestamp_ns": "ns"} | _POSE_COLUMNS)
+    pose_stamps = pose_table.column("timestamp_ns").to_numpy()
+    poses = poses_of(pose_table, pose_path)
+    annotation_path = log.path / "annotations.feather"
+    annotations = (
+        read_feather(annotation_path, _ANNOTATION_COLUMNS) if annotation_path.is_file() else None
+    )
+    images = _Images(log.path, list(cameras))
+    agree = total = 0
+    for frame_id, sweep in enumerate(sweeps):
+        stamp = int(sweep.stem)
+        nearest = int(np.argmin(np.abs(pose_stamps - stamp))) if len(pose_stamps) else -1
+        if nearest < 0 or abs(int(pose_stamps[nearest]) - stamp) > POSE_TOLERANCE_NS:
+            raise ConversionError(
+                f"{pose_path}: no pose within {POSE_TOLERANCE_NS / 1e6:.0f} ms of sweep {stamp}"
+            )
+        scans, ego_points = read_sweep(sweep, ego_from, stamp)
+        boxes, interior = read_boxes(annotations, stamp, ego_points)
+        if boxes is not None:
+            known = interior >= 0
+            agree += int(np.sum(boxes.num_lidar_points[known] == interior[known]))
+            total += int(known.sum())
+        camera = {name: image_file(*images.nearest(name, stamp)) for name in cameras}
+        frame = Frame(
+            log_id=log.log_id,
+            frame_id=frame_id,
+            timestamp_ns=stamp,
+            split=log.split,
+            world_from_ego=poses[nearest],
+            lidar=scans,
+            camera=camera,
+            boxes=boxes,
+            source_id=sweep.stem,
+        )
+        yield frame, calibrations
+    if total:
+        stats.setdefault("notes", []).append(
+            f"{log.log_id}: {agree} of {total} cuboids have as many points as AV2's "
+            f"num_interior_pts ({100 * agree / total:.1f} %)"
+        )
