@@ -9,10 +9,9 @@ POINTS, then DATA last) followed by the points in one of three encodings:
   whose decompressed form is column-major (every value of field 1, then of field 2, ...).
   PCL leaves the "_" padding fields out of those columns. The LZF decoder is a numba kernel.
 
-Header keywords may come in any order before DATA (PCL's reader tolerates that), and the
-v0.5/0.6 defaults apply: SIZE 4, TYPE F and COUNT 1 for every field when absent, WIDTH =
-POINTS and HEIGHT = 1 when both are absent. Bad headers raise ConversionError, a data section
-that is cut short or corrupt raises CorruptInputError at the byte where it goes wrong.
+Header keywords may come in any order before DATA, as PCL allows, with v0.5/0.6's defaults
+(SIZE 4, TYPE F, COUNT 1; WIDTH = POINTS and HEIGHT 1). A bad header raises ConversionError;
+a cut or corrupt data section raises CorruptInputError at the byte where it goes wrong.
 """
 
 from __future__ import annotations
@@ -178,10 +177,7 @@ def read_pcd(path: Path | str) -> PcdCloud:
 
 
 def _header_lines(path: str, raw: bytes, whole: bool) -> tuple[dict[str, list[str]], int]:
-    """(keyword -> its values, byte offset after the DATA line) of the header at raw's start.
-
-    whole: raw is the entire file (else a prefix, of which only complete lines are read).
-    """
+    """(keyword -> values, byte offset after DATA's line); raw: the file or (not whole) a prefix."""
     values: dict[str, list[str]] = {}
     pos, number = 0, 0
     while pos < len(raw) and "DATA" not in values:
@@ -202,9 +198,7 @@ def _header_lines(path: str, raw: bytes, whole: bool) -> tuple[dict[str, list[st
                 f"expected one of {', '.join(KEYWORDS)} (DATA last)"
             )
         if keyword in values:
-            raise ConversionError(
-                f"{path}: header line {number}: {keyword} given twice; expected it once"
-            )
+            raise ConversionError(f"{path}: line {number}: {keyword} repeated; expected it once")
         values[keyword] = rest
     if "DATA" not in values:
         raise ConversionError(f"{path}: no DATA line; expected a PCD header ending in DATA")
@@ -369,7 +363,7 @@ def _read_compressed(header: PcdHeader, raw: bytes) -> dict[str, np.ndarray]:
     if written != uncompressed:
         reason = LZF_ERRORS.get(written, f"LZF data decompresses to {written} bytes")
         raise CorruptInputError(
-            header.path, start + 8 + at, f"{reason}; expected {uncompressed} bytes of columns"
+            header.path, start + 8 + at, f"{reason}; expected {uncompressed} bytes of column data"
         )
     fields, offset = {}, 0
     for f in columns:
@@ -429,8 +423,7 @@ def _lzf_decompress(source: np.ndarray, out: np.ndarray) -> tuple[int, int]:
 def _read_ascii(header: PcdHeader, raw: bytes) -> dict[str, np.ndarray]:
     """Field arrays of a DATA ascii section: one point per line, values in FIELDS order."""
     n, width = header.points, sum(f.count for f in header.fields)
-    lines = raw[header.data_offset :].splitlines()
-    rows = [line.split() for line in lines]
+    rows = [line.split() for line in raw[header.data_offset :].splitlines()]
     rows = [r for r in rows if r][:n]  # PCL skips blank lines and reads no more than POINTS
     if len(rows) < n:
         raise CorruptInputError(
