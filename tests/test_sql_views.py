@@ -3,11 +3,13 @@ compared with gsf's own reader."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import duckdb
 import numpy as np
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 from click.testing import CliRunner
 
 from gsf_data.cli import main
@@ -15,7 +17,7 @@ from gsf_data.lidar.ld_job import simulate_lidar
 from gsf_data.lidar.ld_simulation import LdSpec
 from gsf_data.sim.synth_job import SynthSpec, synthesize
 from gsf_data.store.dataset import Dataset
-from gsf_data.store.sql_views import view_name
+from gsf_data.store.sql_views import component_files, view_name
 
 
 def test_views_of_a_derived_dataset_read_what_gsf_reads(tmp_path: Path) -> None:
@@ -76,3 +78,37 @@ def test_views_of_a_derived_dataset_read_what_gsf_reads(tmp_path: Path) -> None:
     ).fetchone()
     assert joined is not None and joined[0] == table.num_rows
     assert np.isfinite(con.execute("SELECT avg(x) FROM boxes").fetchone()[0])  # type: ignore[index]
+
+
+def test_the_manifest_lists_every_components_resolved_files(tmp_path: Path) -> None:
+    """A grandchild's manifest names, per component, the files that hold it wherever in the
+    chain they are (relative to it), which plain tools can open without gsf; the views use
+    them, and a manifest written before gsf recorded them still resolves through the chain."""
+    synthesize(tmp_path / "hd", SynthSpec(logs=1, frames=2, rig="none"), progress=False)
+    simulate_lidar(tmp_path / "hd", tmp_path / "ld", LdSpec(pd_map="none"), progress=False)
+    simulate_lidar(
+        tmp_path / "ld", tmp_path / "ld2", LdSpec(beams=4, pd_map="none"), progress=False
+    )
+    manifest = json.loads((tmp_path / "ld2" / "manifest.json").read_text())
+    resolved = manifest["resolved"]
+    ds = Dataset.open(tmp_path / "ld2")
+    assert set(resolved) == set(ds.components)
+    assert resolved["frames"] == ["../hd/frames/part-00000.parquet"]
+    assert resolved["lidar/lidar_top"] == ["lidar/lidar_top/part-00000.parquet"]
+    assert [Path(p).parts[0] for p in resolved["calibration"]] == [
+        "calibration.parquet",
+        "..",
+        "..",
+    ]
+    for name, paths in resolved.items():
+        rows = sum(pq.read_metadata(tmp_path / "ld2" / p).num_rows for p in paths)
+        if name != "calibration":
+            assert rows == ds.read_component(name).num_rows, name
+    # an older manifest (no "resolved") reads the same files through the parent chain
+    del manifest["resolved"]
+    (tmp_path / "ld2" / "manifest.json").write_text(json.dumps(manifest))
+    old = Dataset.open(tmp_path / "ld2")
+    assert old.manifest.resolved == {}
+    for name in ds.components:
+        if name != "calibration":  # the calibration view walks the levels itself
+            assert component_files(old, name) == component_files(ds, name), name

@@ -118,6 +118,7 @@ def finalize(
         None if parent_ds is None else Path(os.path.relpath(parent_ds.root, root.absolute()))
     )
     manifest = Manifest(
+        resolved=_resolved_files(root, components, parent_ds),
         parent=None if parent_path is None else parent_path.as_posix(),
         sensors=_merged_sensors(root, sensors, names, parent_ds),
         splits=splits,
@@ -129,6 +130,29 @@ def finalize(
     manifest.save(root)
     shutil.rmtree(root / STAGING_DIR, ignore_errors=True)
     return manifest
+
+
+def _resolved_files(
+    root: Path, components: Mapping[str, Sequence[FileRecord]], parent: Dataset | None
+) -> dict[str, tuple[str, ...]]:
+    """Every component's files relative to `root`: its own, or the nearest ancestor's;
+    calibration's at every level, nearest first."""
+    here = root.absolute()
+
+    def relative(level: Path, path: str) -> str:
+        return Path(os.path.relpath(level.absolute() / path, here)).as_posix()
+
+    resolved = {name: tuple(f.path for f in files) for name, files in components.items()}
+    level = parent
+    while level is not None:
+        for name, files in level.manifest.components.items():
+            paths = tuple(relative(level.root, f.path) for f in files)
+            if name == comp.CALIBRATION:
+                resolved[name] = resolved.get(name, ()) + paths
+            elif name not in resolved:
+                resolved[name] = paths
+        level = level.parent
+    return resolved
 
 
 def _frames_summary(

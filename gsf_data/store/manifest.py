@@ -122,6 +122,11 @@ class Manifest:
     components: {component name: files}; sharded components list one file per shard, in shard
         order; "calibration" lists its single file.
     provenance: free-form JSON (command, spec, seed, gsf version, created_at, ...).
+    resolved: {component name: paths relative to this dataset's root (POSIX) of the files
+        that hold it, this dataset's or an ancestor's}, so plain tools find every component
+        of a derived dataset without walking its parents; "calibration" lists every level's
+        file, nearest first (the reader lays a child's rows over its parents'). Empty in
+        manifests written before gsf recorded it.
     """
 
     parent: str | None
@@ -131,6 +136,7 @@ class Manifest:
     shards: tuple[ShardEntry, ...]
     components: dict[str, tuple[FileRecord, ...]]
     provenance: dict[str, Any] = field(default_factory=dict)
+    resolved: dict[str, tuple[str, ...]] = field(default_factory=dict)
     format: str = FORMAT_NAME
     version: int = FORMAT_VERSION
 
@@ -155,6 +161,11 @@ class Manifest:
                 name: [f.to_json() for f in files] for name, files in self.components.items()
             },
             "provenance": self.provenance,
+            **(
+                {"resolved": {name: list(paths) for name, paths in self.resolved.items()}}
+                if self.resolved
+                else {}
+            ),
         }
 
     @staticmethod
@@ -216,6 +227,7 @@ class Manifest:
             shards=shards,
             components=components,
             provenance=_object(obj.get("provenance", {}), f"{source}: provenance"),
+            resolved=_resolved(obj.get("resolved", {}), f"{source}: resolved"),
         )
 
     @staticmethod
@@ -250,6 +262,15 @@ class Manifest:
     def save(self, root: Path) -> None:
         """Write `root/manifest.json` atomically."""
         write_json(Path(root) / MANIFEST_FILE, self.to_json())
+
+
+def _resolved(value: Any, where: str) -> dict[str, tuple[str, ...]]:
+    out = {}
+    for name, paths in _object(value, where).items():
+        if not isinstance(paths, list) or not all(isinstance(p, str) and p for p in paths):
+            raise DatasetError(f"{where}.{name}: expected a list of relative file paths")
+        out[name] = tuple(paths)
+    return out
 
 
 def _object(value: Any, where: str) -> dict[str, Any]:

@@ -24,7 +24,11 @@ def view_name(component: str) -> str:
 
 def component_files(ds: Dataset, component: str) -> list[Path]:
     """The absolute paths of the files that hold `component` for `ds` (its own or an
-    ancestor's), in shard order."""
+    ancestor's), in shard order: the manifest's resolved files, or for a manifest written
+    before gsf recorded them, the owner's in the parent chain."""
+    resolved = ds.manifest.resolved.get(component)
+    if resolved is not None:
+        return [(ds.root / path).resolve() for path in resolved]
     owner = ds.owner(component)
     return [(owner.root / record.path).resolve() for record in owner.manifest.components[component]]
 
