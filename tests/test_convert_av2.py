@@ -4,6 +4,7 @@ own reader, and logs the tests write in AV2's layout (cameras, splits, faults)."
 from __future__ import annotations
 
 import io
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -169,10 +170,11 @@ def write_log(
     sweeps: int = 2,
     camera_images: bool = True,
     elevation_shift_deg: float = 0.0,
+    name: str = "0000aaaa-1111-2222-3333-444455556666",
 ) -> Path:
     """An AV2-layout log: walls of points at every laser's elevation for both units, one car
     cuboid per sweep, a pose per sweep and one front camera with a JPEG beside each sweep."""
-    log = root / "0000aaaa-1111-2222-3333-444455556666"
+    log = root / name
     (log / "sensors" / "lidar").mkdir(parents=True)
     (log / "calibration").mkdir()
     up = (Rotation.identity(), np.array([1.35, 0.0, 1.64]))
@@ -263,16 +265,31 @@ def write_log(
     return log
 
 
-def test_a_written_log_with_a_camera_and_a_split_folder(tmp_path: Path) -> None:
+def test_a_root_of_split_folders_with_a_camera(tmp_path: Path) -> None:
+    """A root with train/ and val/ logs: one input per log (converted in parallel), the split
+    from the folder, the camera's image nearest each sweep."""
+    write_log(tmp_path / "av2" / "train", sweeps=1, camera_images=False, name="train-log")
     log = write_log(tmp_path / "av2" / "val")
     result = CliRunner().invoke(
-        main, ["convert", str(tmp_path / "av2"), "--out", str(tmp_path / "ds")]
+        main, ["convert", str(tmp_path / "av2"), "--out", str(tmp_path / "ds"), "--workers", "2"]
+    )
+    assert result.exit_code != 0 and "different sensors" in result.output  # one has a camera
+    shutil.rmtree(tmp_path / "av2" / "train")
+    write_log(tmp_path / "av2" / "train", sweeps=1, name="train-log")
+    result = CliRunner().invoke(
+        main, ["convert", str(tmp_path / "av2"), "--out", str(tmp_path / "ds"), "--workers", "2"]
     )
     assert result.exit_code == 0, result.output
-    assert "1 of 1 cuboids" not in result.output and "2 of 2 cuboids" in result.output
+    assert "2 of 2 cuboids" in result.output and "1 of 1 cuboids" in result.output
     ds = Dataset.open(tmp_path / "ds")
-    assert len(ds) == 2 and ds.frame(0).split == "val" and ds.frame(0).log_id == log.name
-    frame = ds.frame(1)
+    assert sorted(ds.log_ids) == sorted([log.name, "train-log"]) and len(ds) == 3
+    assert {ds.frame(i).log_id: ds.frame(i).split for i in range(3)} == {
+        log.name: "val",
+        "train-log": "train",
+    }
+    frames = [ds.frame(i) for i in range(3) if ds.frame(i).log_id == log.name]
+    assert [f.frame_id for f in frames] == [0, 1]
+    frame = frames[1]
     assert sorted(frame.camera) == ["ring_front_center"]
     assert frame.camera["ring_front_center"].timestamp_ns == frame.timestamp_ns + 12_000_000
     cal = ds.calibration(log.name)["ring_front_center"]

@@ -32,7 +32,7 @@ from gsf_data.jobs.shard_jobs import Executor
 @click.option(
     "--from",
     "from_kind",
-    type=click.Choice(["mcap", "ros1", "ros2", "kitti", "nuscenes", "av2"]),
+    type=click.Choice(["mcap", "ros1", "ros2", "kitti", "nuscenes", "av2", "pcd"]),
     default=None,
     help="Input kind (default: recognised from content).",
 )
@@ -54,6 +54,15 @@ from gsf_data.jobs.shard_jobs import Executor
     "--split a.mcap=train --split b.mcap=test; whole inputs, never part of one (default: the "
     "topic map's split, train; KITTI: training/testing).",
 )
+@click.option(
+    "--sensor-file",
+    "sensor_file",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="PCD/.bin inputs: a TOML file naming the LiDAR, its pose, intensity units, beam "
+    "table and how file names give times (default: sensor.toml beside the scans; "
+    "docs/convert.md).",
+)
 @executor_options
 @click.option("--strict", is_flag=True, help="Publish nothing if any input is corrupt.")
 @click.option(
@@ -70,18 +79,19 @@ def convert_command(
     from_kind: str | None,
     labels_path: Path | None,
     splits: tuple[tuple[str | None, str], ...],
+    sensor_file: Path | None,
     executor: Executor,
     strict: bool,
     frames_per_shard: int,
 ) -> None:
-    """Convert MCAP files, ROS 1/2 bags, a KITTI root, nuScenes/Lyft tables or Argoverse 2 logs
-    into a dataset."""
+    """Convert MCAP files, ROS 1/2 bags, a KITTI root, nuScenes/Lyft tables, Argoverse 2 logs or
+    PCD/.bin scans into a dataset."""
     from gsf_data.convert.convert_job import convert
     from gsf_data.convert.input_plan import plan_inputs
     from gsf_data.convert.topic_map import load_topic_map
 
     topic_map = None if map_path is None else load_topic_map(map_path)
-    plans = plan_inputs(list(inputs), from_kind, topic_map, labels_path, splits)
+    plans = plan_inputs(list(inputs), from_kind, topic_map, labels_path, splits, sensor_file)
     shown: set[str] = set()
     for plan in plans:
         if plan.derived_map and plan.topic_map is not None:

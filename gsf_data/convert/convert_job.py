@@ -232,6 +232,11 @@ def _frames_of(
         from gsf_data.convert.sources.av2 import av2_frames
 
         return av2_frames(Path(plan.path), stats)
+    if plan.kind == "pcd":
+        from gsf_data.convert.sources.pcd import pcd_frames
+
+        assert plan.sensor_file is not None
+        return pcd_frames(Path(plan.path), plan.log_id, plan.sensor_file, stats)
     return _log_frames(plan, stats)
 
 

@@ -1,5 +1,5 @@
 """Recognising inputs by content: MCAP magic, ROS 1 bag header, ROS 2 bag folder metadata,
-KITTI object-benchmark root, nuScenes/Lyft devkit tables, Argoverse 2 logs.
+KITTI object-benchmark root, nuScenes/Lyft devkit tables, Argoverse 2 logs, PCD scans.
 
 `detect` says what an input is; `check_input` checks that an input is what its kind (given
 or detected) says, by the same marks, so a file of another kind is reported as such ("not an
@@ -19,9 +19,9 @@ MCAP_FULL_MAGIC = b"\x89MCAP0\r\n"  # the magic bytes at both ends of an MCAP fi
 ROS1_MAGIC = b"#ROSBAG V2.0"
 ROS1_FULL_MAGIC = ROS1_MAGIC + b"\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"  # a ROS 2 bag's .db3 storage file
-InputKind = Literal["mcap", "ros1", "ros2", "kitti", "nuscenes", "av2"]
+InputKind = Literal["mcap", "ros1", "ros2", "kitti", "nuscenes", "av2", "pcd"]
 """What an input is: an MCAP file, a ROS 1 bag, a ROS 2 bag folder, a KITTI root, devkit
-tables, Argoverse 2 sensor-dataset logs."""
+tables, Argoverse 2 sensor-dataset logs, a PCD (or .bin) scan or a folder of them."""
 KINDS: tuple[InputKind, ...] = get_args(InputKind)
 
 # leading bytes of the files most often given by mistake, to say what a file is instead
@@ -106,6 +106,8 @@ def detect(path: Path) -> InputKind:
             return "mcap"
         if head.startswith(ROS1_MAGIC):
             return "ros1"
+        if head.startswith((b"# .PCD", b"VERSION")) or path.suffix.lower() == ".bin":
+            return "pcd"
         if not head:
             raise ConversionError(
                 f"{path}: file is empty (0 bytes); expected an MCAP file (magic \\x89MCAP), a "
@@ -124,10 +126,12 @@ def detect(path: Path) -> InputKind:
         return "nuscenes"
     if _has_av2_log(path):
         return "av2"
+    if any(p.suffix.lower() in (".pcd", ".bin") for p in path.iterdir() if p.is_file()):
+        return "pcd"
     raise ConversionError(
         f"{path}: folder is not a ROS 2 bag (metadata.yaml), a KITTI root (velodyne/, calib/), "
-        "nuScenes/Lyft tables (sample_data.json) or Argoverse 2 logs (sensors/lidar/, "
-        "city_SE3_egovehicle.feather)"
+        "nuScenes/Lyft tables (sample_data.json), Argoverse 2 logs (sensors/lidar/, "
+        "city_SE3_egovehicle.feather) or a folder of .pcd/.bin scans"
     )
 
 
@@ -242,5 +246,9 @@ def check_input(path: Path, kind: str) -> None:
         from gsf_data.convert.sources.av2 import av2_logs
 
         av2_logs(path)
+    elif kind == "pcd":
+        from gsf_data.convert.sources.pcd import scan_files
+
+        scan_files(path)
     else:
         raise ConversionError(f"{path}: unknown input kind {kind!r}; expected one of {KINDS}")

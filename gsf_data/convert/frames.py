@@ -38,6 +38,7 @@ from gsf_data.convert.tf_tree import TfTree, pose_matrix
 from gsf_data.convert.topic_map import TopicMap
 from gsf_data.geometry.points_in_boxes import count_points_in_boxes_xyz
 from gsf_data.geometry.se3 import transform_points
+from gsf_data.lidar.point_times import sweep_time_offsets
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.camera_image import CameraImage
 from gsf_data.store.frame import Frame
@@ -313,6 +314,7 @@ class FrameAssembler:
             azimuth_idx=cloud.azimuth_idx,
             timestamp_ns=sample.stamp,
             num_invalid_dropped=cloud.dropped,
+            time_offset_ns=sweep_time_offsets(cloud.time, sample.stamp, axes[0], axes[1]),
         )
         self.stats.invalid_points += scan.num_invalid_dropped
         return scan

@@ -17,6 +17,7 @@ from gsf_data.convert.detect import detect
 from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.labels import check_labels
 from gsf_data.convert.messages import TopicInfo
+from gsf_data.convert.sensor_file import SensorFile, find_sensor_file
 from gsf_data.convert.topic_map import TopicMap, default_topic_map
 from gsf_data.jobs.input_identity import file_identity
 from gsf_data.store.splits import check_split_name
@@ -26,7 +27,8 @@ from gsf_data.store.splits import check_split_name
 class InputPlan:
     """One input: its index (shard prefix), path, kind, log id, and for logs the topic map,
     the topics it skips ((topic, type) pairs) and the labels file its boxes come from; split:
-    the split of all its frames (None: the source's own, e.g. a topic map's `split`)."""
+    the split of all its frames (None: the source's own, e.g. a topic map's `split`); for
+    scan folders (PCD, .bin) the sensor file that describes them."""
 
     index: int
     path: str
@@ -37,15 +39,16 @@ class InputPlan:
     derived_map: bool = False
     labels: str | None = None
     split: str | None = None
+    sensor_file: SensorFile | None = None
 
 
-DATASET_KINDS = ("kitti", "nuscenes", "av2")
+DATASET_KINDS = ("kitti", "nuscenes", "av2", "pcd")
 """Inputs that are datasets in their own layout (their own labels, no topic map)."""
 
 
 def _log_id(path: Path, taken: set[str]) -> str:
     stem = path.name
-    for suffix in (".mcap", ".bag", ".db3"):
+    for suffix in (".mcap", ".bag", ".db3", ".pcd", ".bin"):
         stem = stem.removesuffix(suffix)
     base = re.sub(r"[^A-Za-z0-9._-]", "_", stem).strip("._-") or "log"
     name, i = base, 1
@@ -73,19 +76,22 @@ def plan_inputs(
     topic_map: TopicMap | None,
     labels: Path | str | None = None,
     splits: Sequence[tuple[str | None, str]] = (),
+    sensor_file: Path | None = None,
 ) -> list[InputPlan]:
     """Detect each input's kind and its topic map (the given one, or one derived per log).
 
     labels: a labels file in the boxes schema (`convert.labels`) whose boxes replace the
     logs' MarkerArray boxes; for message logs only (KITTI and nuScenes bring their own).
     splits: (input, split) pairs, `split_of_inputs`'s rule.
+    sensor_file: the sensor file of PCD/.bin inputs (default: each folder's sensor.toml).
     """
     chosen_splits = split_of_inputs(paths, splits)
     plans: list[InputPlan] = []
     taken: set[str] = set()
-    for index, path in enumerate(paths):
+    for given, path in enumerate(paths):
         path = Path(path)
         kind = from_kind or detect(path)
+        index = len(plans)
         if kind in DATASET_KINDS:
             if labels is not None:
                 raise ConversionError(
@@ -93,8 +99,23 @@ def plan_inputs(
                     "bring their own labels",
                     field="labels_path",
                 )
-            log_id = _log_id(path, taken)
-            plans.append(InputPlan(index, str(path), kind, log_id, split=chosen_splits[index]))
+            split = chosen_splits[given]
+            if kind == "av2":
+                # one input per log folder: logs convert in parallel and resume one by one
+                from gsf_data.convert.sources.av2 import av2_logs
+
+                for log in av2_logs(path):
+                    taken.add(log.log_id)
+                    plans.append(
+                        InputPlan(len(plans), str(log.path), kind, log.log_id, split=split)
+                    )
+                continue
+            sensor = find_sensor_file(path, sensor_file) if kind == "pcd" else None
+            plans.append(
+                InputPlan(
+                    index, str(path), kind, _log_id(path, taken), split=split, sensor_file=sensor
+                )
+            )
             continue
         if not path.exists():
             raise ConversionError(f"{path}: no such file or folder")
@@ -116,11 +137,17 @@ def plan_inputs(
                 skipped,
                 topic_map is None,
                 None if labels is None else str(labels),
-                chosen_splits[index],
+                chosen_splits[given],
             )
         )
     if labels is not None:
         check_labels(labels, [p.log_id for p in plans])
+    if sensor_file is not None and not any(p.kind == "pcd" for p in plans):
+        raise ConversionError(
+            f"{sensor_file}: a sensor file describes PCD/.bin scans; none of the inputs is one "
+            f"(they are {sorted({p.kind for p in plans})})",
+            field="sensor_file",
+        )
     return plans
 
 
@@ -166,6 +193,8 @@ def fingerprint(plans: Sequence[InputPlan]) -> list[dict[str, Any]]:
             entry["split"] = p.split
         if p.labels is not None:
             entry["labels"] = _identity(Path(p.labels))
+        if p.sensor_file is not None:
+            entry["sensor_file"] = p.sensor_file.fingerprint()
         out.append(entry)
     return out
 
@@ -202,6 +231,8 @@ def input_sensors(plan: InputPlan) -> SensorSet | None:
         logs = av2.av2_logs(Path(plan.path))
         cameras = {name for log in logs for name in av2.camera_names(log.path)}
         return tuple(sorted(av2.LIDARS)), tuple(sorted(cameras))
+    if plan.sensor_file is not None:
+        return (plan.sensor_file.name,), ()
     return None
 
 

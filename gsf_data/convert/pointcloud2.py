@@ -37,7 +37,7 @@ POINT_FIELD_TYPES: dict[int, str] = {
 }
 INTENSITY_NAMES = ("intensity", "reflectivity", "reflectance", "i")
 RING_NAMES = ("ring", "channel", "laser_id", "beam")
-TIME_NAMES = ("time", "t", "timestamp", "time_offset")
+TIME_NAMES = ("time", "t", "timestamp", "time_stamp", "time_offset")
 AZIMUTH_NAMES = ("azimuth_idx",)
 
 

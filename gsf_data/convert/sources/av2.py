@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import pyarrow as pa
 import pyarrow.feather as feather
@@ -30,7 +31,7 @@ from gsf_data.convert.errors import ConversionError, CorruptInputError
 from gsf_data.convert.images import image_file
 from gsf_data.convert.sources.devkit import devkit_pose
 from gsf_data.geometry.points_in_boxes import count_points_in_boxes_xyz
-from gsf_data.geometry.se3 import inverse, transform_points
+from gsf_data.geometry.se3 import inverse
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.frame import Frame
 from gsf_data.store.lidar_scan import LidarScan
@@ -145,9 +146,7 @@ def camera_names(log: Path) -> list[str]:
     return sorted(p.name for p in folder.glob("*") if p.is_dir() and any(p.glob("*.jpg")))
 
 
-def camera_calibrations(
-    log: Path, ego_from: dict[str, np.ndarray]
-) -> dict[str, SensorCalibration]:
+def camera_calibrations(log: Path, ego_from: dict[str, np.ndarray]) -> dict[str, SensorCalibration]:
     """The calibration of every camera with images under sensors/cameras/, by name."""
     folder = log / "sensors" / "cameras"
     cameras = camera_names(log)
@@ -206,52 +205,111 @@ _SWEEP_COLUMNS = {
 
 
 def read_sweep(
-    path: Path, ego_from: dict[str, np.ndarray], timestamp_ns: int
+    path: Path, ego_from: dict[str, np.ndarray], timestamp_ns: int, check_lasers: bool = True
 ) -> tuple[dict[str, LidarScan], dict[str, np.ndarray]]:
-    """Each unit's scan (sensor frame) and its finite points in the ego frame ((N, 3), for
-    counting box points as AV2 does)."""
+    """Each unit's scan (sensor frame) and its finite points in the ego frame ((3, N) float32,
+    for counting box points as AV2 does). check_lasers: check the lasers' elevations against
+    the table (`check_laser_elevations`; once a log is enough: numbering and mounting hold)."""
     table = read_feather(path, _SWEEP_COLUMNS)
-    xyz = np.column_stack([table.column(c).to_numpy().astype(np.float32) for c in "xyz"])
+    ego = np.stack([table.column(c).to_numpy().astype(np.float32) for c in "xyz"])
     intensity = table.column("intensity").to_numpy().astype(np.float32)
-    laser = table.column("laser_number").to_numpy().astype(np.int64)
+    laser = table.column("laser_number").to_numpy()
     offsets = (
         table.column("offset_ns").to_numpy().astype(np.int32)
         if "offset_ns" in table.column_names
         else None
     )
-    if len(laser) and (laser.min() < 0 or laser.max() >= LASERS_PER_UNIT * len(LIDARS)):
+    if len(laser) and int(laser.max()) >= LASERS_PER_UNIT * len(LIDARS):
         raise ConversionError(
             f"{path}: laser_number {int(laser.max())}: expected 0-63 (two 32-laser units)"
         )
+    sensor_from_ego = np.stack([inverse(ego_from[name]) for name in LIDARS])
+    counts = np.bincount(laser // LASERS_PER_UNIT, minlength=len(LIDARS))
+    units, most = len(LIDARS), int(counts.max()) if len(laser) else 0
+    points = np.empty((units, 4, most), np.float32)
+    rings = np.empty((units, most), np.int16)
+    times = np.empty((units, most), np.int32)
+    ego_xyz = np.empty((units, 3, most), np.float32)
+    kept = _split_units(
+        ego,
+        intensity,
+        laser,
+        np.zeros(len(laser), np.int32) if offsets is None else offsets,
+        sensor_from_ego,
+        RING_OF_LASER.astype(np.int16),
+        (points, rings, times, ego_xyz),
+    )
     scans, ego_points = {}, {}
     for unit, name in enumerate(LIDARS):
-        mine = laser // LASERS_PER_UNIT == unit
-        sensor_xyz = transform_points(inverse(ego_from[name]), xyz[mine].astype(np.float64))
-        ring = RING_OF_LASER[laser[mine] % LASERS_PER_UNIT].astype(np.int16)
-        check_laser_elevations(path, name, sensor_xyz, laser[mine] % LASERS_PER_UNIT)
-        scan = LidarScan.from_points(
-            sensor_xyz.astype(np.float32),
-            intensity[mine],
+        n = int(kept[unit])
+        if check_lasers:
+            check_laser_elevations(path, name, points[unit, :3, :n].T, rings[unit, :n])
+        scans[name] = LidarScan(
+            x=points[unit, 0, :n],
+            y=points[unit, 1, :n],
+            z=points[unit, 2, :n],
+            intensity=points[unit, 3, :n],
+            ring=rings[unit, :n],
+            azimuth_idx=None,
             timestamp_ns=timestamp_ns,
-            ring=ring,
-            time_offset_ns=None if offsets is None else offsets[mine],
+            num_invalid_dropped=int(counts[unit] - n),
+            time_offset_ns=None if offsets is None else times[unit, :n],
         )
-        finite = np.isfinite(xyz[mine]).all(axis=1) & np.isfinite(intensity[mine])
-        scans[name], ego_points[name] = scan, xyz[mine][finite]
+        ego_points[name] = ego_xyz[unit, :, :n]
     return scans, ego_points
 
 
-def check_laser_elevations(path: Path, sensor: str, xyz: np.ndarray, laser: np.ndarray) -> None:
+@numba.njit(cache=True)
+def _split_units(
+    ego: np.ndarray,
+    intensity: np.ndarray,
+    laser: np.ndarray,
+    offsets: np.ndarray,
+    sensor_from_ego: np.ndarray,
+    ring_of_laser: np.ndarray,
+    outputs: Any,
+) -> np.ndarray:
+    """One pass over a sweep, each finite point appended to its unit's rows of `outputs`: x, y,
+    z in the unit's frame and intensity ((U, 4, n) float32), ring ((U, n) int16), offset
+    ((U, n) int32) and x, y, z in the ego frame ((U, 3, n) float32). Returns the points kept
+    per unit.
+
+    ego: (3, N) float32 metres; intensity, laser, offsets: (N,); sensor_from_ego: (U, 4, 4);
+    ring_of_laser: (32,) ring of each laser_number % 32."""
+    points, ring, times, ego_xyz = outputs
+    kept = np.zeros(points.shape[0], np.int64)
+    for i in range(ego.shape[1]):
+        u = laser[i] // 32
+        x, y, z, value = ego[0, i], ego[1, i], ego[2, i], intensity[i]
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z) and np.isfinite(value)):
+            continue
+        k = kept[u]
+        m = sensor_from_ego[u]
+        for axis in range(3):
+            points[u, axis, k] = m[axis, 0] * x + m[axis, 1] * y + m[axis, 2] * z + m[axis, 3]
+        points[u, 3, k] = value
+        ring[u, k] = ring_of_laser[laser[i] % 32]
+        times[u, k] = offsets[i]
+        ego_xyz[u, 0, k], ego_xyz[u, 1, k], ego_xyz[u, 2, k] = x, y, z
+        kept[u] = k + 1
+    return kept
+
+
+def check_laser_elevations(path: Path, sensor: str, xyz: np.ndarray, ring: np.ndarray) -> None:
     """ConversionError where a laser's far returns are not at its table elevation: the rings
-    would be wrong (another sensor, another numbering, or a calibration of another vehicle)."""
+    would be wrong (another sensor, another numbering, or a calibration of another vehicle).
+
+    xyz: (N, 3) metres in the unit's frame; ring: (N,) the rings the table gave them."""
     horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
     far = horizontal > LASER_CHECK_RANGE
     elevation = np.rad2deg(np.arctan2(xyz[far, 2], horizontal[far]))
-    for number in np.unique(laser[far]):
-        mine = elevation[laser[far] == number]
+    table = np.sort(VLP32C_ELEVATION_DEG)
+    for r in np.unique(ring[far]):
+        mine = elevation[ring[far] == r]
         if len(mine) < 50:
             continue  # too few returns to tell (a laser aimed at the vehicle's own roof)
-        measured, expected = float(np.median(mine)), float(VLP32C_ELEVATION_DEG[number])
+        number = int(np.flatnonzero(r == RING_OF_LASER)[0])
+        measured, expected = float(np.median(mine)), float(table[r])
         if abs(measured - expected) > LASER_CHECK_DEG:
             raise ConversionError(
                 f"{path}: {sensor} laser {int(number)}: far returns at {measured:.2f} deg "
@@ -276,7 +334,7 @@ def read_boxes(
     yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy**2 + qz**2))
     counts = {
         name: count_points_in_boxes_xyz(
-            points[:, 0], points[:, 1], points[:, 2], centres.reshape(n, 3), dims.reshape(n, 3), yaw
+            points[0], points[1], points[2], centres.reshape(n, 3), dims.reshape(n, 3), yaw
         )
         for name, points in ego_points.items()
     }
@@ -371,7 +429,7 @@ def _log_frames(
             raise ConversionError(
                 f"{pose_path}: no pose within {POSE_TOLERANCE_NS / 1e6:.0f} ms of sweep {stamp}"
             )
-        scans, ego_points = read_sweep(sweep, ego_from, stamp)
+        scans, ego_points = read_sweep(sweep, ego_from, stamp, check_lasers=frame_id == 0)
         boxes, interior = read_boxes(annotations, stamp, ego_points)
         if boxes is not None:
             known = interior >= 0
