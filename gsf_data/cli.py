@@ -300,10 +300,48 @@ def simulate_lidar_command(
     help="Count points per object only for these categories (repeatable).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+@click.option(
+    "--by-range",
+    is_flag=True,
+    help="Points per object by range bin and category (median, quartiles, counts) instead.",
+)
+@click.option(
+    "--bin",
+    "bin_m",
+    default=10.0,
+    show_default=True,
+    type=finite_float(0.0, 1000.0, low_open=True),
+    metavar="M",
+    help="With --by-range: the width of a range bin, metres.",
+)
+@click.option(
+    "--max-range",
+    default=80.0,
+    show_default=True,
+    type=finite_float(0.0, 10000.0, low_open=True),
+    metavar="M",
+    help="With --by-range: objects up to this BEV range, metres.",
+)
+@click.option(
+    "--all-boxes",
+    is_flag=True,
+    help="With --by-range: count every box, not only those marked valid (fair to score).",
+)
+@requires("bin_m", "by_range")
+@requires("max_range", "by_range")
+@requires("all_boxes", "by_range")
 def lidar_stats_command(
-    dataset: Path, lidar: str | None, categories: tuple[str, ...], as_json: bool
+    dataset: Path,
+    lidar: str | None,
+    categories: tuple[str, ...],
+    as_json: bool,
+    by_range: bool,
+    bin_m: float,
+    max_range: float,
+    all_boxes: bool,
 ) -> None:
-    """The paper's LiDAR table: angular step, beams, max points/scan, points per object."""
+    """The paper's LiDAR table: angular step, beams, max points/scan, points per object; with
+    --by-range, points per object by range bin and category, for comparing datasets."""
     from gsf_data.lidar.stats import format_table, lidar_stats
     from gsf_data.store.dataset import Dataset
 
@@ -312,6 +350,22 @@ def lidar_stats_command(
     for name in sensors:
         if name not in ds.lidar_sensors:
             raise DatasetError(f"{dataset}: no LiDAR {name!r}; available: {list(ds.lidar_sensors)}")
+    if by_range:
+        from gsf_data.lidar.range_stats import format_range_table, points_by_range
+
+        cells = points_by_range(
+            ds,
+            sensors,
+            categories=categories or None,
+            bin_m=bin_m,
+            max_range=max_range,
+            valid_only=not all_boxes,
+        )
+        if as_json:
+            click.echo(strict_json.dumps([c.to_json() for c in cells], f"{dataset} (by range)"))
+        else:
+            click.echo(format_range_table(cells))
+        return
     rows = [lidar_stats(ds, name, categories or None) for name in sensors]
     if as_json:
         click.echo(strict_json.dumps([r.to_json() for r in rows], f"{dataset} (lidar-stats)"))
