@@ -75,7 +75,7 @@ def test_xt16_rings_through_its_factory_table(tmp_path: Path) -> None:
     cal = with_table.calibration(with_table.log_ids[0])["xt16"]
     assert cal.model == "Hesai PandarXT-16" and cal.ego_from_sensor[2, 3] == pytest.approx(1.9)
     assert cal.intensity_units == "unknown"
-    assert "intensity units unknown" in output
+    assert "no intensity field" in output
 
 
 def test_vlp32_rings_recovered(tmp_path: Path) -> None:

@@ -357,3 +357,27 @@ def test_fused_detection_map_is_the_maps_own_arithmetic(hd_frame) -> None:
         r = np.sqrt(x**2 + y**2 + z**2)  # as the kernel: float64 throughout
         keep = uniform_array(key, len(scan)) < table(r, scan.intensity)
         np.testing.assert_array_equal(out.x, scan.x[keep])
+
+
+@pytest.mark.parametrize("pd_map", ["none", "ld", "incidence"])
+def test_per_point_times_follow_their_points(hd_frame, pd_map: str) -> None:
+    """A scan's time_offset_ns reaches the LD scan point by point (through beam and column
+    choice, the fused map and the incidence-aware one alike)."""
+    import dataclasses
+
+    frame, calibration = hd_frame
+    scan = frame.lidar["lidar_top"]
+    timed = dataclasses.replace(scan, time_offset_ns=np.arange(len(scan), dtype=np.int32))
+    ld = builtin_ld()
+    incidence = dataclasses.replace(
+        ld, incidence_edges_deg=np.array([0.0, 45.0, 90.0]), incidence_factor=np.array([1, 0.5])
+    )
+    maps = {"none": None, "ld": ld, "incidence": incidence}
+    spec = LdSpec(beams=13, azimuth_subsample=10, pd_map="none" if pd_map == "none" else "x")
+    out = LdScanSimulator(spec, calibration, maps[pd_map])(timed, scan_key(0, "l", 0, "s")).scan
+    assert out.time_offset_ns is not None and len(out.time_offset_ns) == len(out) > 0
+    source = out.time_offset_ns  # each LD point's source index, as its time says
+    np.testing.assert_array_equal(out.x, scan.x[source])
+    np.testing.assert_array_equal(out.z, scan.z[source])
+    plain = LdScanSimulator(spec, calibration, maps[pd_map])(scan, scan_key(0, "l", 0, "s")).scan
+    assert plain.time_offset_ns is None and len(plain) == len(out)

@@ -21,7 +21,7 @@ from gsf_data.geometry.spherical import azimuth_columns, estimate_azimuth_step
 from gsf_data.lidar.beams import select_beams
 from gsf_data.lidar.incidence import incidence_deg
 from gsf_data.lidar.pd_map import DetectionProbabilityMap, blend, locate_centre
-from gsf_data.lidar.ring_recovery import RingRecovery, recover_rings
+from gsf_data.lidar.ring_recovery import NotSpinningLidarError, RingRecovery, recover_rings
 from gsf_data.store.lidar_scan import LidarScan
 from gsf_data.store.sensor_calibration import SensorCalibration
 
@@ -183,6 +183,7 @@ class LdScanSimulator:
                     None if scan.azimuth_idx is None else scan.azimuth_idx[finite],
                     scan.timestamp_ns,
                     scan.num_invalid_dropped,
+                    None if scan.time_offset_ns is None else scan.time_offset_ns[finite],
                 )
         if len(scan.x) == 0:
             return self._empty(scan, invalid)
@@ -195,7 +196,7 @@ class LdScanSimulator:
                 table = _ring_elevations(scan, int(ring.max()) + 1 if len(ring) else 0)
                 kept = self._select(table)
         else:
-            recovered: RingRecovery = recover_rings(scan.x, scan.y, scan.z, self.table)
+            recovered = self._recover_rings(scan)
             ring, source, confidence = recovered.ring, recovered.method, recovered.confidence
             table = recovered.elevations
             kept = self.kept if self.kept is not None else self._select(table)
@@ -247,6 +248,7 @@ class LdScanSimulator:
             probability = pd_map(distance, out_columns[3] * self.reflectance, incidence)
             survive = _survivors(index, probability, key)
             out_columns = [c[survive] for c in out_columns]
+            index = index[survive]
         x, y, z, intensity, new_ring, new_column = out_columns
         out = LidarScan(
             x=x,
@@ -257,10 +259,23 @@ class LdScanSimulator:
             azimuth_idx=new_column,
             timestamp_ns=scan.timestamp_ns,
             num_invalid_dropped=scan.num_invalid_dropped + invalid,
+            time_offset_ns=None if scan.time_offset_ns is None else scan.time_offset_ns[index],
         )
         known = self._kept_elevations
         elevations = known if known is not None and table is self.table else np.asarray(table)[kept]
         return SimulatedScan(out, source, confidence, elevations)
+
+    def _recover_rings(self, scan: LidarScan) -> RingRecovery:
+        """`recover_rings` of a scan without a ring field, by the calibrated beam table
+        where there is one; a scan whose rings cannot be recovered is refused naming the
+        LiDAR."""
+        try:
+            return recover_rings(scan.x, scan.y, scan.z, self.table)
+        except NotSpinningLidarError as error:
+            raise NotSpinningLidarError(
+                f"LiDAR {self.calibration.sensor!r}: its scan has no ring field and its "
+                f"rings cannot be recovered: {error.problem}"
+            ) from error
 
     def _empty(self, scan: LidarScan, invalid: int) -> SimulatedScan:
         """The LD scan of a scan without (finite) points: empty, with its time and drop count.

@@ -20,7 +20,7 @@ from gsf_data.convert.errors import ConversionError, CorruptInputError
 from gsf_data.convert.images import image_file
 from gsf_data.geometry.points_in_boxes import count_points_in_boxes_xyz
 from gsf_data.geometry.se3 import inverse
-from gsf_data.lidar.ring_recovery import recover_rings
+from gsf_data.lidar.ring_recovery import NotSpinningLidarError, recover_rings
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.frame import Frame
 from gsf_data.store.lidar_scan import LidarScan
@@ -150,7 +150,10 @@ def kitti_frames(path: Path) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
         index = scan_path.stem
         stamp = int(index) * FRAME_INTERVAL_NS if index.isdigit() else 0
         points = read_scan(scan_path)
-        recovery = recover_rings(points[:, 0], points[:, 1], points[:, 2])
+        try:
+            recovery = recover_rings(points[:, 0], points[:, 1], points[:, 2])
+        except NotSpinningLidarError as error:  # the same error, naming the scan
+            raise NotSpinningLidarError(f"{scan_path}: {error.problem}") from error
         scan = LidarScan.from_points(
             points[:, :3], points[:, 3], timestamp_ns=stamp, ring=recovery.ring
         )

@@ -45,8 +45,7 @@ from gsf_data.geometry.quaternion import quaternion_to_matrix
 from gsf_data.geometry.se3 import inverse, transform_points
 from gsf_data.lidar.laser_order import LaserOrder
 from gsf_data.lidar.point_times import sweep_time_offsets
-from gsf_data.lidar import ring_recovery
-from gsf_data.lidar.ring_recovery import RingRecovery, recover_rings
+from gsf_data.lidar.ring_recovery import NotSpinningLidarError, RingRecovery, recover_rings
 from gsf_data.store.frame import Frame
 from gsf_data.store.lidar_scan import LidarScan
 from gsf_data.store.sensor_calibration import SensorCalibration
@@ -61,7 +60,8 @@ class ScanPoints:
     """One file's finite points in the sensor frame: xyz (N, 3) float64 metres; intensity
     (N,) float32 (zeros without a field); laser (N,) int64 or None; row, column (N,) int64
     of an organised cloud or None; times (N,) the time field or None; dropped: points left
-    out as NaN/inf; intensity_units by the field's type; laser_field: its name or None."""
+    out as NaN/inf; intensity_units by the field's type; laser_field, intensity_field:
+    their names or None."""
 
     xyz: np.ndarray
     intensity: np.ndarray
@@ -72,6 +72,7 @@ class ScanPoints:
     dropped: int
     intensity_units: str
     laser_field: str | None
+    intensity_field: str | None
 
 
 def scan_files(path: Path) -> list[Path]:
@@ -194,6 +195,7 @@ def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
         dropped=int(len(xyz) - len(index)),
         intensity_units=units,
         laser_field=laser_name,
+        intensity_field=intensity_name,
     )
 
 
@@ -244,7 +246,7 @@ class _LogRings:
             return None
         try:
             recovered = recover_rings(x, y, z, self.table)
-        except ring_recovery.NotSpinningLidarError as e:
+        except NotSpinningLidarError as e:
             self.not_spinning = str(e)
             return None
         if self.table is None:
@@ -282,6 +284,7 @@ def pcd_frames(
     rings = _LogRings(sensor)
     units: str | None = sensor.intensity_units
     times_kept = times_dropped = 0
+    no_intensity = False
     calibration: list[SensorCalibration] = []
     for frame_id, (file, stamp) in enumerate(zip(files, stamps, strict=True)):
         points = read_scan_file(file, sensor)
@@ -291,6 +294,7 @@ def pcd_frames(
             raise ConversionError(str(e)) from None
         if units is None:
             units = points.intensity_units
+        no_intensity |= points.intensity_field is None
         offsets = sweep_time_offsets(points.times, stamp, points.xyz[:, 0], points.xyz[:, 1])
         times_kept += offsets is not None
         times_dropped += offsets is None and points.times is not None
@@ -334,7 +338,9 @@ def pcd_frames(
     notes = stats.setdefault("notes", [])
     notes.append(f"{sensor.name}: {rings.note()}")
     notes.append(f"times {how}; no poses (identity world_from_ego)")
-    if units in (None, "unknown"):
+    if no_intensity:
+        notes.append(f"{sensor.name}: no intensity field: intensities are 0")
+    elif units in (None, "unknown"):
         notes.append(
             f"{sensor.name}: intensity units unknown (say intensity_units in the sensor file, "
             "or give simulate-lidar --intensity-scale)"
