@@ -110,10 +110,10 @@ def pcd_floor(folder: Path) -> None:
 
 def frames_only(source: Path, kind: str) -> None:
     """convert's read stage alone: every frame assembled from the input, nothing written."""
-    from gsf_data.convert.convert_job import _frames_of
+    from gsf_data.convert.frame_sources import frames_of
 
     for plan in plan_inputs([source], kind, None):
-        for _ in _frames_of(plan, {}):
+        for _ in frames_of(plan, {}):
             pass
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import shutil
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -29,10 +29,9 @@ from typing import Any
 import pyarrow as pa
 
 from gsf_data.convert.errors import ConversionError, CorruptInputError
-from gsf_data.convert.frames import FrameAssembler
-from gsf_data.convert.input_plan import InputPlan, check_same_sensors, fingerprint, open_source
+from gsf_data.convert.frame_sources import frames_of
+from gsf_data.convert.input_plan import InputPlan, check_same_sensors, fingerprint
 from gsf_data.convert.input_records import InputResult, load_result, prepare_input, write_result
-from gsf_data.convert.labels import labels_by_frame
 from gsf_data.jobs.job_output import claim_output, differences
 from gsf_data.jobs.output_lock import LOCK_FILE, output_lock
 from gsf_data.jobs.shard_jobs import Executor, run_shard_jobs
@@ -191,55 +190,6 @@ def _check_sensors(first: Frame, frame: Frame) -> None:
         )
 
 
-def _log_frames(
-    plan: InputPlan, stats_out: dict[str, Any]
-) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
-    """(frame, its log's calibration) of a message log, in order; raises CorruptInputError
-    after yielding the frames assembled from the messages before the bad record."""
-    assert plan.topic_map is not None
-    source = open_source(Path(plan.path), plan.kind)
-    labels = None if plan.labels is None else labels_by_frame(plan.labels, plan.log_id)
-    assembler = FrameAssembler(plan.topic_map, plan.log_id, plan.path, labels)
-    stats_out["assembler"] = assembler
-    wanted = plan.topic_map.topics()
-    try:
-        for message in source.messages(wanted):
-            for frame in assembler.feed(message):
-                assert assembler.calibration is not None
-                yield frame, assembler.calibration
-    except CorruptInputError:
-        for frame in assembler.finish():
-            assert assembler.calibration is not None
-            yield frame, assembler.calibration
-        raise
-    for frame in assembler.finish():
-        assert assembler.calibration is not None
-        yield frame, assembler.calibration
-
-
-def _frames_of(
-    plan: InputPlan, stats: dict[str, Any]
-) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
-    if plan.kind == "kitti":
-        from gsf_data.convert.sources.kitti import kitti_frames
-
-        return kitti_frames(Path(plan.path))
-    if plan.kind == "nuscenes":
-        from gsf_data.convert.sources.devkit import devkit_frames
-
-        return devkit_frames(Path(plan.path), stats)
-    if plan.kind == "av2":
-        from gsf_data.convert.sources.av2 import av2_frames
-
-        return av2_frames(Path(plan.path), stats)
-    if plan.kind == "pcd":
-        from gsf_data.convert.sources.pcd import pcd_frames
-
-        assert plan.sensor_file is not None
-        return pcd_frames(Path(plan.path), plan.log_id, plan.sensor_file, stats)
-    return _log_frames(plan, stats)
-
-
 def _sensor_info(calibration: list[SensorCalibration]) -> dict[str, dict[str, dict[str, Any]]]:
     info: dict[str, dict[str, dict[str, Any]]] = {"lidar": {}, "camera": {}}
     for c in calibration:
@@ -270,7 +220,7 @@ def convert_input(
     calibration: list[SensorCalibration] = []
     try:
         try:
-            for frame, calibration in _frames_of(plan, stats):
+            for frame, calibration in frames_of(plan, stats):
                 if plan.split is not None:
                     frame = dataclasses.replace(frame, split=plan.split)
                 writer.add(frame, calibration)

@@ -106,17 +106,20 @@ def detect(path: Path) -> InputKind:
             return "mcap"
         if head.startswith(ROS1_MAGIC):
             return "ros1"
-        if head.startswith((b"# .PCD", b"VERSION")) or path.suffix.lower() == ".bin":
+        if head.startswith((b"# .PCD", b"VERSION")):
             return "pcd"
         if not head:
             raise ConversionError(
                 f"{path}: file is empty (0 bytes); expected an MCAP file (magic \\x89MCAP), a "
                 "ROS 1 bag ('#ROSBAG V2.0' header) or a folder"
             )
+        # a .bin has no mark of its own: a LiDAR scan of float32 records is converted only
+        # when asked, so that any other binary file is not read as points
+        hint = "; a .bin LiDAR scan converts with --from pcd" if path.suffix == ".bin" else ""
         raise ConversionError(
             f"{path}: not a recognised log: expected an MCAP file (magic \\x89MCAP), a ROS 1 bag "
-            f"('#ROSBAG V2.0' header) or a folder; the file starts with {head[:12]!r} "
-            f"({describe_head(head)})"
+            f"('#ROSBAG V2.0' header), a PCD file or a folder; the file starts with "
+            f"{head[:12]!r} ({describe_head(head)}){hint}"
         )
     if (path / "metadata.yaml").is_file():
         return "ros2"

@@ -10,6 +10,7 @@ source point, so the result is the same whatever the worker count or order.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numba
@@ -166,25 +167,7 @@ class LdScanSimulator:
         invalid = 0
         if scan.ring is None or scan.azimuth_idx is None:
             # ring recovery and column estimation need finite points up front
-            finite = (
-                np.isfinite(scan.x)
-                & np.isfinite(scan.y)
-                & np.isfinite(scan.z)
-                & np.isfinite(scan.intensity)
-            )
-            invalid = int(len(finite) - finite.sum())
-            if invalid:
-                scan = LidarScan(
-                    scan.x[finite],
-                    scan.y[finite],
-                    scan.z[finite],
-                    scan.intensity[finite],
-                    None if scan.ring is None else scan.ring[finite],
-                    None if scan.azimuth_idx is None else scan.azimuth_idx[finite],
-                    scan.timestamp_ns,
-                    scan.num_invalid_dropped,
-                    None if scan.time_offset_ns is None else scan.time_offset_ns[finite],
-                )
+            scan, invalid = _finite_points(scan)
         if len(scan.x) == 0:
             return self._empty(scan, invalid)
         if scan.ring is not None:
@@ -348,6 +331,36 @@ def scan_key(seed: int, log_id: str, frame_id: int, sensor: str) -> np.uint64:
 
 _NO_TABLE = np.zeros(1)
 _NO_TABLE_2D = np.zeros((1, 1))
+
+
+def _finite_points(scan: LidarScan) -> tuple[LidarScan, int]:
+    """`scan` without its NaN/inf points (every per-point list together), and how many."""
+    finite = (
+        np.isfinite(scan.x)
+        & np.isfinite(scan.y)
+        & np.isfinite(scan.z)
+        & np.isfinite(scan.intensity)
+    )
+    invalid = int(len(finite) - finite.sum())
+    if not invalid:
+        return scan, 0
+
+    def kept(values: np.ndarray | None) -> np.ndarray | None:
+        return None if values is None else values[finite]
+
+    return (
+        dataclasses.replace(
+            scan,
+            x=scan.x[finite],
+            y=scan.y[finite],
+            z=scan.z[finite],
+            intensity=scan.intensity[finite],
+            ring=kept(scan.ring),
+            azimuth_idx=kept(scan.azimuth_idx),
+            time_offset_ns=kept(scan.time_offset_ns),
+        ),
+        invalid,
+    )
 
 
 @numba.njit(cache=True, nogil=True)
