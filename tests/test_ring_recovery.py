@@ -63,6 +63,7 @@ def _spinning_scan(
     offsets: str = "stack",
     columns: int = 2048,
     height: float = 1.8,
+    sensor_seed: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """x, y, z (N,) metres and ring (N,) of a spinning LiDAR scan `height` above flat ground,
     among buildings 12-70 m away and a dozen boxes (cars) 4-20 m away.
@@ -74,18 +75,21 @@ def _spinning_scan(
     dust returns at 0.8-4 m. order: "shuffled", "column" (firing columns, lowest beam
     first), "packet" (columns with the lasers interleaved as a VLP-16 fires them), "row"
     (beam after beam), "distance", or "organised" (rows from the top beam, NaN for no return).
+    sensor_seed: draws the lasers' offsets apart from the scene (another scan of one sensor);
+    None: from `seed`, with the scene.
     """
     rng = np.random.default_rng(seed)
+    unit = rng if sensor_seed is None else np.random.default_rng(sensor_seed)
     el = np.deg2rad(np.sort(table_deg))
     b = len(el)
     if offsets == "stack":
-        h = np.linspace(-0.02, 0.02, b) + 0.003 * rng.standard_normal(b)
+        h = np.linspace(-0.02, 0.02, b) + 0.003 * unit.standard_normal(b)
     elif offsets == "blocks":
-        h = np.where(np.arange(b) < b // 2, -0.04, 0.04) + 0.003 * rng.standard_normal(b)
+        h = np.where(np.arange(b) < b // 2, -0.04, 0.04) + 0.003 * unit.standard_normal(b)
     else:
-        h = rng.uniform(-0.01, 0.01, b)
+        h = unit.uniform(-0.01, 0.01, b)
     az = np.deg2rad(-180 + (np.arange(columns) + 0.5) * 360 / columns)[None, :]
-    az = az + np.deg2rad(rng.uniform(-1, 1, b))[:, None]
+    az = az + np.deg2rad(unit.uniform(-1, 1, b))[:, None]
     e = np.broadcast_to(el[:, None], az.shape)
     d = np.stack([np.cos(e) * np.cos(az), np.cos(e) * np.sin(az), np.sin(e)], -1)
     o = np.zeros(d.shape)
@@ -329,3 +333,18 @@ def test_kitti_rings_are_the_same_in_any_point_order() -> None:
     anyhow = recover_rings(x[shuffled], y[shuffled], z[shuffled])
     assert anyhow.method == "elevation_clusters" and anyhow.num_rings == 64
     assert np.mean(anyhow.ring == in_order.ring[shuffled]) >= 0.99
+
+
+@pytest.mark.parametrize("name", ["vlp32c", "pandar64", "dense128"])
+def test_the_beams_of_one_scan_ring_the_next_scans(name: str) -> None:
+    """The beams found in a log's first scan (RingModel) give a later scan of the same sensor,
+    another scene and noise draw, its rings without searching again, with or without a table."""
+    table = TABLES[name]
+    x, y, z, _ = _spinning_scan(table, seed=3, sensor_seed=9)
+    later_x, later_y, later_z, truth = _spinning_scan(table, seed=4, sensor_seed=9)
+    for recovered in (recover_rings(x, y, z), recover_rings(x, y, z, np.deg2rad(table))):
+        assert recovered.model is not None
+        ring, confidence = recovered.model.rings(later_x, later_y, later_z)
+        assert np.mean(ring == truth) >= 0.99 and confidence >= 0.98
+        same, _ = recovered.model.rings(x, y, z)
+        assert np.mean(same == recovered.ring) >= 0.999

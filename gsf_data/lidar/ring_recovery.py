@@ -49,6 +49,7 @@ from gsf_data.lidar.elevation_clusters import (
     labelled_fit,
     usable_uv,
 )
+from gsf_data.lidar.ring_model import RingModel, nearest_sorted
 from gsf_data.lidar.sensor_frame import SensorFrame
 
 FAR_POINT_RANGE = 15.0  # metres: beyond this a laser's height offset changes elevation little
@@ -76,7 +77,9 @@ class RingRecovery:
     cloud's origin); method: "beam_table", "scan_order", "elevation_clusters" or "empty";
     confidence: in [0, 1], as the module says. beam_spacing_deg: the smallest spacing
     between neighbouring rings (nan for fewer than two); missing_rings: rings numbered
-    inside the fan that have no returns (`fill_gaps`)."""
+    inside the fan that have no returns (`fill_gaps`); model: the beams found (beam table,
+    elevation clusters), which give the same sensor's later scans their rings fast
+    (`RingModel.rings`), None for scan order."""
 
     ring: np.ndarray
     elevations: np.ndarray
@@ -84,6 +87,7 @@ class RingRecovery:
     confidence: float
     beam_spacing_deg: float = float("nan")
     missing_rings: tuple[int, ...] = ()
+    model: RingModel | None = None
 
     @property
     def num_rings(self) -> int:
@@ -155,7 +159,7 @@ def _clusters(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[RingRecovery
     if lost.any():  # unusable points: the ring nearest their elevation where they have one
         fx, fy, fz = bands.frame.apply(x[lost], y[lost], z[lost])
         seen = np.nan_to_num(np.arctan2(fz, np.hypot(fx, fy)))
-        ring[lost] = _nearest(elevations, seen)
+        ring[lost] = nearest_sorted(elevations, seen)
     missing = np.setdiff1d(np.arange(len(elevations)), new_index)
     explained = (bands.margin < 0.5) & (bands.residual <= bands.tolerance)
     recovery = RingRecovery(
@@ -165,6 +169,7 @@ def _clusters(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[RingRecovery
         float(np.mean(explained[~lost])),
         _spacing_deg(elevations),
         tuple(int(k) for k in missing),
+        RingModel(bands.frame, bands.lines, new_index, elevations, bands.tolerance),
     )
     return recovery, bands
 
@@ -212,7 +217,7 @@ def from_beam_table(
         _check_banded(bands)
         found = bands.lines.elevations
         bias = _table_bias(found, table)
-        to_table = _nearest(table, found - bias)
+        to_table = nearest_sorted(table, found - bias)
     except (ValueError, NotSpinningLidarError):
         _, u, v, horizontal = usable_uv(x, y, z, SensorFrame())
         dz, bias = _common_offset_and_bias(u, v, horizontal, table)
@@ -222,10 +227,15 @@ def from_beam_table(
     ring = np.where(bands.label >= 0, to_table[np.maximum(bands.label, 0)], 0)
     lost = bands.label < 0
     if lost.any():  # unusable points: the beam nearest their elevation where they have one
-        ring[lost] = _nearest(table, np.nan_to_num(elevation(x[lost], y[lost], z[lost]) - bias))
+        ring[lost] = nearest_sorted(
+            table, np.nan_to_num(elevation(x[lost], y[lost], z[lost]) - bias)
+        )
     explained = (bands.margin < 0.5) & (bands.residual <= bands.tolerance)
     confidence = float(np.mean(explained[~lost])) if (~lost).any() else 1.0
-    return RingRecovery(ring.astype(np.int16), table, "beam_table", confidence, _spacing_deg(table))
+    model = RingModel(bands.frame, bands.lines, to_table, table, bands.tolerance)
+    return RingRecovery(
+        ring.astype(np.int16), table, "beam_table", confidence, _spacing_deg(table), (), model
+    )
 
 
 def _table_bias(found: np.ndarray, table: np.ndarray) -> float:
@@ -238,7 +248,7 @@ def _table_bias(found: np.ndarray, table: np.ndarray) -> float:
     trials = trials[np.argsort(np.abs(trials), kind="stable")]
     cap = np.deg2rad(0.5)
     cost = [
-        np.minimum(np.abs(found - b - table[_nearest(table, found - b)]), cap).mean()
+        np.minimum(np.abs(found - b - table[nearest_sorted(table, found - b)]), cap).mean()
         for b in trials
     ]
     return float(trials[int(np.argmin(cost))])
@@ -256,7 +266,7 @@ def _common_offset_and_bias(
         return dz, bias
     for _ in range(2):
         raw = np.arctan(v[far] - dz * u[far]) - bias
-        residual = raw - table[_nearest(table, raw)]
+        residual = raw - table[nearest_sorted(table, raw)]
         design = np.column_stack([-u[far], -np.ones(far.sum())])
         (ddz, dbias), *_ = np.linalg.lstsq(design, residual, rcond=None)
         dz, bias = dz + ddz, bias + dbias
@@ -342,7 +352,7 @@ def from_scan_order(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> RingRecovery
     rank = np.empty(len(medians), np.int64)
     rank[order] = np.arange(len(order))
     minor = np.flatnonzero(sizes < MIN_RUN_POINTS)
-    rank[minor] = _nearest(ring_elevations, medians[minor])
+    rank[minor] = nearest_sorted(ring_elevations, medians[minor])
     ring = rank[run]
     return RingRecovery(
         ring.astype(np.int16),
@@ -437,16 +447,6 @@ def _firing_rings(signed: np.ndarray, table: np.ndarray) -> np.ndarray:
             prev = came[i, r]
             r = prev if prev >= 0 else -1 - prev
     return ring
-
-
-def _nearest(sorted_values: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """(N,) index of the nearest entry of ascending `sorted_values` to each query."""
-    right = np.clip(np.searchsorted(sorted_values, query), 1, len(sorted_values) - 1)
-    if len(sorted_values) == 1:
-        return np.zeros(len(query), np.int64)
-    left = right - 1
-    pick_left = np.abs(query - sorted_values[left]) <= np.abs(query - sorted_values[right])
-    return np.where(pick_left, left, right).astype(np.int64)
 
 
 def _run_medians(values: np.ndarray, label: np.ndarray, count: int) -> np.ndarray:

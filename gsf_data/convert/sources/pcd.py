@@ -12,8 +12,9 @@ sensor frame by its inverse. Rings, 0 at the lowest beam:
 - an organised cloud (HEIGHT > 1) without one: its rows, ordered the same way, and its
   columns as azimuth_idx;
 - neither: recovered from the points (`lidar.ring_recovery`), through the beam table where
-  one is given, else from the first scan's elevations, whose beams then hold for the log. A
-  cloud that is not a spinning LiDAR's keeps no rings (and says why).
+  one is given, else from the first scan's elevations; the beams found in the first scan
+  (`lidar.ring_model`) then give the log's later scans their rings. A cloud that is not a
+  spinning LiDAR's keeps no rings (and says why).
 
 The sensor file gives the rest (name, pose, intensity units, split); without it the sensor
 is "lidar" at the ego origin, poses are identity (a folder of scans has none), intensity
@@ -45,6 +46,7 @@ from gsf_data.geometry.quaternion import quaternion_to_matrix
 from gsf_data.geometry.se3 import inverse, transform_points
 from gsf_data.lidar.laser_order import LaserOrder
 from gsf_data.lidar.point_times import sweep_time_offsets
+from gsf_data.lidar.ring_model import RingModel
 from gsf_data.lidar.ring_recovery import NotSpinningLidarError, RingRecovery, recover_rings
 from gsf_data.store.frame import Frame
 from gsf_data.store.lidar_scan import LidarScan
@@ -225,6 +227,8 @@ class _LogRings:
             None if sensor.beam_table is None else sensor.beam_table.sorted_elevations
         )
         self.recoveries: list[RingRecovery] = []
+        self.confidences: list[float] = []
+        self.model: RingModel | None = None  # the first scan's beams, for the later scans
         self.not_spinning: str | None = None
 
     def rings(self, points: ScanPoints, where: str) -> np.ndarray | None:
@@ -244,6 +248,10 @@ class _LogRings:
             return self.order.rings(laser, where)
         if self.not_spinning is not None:
             return None
+        if self.model is not None:
+            ring, confidence = self.model.rings(x, y, z)
+            self.confidences.append(confidence)
+            return ring
         try:
             recovered = recover_rings(x, y, z, self.table)
         except NotSpinningLidarError as e:
@@ -252,6 +260,8 @@ class _LogRings:
         if self.table is None:
             self.table = recovered.elevations
         self.recoveries.append(recovered)
+        self.confidences.append(recovered.confidence)
+        self.model = recovered.model
         return recovered.ring
 
     def note(self) -> str:
@@ -265,12 +275,11 @@ class _LogRings:
             return f"no rings: {self.not_spinning}"
         if not self.recoveries:
             return "no rings (no points)"
-        worst = min(r.confidence for r in self.recoveries)
         methods = sorted({r.method for r in self.recoveries})
         return (
             f"{len(self.table) if self.table is not None else 0} rings recovered "
-            f"({', '.join(methods)}; lowest confidence {worst:.3f} over "
-            f"{len(self.recoveries)} scans)"
+            f"({', '.join(methods)}; lowest confidence {min(self.confidences):.3f} over "
+            f"{len(self.confidences)} scans)"
         )
 
 
