@@ -97,6 +97,21 @@ def av2_logs(path: Path) -> list[Av2Log]:
     return [Av2Log(p, p.parent.name if p.parent.name in SPLITS else "train") for p in candidates]
 
 
+def check_labelled_alike(logs: list[Path]) -> None:
+    """ConversionError when some logs have annotations.feather and others not (AV2's test
+    split is unlabelled): a dataset's shards hold the same components, and frames without
+    boxes beside labelled ones would score every detection there as a false positive."""
+    labelled = [log for log in logs if (log / "annotations.feather").is_file()]
+    if labelled and len(labelled) != len(logs):
+        bare = [log.name for log in logs if log not in labelled]
+        raise ConversionError(
+            f"{len(bare)} of {len(logs)} Argoverse 2 logs have no annotations.feather "
+            f"({', '.join(bare[:3])}{' ...' if len(bare) > 3 else ''}: AV2's test split is "
+            "unlabelled); expected all or none labelled: convert labelled and unlabelled logs "
+            "into separate datasets"
+        )
+
+
 def read_feather(path: Path, columns: dict[str, str]) -> pa.Table:
     """The feather file at `path`, checked to hold `columns` (name -> what it is, for errors)."""
     if not path.is_file():
