@@ -17,8 +17,11 @@ from timing import median_ms
 
 from gsf_data.counter_rng import stream_key
 from gsf_data.sim.camera import render
-from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, simulate_scan
+from gsf_data.sim.lidar import simulate_scan
+from gsf_data.sim.lidar_rig import load_lidar_rig
 from gsf_data.sim.synth_job import SyntheticLog, SynthSpec
+
+ROOF = load_lidar_rig("hd64").units[0]
 
 
 def main() -> None:
@@ -30,16 +33,16 @@ def main() -> None:
     log = SyntheticLog(spec, 0)
     world = log.world(5)
     world_from_ego = log.scene.world_from_ego(log.time(5))
-    world_from_sensor = world_from_ego @ EGO_FROM_ROOF_LIDAR
+    world_from_sensor = world_from_ego @ ROOF.ego_from_sensor
     key = stream_key(0, "bench")
 
-    directions = spec.lidar.ray_table[0] @ world_from_sensor[:3, :3].astype(np.float32).T
+    directions = ROOF.model.ray_table[0] @ world_from_sensor[:3, :3].astype(np.float32).T
     origins = np.broadcast_to(world_from_sensor[:3, 3].astype(np.float32), directions.shape)
     lidar_rays = o3d.core.Tensor(np.concatenate([origins, directions], axis=1))
     raycast = world._raycast
 
     ours = median_ms(
-        lambda: simulate_scan(spec.lidar, world, world_from_sensor, key, 0), args.repeats
+        lambda: simulate_scan(ROOF.model, world, world_from_sensor, key, 0), args.repeats
     )
     floor = median_ms(lambda: raycast.cast_rays(lidar_rays), args.repeats)
     n = len(directions)

@@ -28,12 +28,15 @@ from timing import median_ms  # noqa: E402
 
 from gsf_data.counter_rng import stream_key  # noqa: E402
 from gsf_data.geometry.se3 import inverse  # noqa: E402
-from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, simulate_scan  # noqa: E402
+from gsf_data.sim.lidar import simulate_scan  # noqa: E402
+from gsf_data.sim.lidar_rig import load_lidar_rig  # noqa: E402
 from gsf_data.sim.synth_job import SyntheticLog, SynthSpec  # noqa: E402
 from gsf_data.store.boxes import Boxes  # noqa: E402
 from gsf_data.store.lidar_scan import LidarScan  # noqa: E402
 from gsf_data.store.sensor_calibration import SensorCalibration  # noqa: E402
 from gsf_data.store.visibility import Visibility  # noqa: E402
+
+ROOF = load_lidar_rig("hd64").units[0]
 from gsf_data.visibility.camera_depth import MIN_DEPTH, CameraProjection, DepthGrid  # noqa: E402
 from gsf_data.visibility.range_image import MIN_RETURN_RANGE  # noqa: E402
 from gsf_data.visibility.visible_fraction import VisibilityConfig, frame_visibility  # noqa: E402
@@ -322,7 +325,7 @@ def main() -> None:
     world = log.world(frame_id)
     world_from_ego = log.scene.world_from_ego(log.time(frame_id))
     scan = simulate_scan(
-        spec.lidar, world, world_from_ego @ EGO_FROM_ROOF_LIDAR, stream_key(0, "bench"), 0
+        ROOF.model, world, world_from_ego @ ROOF.ego_from_sensor, stream_key(0, "bench"), 0
     )
     boxes = log.boxes(frame_id, scan)
     if len(boxes) < NUM_BOXES:

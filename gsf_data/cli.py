@@ -122,6 +122,15 @@ def _echo_summary(dataset: Path, *, as_json: bool) -> None:
     help="Whole logs dealt to splits by these ratios, from the seed; every split gets a log "
     "once there are as many logs as splits.",
 )
+@click.option(
+    "--lidar",
+    "lidar_model",  # SynthSpec's field, so that its errors name this option
+    default="hd64",
+    show_default=True,
+    metavar="PRESET",
+    help="The LiDAR rig: hd64 (the paper's), kitti_hdl64e, nuscenes_hdl32e, av2_vlp32c "
+    "(two units), or a rig .toml file (docs/synthetic.md).",
+)
 @executor_options
 def synth_command(
     out: Path,
@@ -132,9 +141,11 @@ def synth_command(
     image_size: tuple[int, int] | None,
     image_format: str,
     splits: SplitRatios,
+    lidar_model: str,
     executor: Executor,
 ) -> None:
-    """Generate a synthetic multi-sensor dataset: 64-beam LiDAR, camera rig, exact boxes."""
+    """Generate a synthetic multi-sensor dataset: a LiDAR rig (the paper's 64 beams by
+    default), a camera rig, exact boxes."""
     from gsf_data.sim.synth_job import SynthSpec, synthesize
 
     width, height = (None, None) if image_size is None else image_size
@@ -148,6 +159,7 @@ def synth_command(
             image_height=height,
             image_encoding=image_format,
             splits=splits,
+            lidar_model=lidar_model,
         )
         manifest = synthesize(out, spec, executor=executor)
     click.echo(

@@ -12,9 +12,12 @@ from gsf_data.geometry.projection import project_points
 from gsf_data.geometry.se3 import inverse, transform_points
 from gsf_data.sim import meshes
 from gsf_data.sim.camera import render
-from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, HD64
+from gsf_data.sim.lidar_rig import load_lidar_rig
 from gsf_data.sim.scene import SIZE_RANGES
 from gsf_data.sim.synth_job import SyntheticLog, SynthSpec
+
+ROOF = load_lidar_rig("hd64").units[0]  # the paper's HD LiDAR on the roof
+HD64, EGO_FROM_ROOF_LIDAR = ROOF.model, ROOF.ego_from_sensor
 
 
 @pytest.fixture(scope="module")

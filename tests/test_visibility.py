@@ -17,7 +17,8 @@ from gsf_data.counter_rng import stream_key
 from gsf_data.errors import DatasetError
 from gsf_data.sim import meshes
 from gsf_data.sim.camera import camera_rig
-from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, HD64, simulate_scan
+from gsf_data.sim.lidar import simulate_scan
+from gsf_data.sim.lidar_rig import load_lidar_rig
 from gsf_data.sim.materials import Material
 from gsf_data.sim.road import RoadLayout
 from gsf_data.sim.scene import Actor, Scene, SurfaceSet
@@ -41,6 +42,9 @@ from gsf_data.visibility.visible_fraction import (
     box_visibility,
     frame_visibility,
 )
+
+ROOF = load_lidar_rig("hd64").units[0]  # the paper's HD LiDAR on the roof
+HD64, EGO_FROM_ROOF_LIDAR = ROOF.model, ROOF.ego_from_sensor
 
 GREY = np.array([0.5, 0.5, 0.5], np.float32)
 CAR = (4.5, 1.8, 1.5)

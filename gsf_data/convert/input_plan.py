@@ -142,11 +142,11 @@ def plan_inputs(
         )
     if labels is not None:
         check_labels(labels, [p.log_id for p in plans])
-    av2_logs = [Path(p.path) for p in plans if p.kind == "av2"]
-    if av2_logs:
+    av2_paths = [Path(p.path) for p in plans if p.kind == "av2"]
+    if av2_paths:
         from gsf_data.convert.sources.av2 import check_labelled_alike
 
-        check_labelled_alike(av2_logs)
+        check_labelled_alike(av2_paths)
     if sensor_file is not None and not any(p.kind == "pcd" for p in plans):
         raise ConversionError(
             f"{sensor_file}: a sensor file describes PCD/.bin scans; none of the inputs is one "

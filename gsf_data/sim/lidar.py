@@ -17,14 +17,13 @@ import numpy as np
 import numpy.typing as npt
 
 from gsf_data.counter_rng import normal, uniform
-from gsf_data.geometry.se3 import pose_from_xyz_yaw
 from gsf_data.sim.world import FrameWorld
 from gsf_data.store.lidar_scan import LidarScan
 
 
 @dataclass(frozen=True)
 class LidarModel:
-    """A named sensor preset.
+    """A spinning LiDAR's model (a unit of a preset rig, `sim.lidar_rig`).
 
     beam_elevations_deg: per ring, ascending (ring 0 lowest). azimuth_step_deg: column spacing.
     Ranges in metres. range_noise_std: Gaussian range noise (metres). dropout: probability
@@ -75,25 +74,6 @@ class LidarModel:
         ring = np.tile(np.arange(self.num_beams, dtype=np.int16), self.num_columns)
         azimuth_idx = np.repeat(column.astype(np.int32), self.num_beams)
         return directions.astype(np.float32), ring, azimuth_idx
-
-
-HD64 = LidarModel(
-    name="hd64",
-    beam_elevations_deg=tuple(np.round(np.linspace(-24.8, 2.0, 64), 6)),
-    azimuth_step_deg=0.2,
-    min_range=1.0,
-    max_range=120.0,
-    range_noise_std=0.02,
-    dropout=0.01,
-    min_return=0.004,
-)
-"""The paper's HD LiDAR: 64 beams evenly from -24.8 to +2 deg, 0.2 deg columns (1800),
-120 m range, 2 cm range noise; at most 115,200 points per scan."""
-
-LIDAR_PRESETS = {HD64.name: HD64}
-
-# Roof mount: the sensor sits 1.85 m above the ego origin (on the ground), level with it.
-EGO_FROM_ROOF_LIDAR = pose_from_xyz_yaw(0.0, 0.0, 1.85, 0.0)
 
 
 def simulate_scan(

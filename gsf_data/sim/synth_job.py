@@ -23,7 +23,8 @@ from gsf_data.jobs.job_output import as_json
 from gsf_data.jobs.shard_jobs import Executor, Tick
 from gsf_data.jobs.writing_job import OutputClaim, OutputDescription, run_writing_job
 from gsf_data.sim.camera import CameraModel, camera_rig, render
-from gsf_data.sim.lidar import EGO_FROM_ROOF_LIDAR, LIDAR_PRESETS, LidarModel, simulate_scan
+from gsf_data.sim.lidar import simulate_scan
+from gsf_data.sim.lidar_rig import DEFAULT_RIG, LidarRig, load_lidar_rig
 from gsf_data.sim.scene import Scene, SurfaceSet, generate_scene
 from gsf_data.sim.world import FrameWorld
 from gsf_data.store.boxes import Boxes
@@ -43,7 +44,6 @@ from gsf_data.store.splits import (
 from gsf_data.store.tables import calibration_table
 
 COMMAND = "gsf-data synth"
-LIDAR_NAME = "lidar_top"
 DEFAULT_IMAGE_SIZE = {"panoramic": (320, 180), "stereo": (384, 180), "none": (0, 0)}
 LOG_EPOCH_NS = 1_700_000_000 * 10**9  # first log's start; later logs start an hour apart
 
@@ -59,7 +59,7 @@ class SynthSpec:
     image_width: int | None = None  # None: the rig's default
     image_height: int | None = None
     image_encoding: str = "jpeg"
-    lidar_model: str = "hd64"
+    lidar_model: str = DEFAULT_RIG  # a LiDAR preset's name (sim.lidar_rig) or a rig .toml
     frame_interval_s: float = 0.1
     splits: SplitRatios = DEFAULT_SPLIT_RATIOS  # whole logs dealt by `assign_log_splits`
     box_range: float = 120.0  # boxes for actors within this ground distance of the ego (m)
@@ -71,11 +71,7 @@ class SynthSpec:
             )
         if self.rig not in DEFAULT_IMAGE_SIZE:
             raise ValueError(f"synth: unknown rig {self.rig!r}: expected panoramic, stereo or none")
-        if self.lidar_model not in LIDAR_PRESETS:
-            raise ValueError(
-                f"synth: unknown LiDAR preset {self.lidar_model!r}: "
-                f"expected one of {sorted(LIDAR_PRESETS)}"
-            )
+        load_lidar_rig(self.lidar_model)  # a GsfError naming the preset or the file's key
         if self.image_encoding not in ("png", "jpeg"):
             raise ValueError(
                 f"synth: image encoding must be png or jpeg, got {self.image_encoding!r}"
@@ -91,8 +87,8 @@ class SynthSpec:
         return (self.image_width or width, self.image_height or height)
 
     @property
-    def lidar(self) -> LidarModel:
-        return LIDAR_PRESETS[self.lidar_model]
+    def lidar_rig(self) -> LidarRig:
+        return load_lidar_rig(self.lidar_model)
 
     @property
     def cameras(self) -> list[CameraModel]:
@@ -120,21 +116,22 @@ class SyntheticLog:
             for a in self.scene.actors
         ]
         self.cameras = spec.cameras
+        self.rig = spec.lidar_rig
 
     def calibration(self) -> list[SensorCalibration]:
-        lidar = self.spec.lidar
         calibrations = [
             SensorCalibration(
-                sensor=LIDAR_NAME,
+                sensor=unit.name,
                 kind="lidar",
-                model=lidar.name,
-                ego_from_sensor=EGO_FROM_ROOF_LIDAR,
-                beam_elevations=lidar.beam_elevations,
-                azimuth_step=lidar.azimuth_step,
-                min_range=lidar.min_range,
-                max_range=lidar.max_range,
+                model=unit.model.name,
+                ego_from_sensor=unit.ego_from_sensor,
+                beam_elevations=unit.model.beam_elevations,
+                azimuth_step=unit.model.azimuth_step,
+                min_range=unit.model.min_range,
+                max_range=unit.model.max_range,
                 intensity_units="reflectance",  # the world's materials are reflectances
             )
+            for unit in self.rig.units
         ]
         for cam in self.cameras:
             calibrations.append(
@@ -167,13 +164,16 @@ class SyntheticLog:
         t, stamp = self.time(frame_id), self.timestamp_ns(frame_id)
         world = self.world(frame_id)
         world_from_ego = self.scene.world_from_ego(t)
-        scan = simulate_scan(
-            spec.lidar,
-            world,
-            world_from_ego @ EGO_FROM_ROOF_LIDAR,
-            stream_key(spec.seed, self.log_id, frame_id, LIDAR_NAME),
-            stamp,
-        )
+        scans = {
+            unit.name: simulate_scan(
+                unit.model,
+                world,
+                world_from_ego @ unit.ego_from_sensor,
+                stream_key(spec.seed, self.log_id, frame_id, unit.name),
+                stamp,
+            )
+            for unit in self.rig.units
+        }
         images = {
             cam.name: CameraImage.from_array(
                 r.image, timestamp_ns=stamp, encoding=spec.image_encoding
@@ -188,13 +188,14 @@ class SyntheticLog:
             timestamp_ns=stamp,
             split=spec.split(self.index),
             world_from_ego=world_from_ego,
-            lidar={LIDAR_NAME: scan},
+            lidar=scans,
             camera=images,
-            boxes=self.boxes(frame_id, scan),
+            boxes=self.boxes(frame_id, scans),
         )
 
-    def boxes(self, frame_id: int, scan: LidarScan) -> Boxes:
-        """Exact boxes (ego frame) of the actors within box_range, with their point counts."""
+    def boxes(self, frame_id: int, scans: dict[str, LidarScan]) -> Boxes:
+        """Exact boxes (ego frame) of the actors within box_range, with their point counts
+        per LiDAR of the rig."""
         t = self.time(frame_id)
         ego_from_world = inverse(self.scene.world_from_ego(t))
         poses = [ego_from_world @ a.world_from_object(t) for a in self.scene.actors]
@@ -205,15 +206,22 @@ class SyntheticLog:
         near = np.hypot(centres[:, 0], centres[:, 1]) <= self.spec.box_range
         actors = [a for a, n in zip(self.scene.actors, near, strict=True) if n]
         yaw = np.array([yaw_of(p) for p, n in zip(poses, near, strict=True) if n])
-        points_ego = transform_points(EGO_FROM_ROOF_LIDAR, scan.xyz.astype(np.float64))
-        counts = count_points_in_boxes(points_ego, centres[near], sizes[near], yaw)
+        counts = {
+            unit.name: count_points_in_boxes(
+                transform_points(unit.ego_from_sensor, scans[unit.name].xyz.astype(np.float64)),
+                centres[near],
+                sizes[near],
+                yaw,
+            )
+            for unit in self.rig.units
+        }
         return Boxes.create(
             track_id=np.array([a.track_id for a in actors], dtype=object),
             category=np.array([a.category for a in actors], dtype=object),
             centres=centres[near],
             dims=sizes[near],
             yaw=yaw,
-            num_lidar_points_by_sensor={LIDAR_NAME: counts},
+            num_lidar_points_by_sensor=counts,
         )
 
     def frames(self) -> Iterator[Frame]:
@@ -242,15 +250,16 @@ def synth_shard(root: Path, spec: SynthSpec, index: int, tick: Tick | None = Non
 
 def sensor_info(spec: SynthSpec) -> dict[str, dict[str, dict[str, Any]]]:
     """The manifest's sensor summary of a synthetic dataset."""
-    lidar = spec.lidar
     return {
         "lidar": {
-            LIDAR_NAME: {
-                "model": lidar.name,
-                "beams": lidar.num_beams,
-                "azimuth_step_deg": lidar.azimuth_step_deg,
-                "max_range": lidar.max_range,
+            unit.name: {
+                "model": unit.model.name,
+                "preset": spec.lidar_model,
+                "beams": unit.model.num_beams,
+                "azimuth_step_deg": unit.model.azimuth_step_deg,
+                "max_range": unit.model.max_range,
             }
+            for unit in spec.lidar_rig.units
         },
         "camera": {
             cam.name: {
