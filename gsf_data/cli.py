@@ -339,9 +339,17 @@ def simulate_lidar_command(
     is_flag=True,
     help="With --by-range: count every box, not only those marked valid (fair to score).",
 )
+@click.option(
+    "--min-points",
+    default=0,
+    show_default=True,
+    type=NON_NEGATIVE_INT,
+    help="With --by-range: count only boxes with at least this many points.",
+)
 @requires("bin_m", "by_range")
 @requires("max_range", "by_range")
 @requires("all_boxes", "by_range")
+@requires("min_points", "by_range")
 def lidar_stats_command(
     dataset: Path,
     lidar: str | None,
@@ -351,6 +359,7 @@ def lidar_stats_command(
     bin_m: float,
     max_range: float,
     all_boxes: bool,
+    min_points: int,
 ) -> None:
     """The paper's LiDAR table: angular step, beams, max points/scan, points per object; with
     --by-range, points per object by range bin and category, for comparing datasets."""
@@ -372,6 +381,7 @@ def lidar_stats_command(
             bin_m=bin_m,
             max_range=max_range,
             valid_only=not all_boxes,
+            min_points=min_points,
         )
         if as_json:
             click.echo(strict_json.dumps([c.to_json() for c in cells], f"{dataset} (by range)"))

@@ -73,7 +73,7 @@ def test_synthetic_scans_have_the_presets_beams_and_step(tmp_path: Path, preset:
         # together the upright and the inverted unit see from -25 to +25 deg in the ego frame
         down = frame.lidar["down_lidar"]
         ego = transform_points(rig.unit("down_lidar").ego_from_sensor, down.xyz.astype(float))
-        up_in_ego = np.degrees(np.arctan2(ego[:, 2] - 1.52, np.hypot(ego[:, 0], ego[:, 1])))
+        up_in_ego = np.degrees(np.arctan2(ego[:, 2] - 1.85, np.hypot(ego[:, 0], ego[:, 1])))
         assert up_in_ego.max() > 20  # its -25 deg beam looks 25 deg up
         boxes = frame.boxes
         assert boxes is not None and set(boxes.num_lidar_points_by_sensor) == {

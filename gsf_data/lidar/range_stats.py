@@ -50,12 +50,15 @@ def points_by_range(
     bin_m: float = 10.0,
     max_range: float = 80.0,
     valid_only: bool = True,
+    min_points: int = 0,
 ) -> list[RangeRow]:
     """Rows per sensor (and "all" for a dataset of several LiDARs), category and range bin
     with at least one object, in that order.
 
     categories: those to report (default every category present); valid_only: only boxes
-    marked valid (fair to score) when True, every box otherwise.
+    marked valid (fair to score) when True, every box otherwise; min_points: only boxes with
+    at least this many points (in the row's LiDAR; real datasets label few objects no
+    return reached, a synthetic world boxes every actor).
     """
     if "boxes" not in ds.components:
         return []
@@ -79,6 +82,7 @@ def points_by_range(
             mine = keep & (boxes.category == category)
             for b in range(len(edges) - 1):
                 values = per_box[mine & (bins == b)].astype(np.float64)
+                values = values[values >= min_points]
                 if len(values) == 0:
                     continue
                 q1, median, q3 = np.percentile(values, [25, 50, 75])
