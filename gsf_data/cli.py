@@ -131,6 +131,38 @@ def _echo_summary(dataset: Path, *, as_json: bool) -> None:
     help="The LiDAR rig: hd64 (the paper's), kitti_hdl64e, nuscenes_hdl32e, av2_vlp32c "
     "(two units), or a rig .toml file (docs/synthetic.md).",
 )
+@click.option(
+    "--lanes",
+    default=2,
+    show_default=True,
+    type=click.IntRange(1, 6),
+    help="Driving lanes each way (3.5 m each; the street is 2 x (lanes x 3.5 + 2.5 parking + "
+    "3.5 sidewalk) metres between the facades' sidewalks).",
+)
+@click.option(
+    "--parked-share",
+    default=0.7,
+    show_default=True,
+    type=finite_float(0.0, 1.0),
+    metavar="F",
+    help="Share of curb slots (one every 6.5-10 m per side) with a parked vehicle.",
+)
+@click.option(
+    "--traffic-gap",
+    default="12,45",
+    show_default=True,
+    type=CommaList(finite_float(6.0, 1000.0)),
+    metavar="MIN,MAX",
+    help="Gap range between moving vehicles in a lane, metres.",
+)
+@click.option(
+    "--car-height",
+    default="1.4,1.9",
+    show_default=True,
+    type=CommaList(finite_float(0.8, 3.0)),
+    metavar="MIN,MAX",
+    help="Height range of cars, metres.",
+)
 @executor_options
 def synth_command(
     out: Path,
@@ -142,14 +174,28 @@ def synth_command(
     image_format: str,
     splits: SplitRatios,
     lidar_model: str,
+    lanes: int,
+    parked_share: float,
+    traffic_gap: tuple[float, ...],
+    car_height: tuple[float, ...],
     executor: Executor,
 ) -> None:
     """Generate a synthetic multi-sensor dataset: a LiDAR rig (the paper's 64 beams by
     default), a camera rig, exact boxes."""
+    from gsf_data.sim.scene import SceneParams
     from gsf_data.sim.synth_job import SynthSpec, synthesize
 
     width, height = (None, None) if image_size is None else image_size
+    for name, pair in (("--traffic-gap", traffic_gap), ("--car-height", car_height)):
+        if len(pair) != 2 or pair[0] > pair[1]:
+            raise click.UsageError(f"{name}: expected MIN,MAX with MIN <= MAX, got {pair}")
     with user_errors(ValueError):
+        scene = SceneParams(
+            lanes_per_direction=lanes,
+            parked_share=parked_share,
+            traffic_gap_m=(traffic_gap[0], traffic_gap[1]),
+            car_height_m=(car_height[0], car_height[1]),
+        )
         spec = SynthSpec(
             logs=logs,
             frames=frames,
@@ -160,6 +206,7 @@ def synth_command(
             image_encoding=image_format,
             splits=splits,
             lidar_model=lidar_model,
+            scene=scene,
         )
         manifest = synthesize(out, spec, executor=executor)
     click.echo(

@@ -133,7 +133,8 @@ def _unit(table: Any, where: str) -> LidarUnit:
         )
     pose = np.eye(4)
     # roll, pitch, yaw about the ego's fixed x, y, z axes, in that order
-    pose[:3, :3] = Rotation.from_euler("xyz", rpy, degrees=True).as_matrix()
+    # + 0.0: no negative zeros, so a level mount's calibration is the identity bit for bit
+    pose[:3, :3] = Rotation.from_euler("xyz", rpy, degrees=True).as_matrix() + 0.0
     pose[:3, 3] = translation
     model = LidarModel(
         name=str(table.get("model", table["name"])),

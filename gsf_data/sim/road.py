@@ -1,7 +1,8 @@
 """The street layout of a synthetic log and the ground's materials and texture.
 
-World frame: a main road runs along x centred on y = 0 (two lanes each way, right-hand
-traffic); an optional cross road runs along y at x = `crossing_x`. Everything is flat (z = 0).
+World frame: a main road runs along x centred on y = 0 (`lanes_per_direction` lanes each
+way, two by default, right-hand traffic); an optional cross road of the same width runs along
+y at x = `crossing_x`. Everything is flat (z = 0).
 """
 
 from __future__ import annotations
@@ -15,8 +16,6 @@ from gsf_data.sim.materials import Material
 LANE_WIDTH = 3.5
 LANES_PER_DIRECTION = 2
 PARKING_WIDTH = 2.5
-# asphalt from the centre line to the curb: driving lanes, then a parking lane
-ROAD_HALF_WIDTH = LANE_WIDTH * LANES_PER_DIRECTION + PARKING_WIDTH
 SIDEWALK_WIDTH = 3.5
 MARKING_WIDTH = 0.15
 DASH_LENGTH, DASH_PERIOD = 3.0, 9.0
@@ -24,51 +23,58 @@ DASH_LENGTH, DASH_PERIOD = 3.0, 9.0
 
 @dataclass(frozen=True)
 class RoadLayout:
-    """crossing_x: x (metres) of the cross road's centre line, or None for a straight street.
+    """crossing_x: x (metres) of the cross road's centre line, or None for a straight street;
+    lanes_per_direction: driving lanes each way.
 
-    Across the main road from y = 0: two driving lanes, a parking lane, the curb at
-    ROAD_HALF_WIDTH, a sidewalk, then the building line.
+    Across the main road from y = 0: the driving lanes, a parking lane, the curb at
+    `half_width`, a sidewalk, then the building line.
     """
 
     crossing_x: float | None
+    lanes_per_direction: int = LANES_PER_DIRECTION
+
+    @property
+    def half_width(self) -> float:
+        """Metres from the centre line to the curb: driving lanes, then a parking lane."""
+        return LANE_WIDTH * self.lanes_per_direction + PARKING_WIDTH
+
+    @property
+    def building_line(self) -> float:
+        """Metres from the centre line to the facades (sidewalk plus a metre)."""
+        return self.half_width + SIDEWALK_WIDTH + 1.0
 
     def lane_centres(self) -> np.ndarray:
         """(2 * lanes,) y of each main-road lane centre; negative y drives towards +x."""
-        offsets = (np.arange(LANES_PER_DIRECTION) + 0.5) * LANE_WIDTH
+        offsets = (np.arange(self.lanes_per_direction) + 0.5) * LANE_WIDTH
         return np.concatenate([-offsets, offsets])
 
     def in_crossing(self, x: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """True where x lies within the cross road (plus its sidewalks and `margin` metres)."""
         if self.crossing_x is None:
             return np.zeros(np.shape(x), dtype=bool)
-        reach = ROAD_HALF_WIDTH + SIDEWALK_WIDTH + margin
+        reach = self.half_width + SIDEWALK_WIDTH + margin
         return np.asarray(np.abs(np.asarray(x) - self.crossing_x) < reach)
 
     def ground_material(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(N,) Material of the ground at world points (x, y) in metres."""
+        half = self.half_width
         ay = np.abs(y)
         material = np.full(x.shape, Material.GRASS, dtype=np.int8)
-        on_main = ay < ROAD_HALF_WIDTH
-        material[(ay >= ROAD_HALF_WIDTH) & (ay < ROAD_HALF_WIDTH + SIDEWALK_WIDTH)] = (
-            Material.SIDEWALK
-        )
+        on_main = ay < half
+        material[(ay >= half) & (ay < half + SIDEWALK_WIDTH)] = Material.SIDEWALK
         material[on_main] = Material.ASPHALT
         centre = ay < MARKING_WIDTH
-        edge = np.abs(ay - (ROAD_HALF_WIDTH - PARKING_WIDTH)) < MARKING_WIDTH / 2
+        edge = np.abs(ay - (half - PARKING_WIDTH)) < MARKING_WIDTH / 2
         dashed = (np.abs(ay - LANE_WIDTH) < MARKING_WIDTH / 2) & (
             np.mod(x, DASH_PERIOD) < DASH_LENGTH
         )
         if self.crossing_x is not None:
             ax = np.abs(x - self.crossing_x)
-            material[
-                (ax >= ROAD_HALF_WIDTH)
-                & (ax < ROAD_HALF_WIDTH + SIDEWALK_WIDTH)
-                & (ay >= ROAD_HALF_WIDTH)
-            ] = Material.SIDEWALK
-            cross = ax < ROAD_HALF_WIDTH
+            material[(ax >= half) & (ax < half + SIDEWALK_WIDTH) & (ay >= half)] = Material.SIDEWALK
+            cross = ax < half
             material[cross] = Material.ASPHALT
             # stop lines across the main road's lanes before the junction
-            stop = (np.abs(ax - ROAD_HALF_WIDTH - 1.0) < 0.25) & on_main
+            stop = (np.abs(ax - half - 1.0) < 0.25) & on_main
             material[stop] = Material.LANE_MARKING
             inside = cross & on_main
             centre &= ~inside

@@ -18,7 +18,6 @@ from gsf_data.sim.road import (
     LANE_WIDTH,
     LANES_PER_DIRECTION,
     PARKING_WIDTH,
-    ROAD_HALF_WIDTH,
     SIDEWALK_WIDTH,
     RoadLayout,
 )
@@ -43,8 +42,42 @@ CAR_PAINTS = np.array(
     dtype=np.float32,
 )
 TRUCK_SHARE = 0.08
-BUILDING_LINE = ROAD_HALF_WIDTH + SIDEWALK_WIDTH + 1.0
 SCENE_MARGIN = 140.0  # metres of street before the ego's start and past its end
+
+
+@dataclass(frozen=True)
+class SceneParams:
+    """The street statistics a user sets (`gsf-data synth --lanes ...`); the defaults are the
+    world every result in docs/results.md was made in.
+
+    lanes_per_direction: driving lanes each way (3.5 m each, plus a 2.5 m parking lane and a
+    3.5 m sidewalk per side); parked_share: the share of curb slots (one every 6.5-10 m per
+    side) holding a parked vehicle; traffic_gap_m: the gap range (metres, uniform) between
+    moving vehicles in a lane; pedestrians: their count range per log (uniform, inclusive
+    low, exclusive high); car_height_m: the height range of cars (metres, uniform).
+    """
+
+    lanes_per_direction: int = LANES_PER_DIRECTION
+    parked_share: float = 0.7
+    traffic_gap_m: tuple[float, float] = (12.0, 45.0)
+    pedestrians: tuple[int, int] = (8, 25)
+    car_height_m: tuple[float, float] = SIZE_RANGES["car"][2]
+
+    def __post_init__(self) -> None:
+        low_gap, high_gap = self.traffic_gap_m
+        low_height, high_height = self.car_height_m
+        if (
+            not 1 <= self.lanes_per_direction <= 6
+            or not 0.0 <= self.parked_share <= 1.0
+            or not 6.0 <= low_gap <= high_gap <= 1000.0
+            or not 0 <= self.pedestrians[0] < self.pedestrians[1] <= 1000
+            or not 0.8 <= low_height <= high_height <= 3.0
+        ):
+            raise ValueError(
+                f"synth: scene {self}: expected 1-6 lanes, a parked share in [0, 1], traffic "
+                "gaps 6 m <= low <= high, pedestrians 0 <= low < high and car heights within "
+                "0.8-3 m"
+            )
 
 
 @dataclass(frozen=True)
@@ -119,20 +152,26 @@ def _triple(values: Iterable[float]) -> tuple[float, float, float]:
     return (float(a), float(b), float(c))
 
 
-def generate_scene(rng: np.random.Generator, duration: float, log_name: str) -> Scene:
-    """A random street scene for a log of `duration` seconds; all randomness comes from `rng`."""
+def generate_scene(
+    rng: np.random.Generator, duration: float, log_name: str, params: SceneParams | None = None
+) -> Scene:
+    """A random street scene for a log of `duration` seconds with the statistics `params`
+    (default SceneParams()); all randomness comes from `rng`."""
+    params = params or SceneParams()
     ego_speed = float(rng.uniform(5.0, 12.0))
-    ego_lane = -(float(rng.integers(LANES_PER_DIRECTION)) + 0.5) * LANE_WIDTH
+    ego_lane = -(float(rng.integers(params.lanes_per_direction)) + 0.5) * LANE_WIDTH
     travel = ego_speed * duration
     x_lo, x_hi = -SCENE_MARGIN, travel + SCENE_MARGIN
     crossing = float(rng.uniform(15.0, travel + 60.0)) if rng.random() < 0.6 else None
-    layout = RoadLayout(crossing)
+    layout = RoadLayout(crossing, params.lanes_per_direction)
+    half = layout.half_width
+    sizes = dict(SIZE_RANGES, car=(*SIZE_RANGES["car"][:2], params.car_height_m))
     ego = Actor("ego", "car", (4.7, 1.9, 1.6), 0.0, ego_lane, 0.0, ego_speed, (0.5, 0.5, 0.5))
 
     actors: list[Actor] = []
 
     def add(category: str, x: float, y: float, yaw: float, speed: float) -> None:
-        size = _triple(rng.uniform(*r) for r in SIZE_RANGES[category])
+        size = _triple(rng.uniform(*r) for r in sizes[category])
         colour = (
             CAR_PAINTS[rng.integers(len(CAR_PAINTS))]
             if category != "pedestrian"
@@ -153,30 +192,32 @@ def generate_scene(rng: np.random.Generator, duration: float, log_name: str) -> 
             clear_of_ego = abs(x - 0.0) > 12.0 or not np.isclose(lane_y, ego_lane)
             if clear_of_ego:
                 add(vehicle_category(), x, float(lane_y), heading, speed)
-            x += float(rng.uniform(12.0, 45.0))
+            x += float(rng.uniform(*params.traffic_gap_m))
 
     # parked vehicles along both curbs, none inside the junction
     for side in (-1.0, 1.0):
         x = x_lo
         while x < x_hi:
-            if rng.random() < 0.7 and not layout.in_crossing(np.array(x), margin=4.0):
+            if rng.random() < params.parked_share and not layout.in_crossing(
+                np.array(x), margin=4.0
+            ):
                 yaw = (0.0 if side < 0 else np.pi) + float(rng.normal(0.0, 0.04))
-                add(vehicle_category(), x, side * (ROAD_HALF_WIDTH - PARKING_WIDTH / 2), yaw, 0.0)
+                add(vehicle_category(), x, side * (half - PARKING_WIDTH / 2), yaw, 0.0)
             x += float(rng.uniform(6.5, 10.0))
 
     # queues waiting at the cross road's stop lines
     if crossing is not None:
         for side in (-1.0, 1.0):
-            y = side * (ROAD_HALF_WIDTH + 2.5)
+            y = side * (half + 2.5)
             for _ in range(int(rng.integers(0, 4))):
                 lane_x = crossing + side * LANE_WIDTH / 2
                 add("car", lane_x, y, -side * np.pi / 2, 0.0)
                 y += side * float(rng.uniform(6.0, 8.0))
 
     # pedestrians on the sidewalks, walking or standing
-    for _ in range(int(rng.integers(8, 25))):
+    for _ in range(int(rng.integers(*params.pedestrians))):
         side = rng.choice([-1.0, 1.0])
-        y = side * float(rng.uniform(ROAD_HALF_WIDTH + 0.8, ROAD_HALF_WIDTH + SIDEWALK_WIDTH - 0.6))
+        y = side * float(rng.uniform(half + 0.8, half + SIDEWALK_WIDTH - 0.6))
         walking = rng.random() < 0.7
         yaw = float(rng.choice([0.0, np.pi])) if walking else float(rng.uniform(-np.pi, np.pi))
         add(
@@ -205,19 +246,19 @@ def _structures(
                 depth, height = float(rng.uniform(8.0, 20.0)), float(rng.uniform(4.0, 25.0))
                 facade = rng.uniform(0.3, 0.85, 3).astype(np.float32)
                 mesh = meshes.building(length, depth, height).translated(
-                    (x + length / 2, side * (BUILDING_LINE + depth / 2), 0.0)
+                    (x + length / 2, side * (layout.building_line + depth / 2), 0.0)
                 )
                 parts.append(SurfaceSet.from_mesh(mesh, facade))
             x += length + float(rng.uniform(1.0, 10.0))
         x = x_lo
         while x < x_hi:
             if not layout.in_crossing(np.array(x)):
-                y = side * (ROAD_HALF_WIDTH + 0.5)
+                y = side * (layout.half_width + 0.5)
                 if rng.random() < 0.5:
                     mesh = meshes.pole(float(rng.uniform(5.0, 8.0)), arm_side=-side)
                 else:
                     mesh = meshes.tree(float(rng.uniform(4.0, 8.0)), float(rng.uniform(1.2, 2.5)))
-                    y = side * (ROAD_HALF_WIDTH + SIDEWALK_WIDTH - 0.3)
+                    y = side * (layout.half_width + SIDEWALK_WIDTH - 0.3)
                 parts.append(SurfaceSet.from_mesh(mesh.translated((x, y, 0.0)), grey))
             x += float(rng.uniform(15.0, 35.0))
     # the ground: one large quad; its material and texture come from the layout at the hit point

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -25,7 +25,7 @@ from gsf_data.jobs.writing_job import OutputClaim, OutputDescription, run_writin
 from gsf_data.sim.camera import CameraModel, camera_rig, render
 from gsf_data.sim.lidar import simulate_scan
 from gsf_data.sim.lidar_rig import DEFAULT_RIG, LidarRig, load_lidar_rig
-from gsf_data.sim.scene import Scene, SurfaceSet, generate_scene
+from gsf_data.sim.scene import Scene, SceneParams, SurfaceSet, generate_scene
 from gsf_data.sim.world import FrameWorld
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.camera_image import CameraImage
@@ -63,6 +63,7 @@ class SynthSpec:
     frame_interval_s: float = 0.1
     splits: SplitRatios = DEFAULT_SPLIT_RATIOS  # whole logs dealt by `assign_log_splits`
     box_range: float = 120.0  # boxes for actors within this ground distance of the ego (m)
+    scene: SceneParams = field(default_factory=SceneParams)  # the streets' statistics
 
     def __post_init__(self) -> None:
         if self.logs < 1 or self.frames < 1:
@@ -110,7 +111,9 @@ class SyntheticLog:
         self.index = index
         self.log_id = spec.log_id(index)
         rng = np.random.default_rng(np.random.SeedSequence([spec.seed, index]))
-        self.scene: Scene = generate_scene(rng, spec.frames * spec.frame_interval_s, self.log_id)
+        self.scene: Scene = generate_scene(
+            rng, spec.frames * spec.frame_interval_s, self.log_id, spec.scene
+        )
         self.actor_surfaces = [
             SurfaceSet.from_mesh(a.mesh(), np.asarray(a.colour, np.float32))
             for a in self.scene.actors

@@ -12,6 +12,7 @@ from gsf_data.errors import DatasetError
 from gsf_data.store import component as comp
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.manifest import MANIFEST_FILE
+from gsf_data.store.scene_stats import format_scene, scene_statistics
 
 
 def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
@@ -23,7 +24,9 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
     Keys: path, format, version, parent, num_frames, splits, logs, shards, lidar
     ({sensor: scans, points_per_scan min/mean/max, invalid_dropped}), camera ({sensor: images,
     resolutions {"WxH": count}, encodings}), boxes (count, valid, per_category,
-    mean_num_lidar_points) or None, components ({name: files, bytes, source}).
+    mean_num_lidar_points) or None, scene (`scene_stats.scene_statistics`: tracks parked and
+    moving, densities, occlusion, a synthetic spec's scene settings) or None, components
+    ({name: files, bytes, source}).
     """
     # loaded here, not with the module: every gsf-data command imports this one (~0.05 s)
     import pyarrow.compute as pc
@@ -74,6 +77,7 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
             "per_category": dict(sorted(Counter(table.column("category").to_pylist()).items())),
             "mean_num_lidar_points": float(points.mean()) if len(points) else None,
         }
+    summary["scene"] = scene_statistics(ds)
     for name in ds.components:
         owner = ds.owner(name)
         files = owner.manifest.components[name]
@@ -144,6 +148,8 @@ def format_summary(summary: dict[str, Any]) -> str:
             f"boxes     {boxes['count']} ({boxes['valid']} valid; {per or 'none'}); mean LiDAR "
             f"points per box {'-' if mean is None else f'{mean:.1f}'}"
         )
+    if summary.get("scene") is not None:
+        lines += format_scene(summary["scene"])
     for name, info in summary["components"].items():
         source = "" if info["source"] == "this dataset" else f"  (from {info['source']})"
         lines.append(f"  {name:<24} {info['files']:>4} files {_human(info['bytes']):>10}{source}")
