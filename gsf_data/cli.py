@@ -136,8 +136,8 @@ def _echo_summary(dataset: Path, *, as_json: bool) -> None:
     default=2,
     show_default=True,
     type=click.IntRange(1, 6),
-    help="Driving lanes each way (3.5 m each; the street is 2 x (lanes x 3.5 + 2.5 parking + "
-    "3.5 sidewalk) metres between the facades' sidewalks).",
+    help="Driving lanes each way, 3.5 m each (facade to facade the street is 2 x (lanes x "
+    "3.5 + 2.5 parking + 3.5 sidewalk + 1) metres).",
 )
 @click.option(
     "--parked-share",

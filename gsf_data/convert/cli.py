@@ -52,7 +52,8 @@ from gsf_data.jobs.shard_jobs import Executor
     metavar="[INPUT=]SPLIT",
     help="The split of INPUT's frames (repeatable; a bare SPLIT sets every input's), e.g. "
     "--split a.mcap=train --split b.mcap=test; whole inputs, never part of one (default: the "
-    "topic map's split, train; KITTI: training/testing).",
+    "topic map's split, train; KITTI: training/testing; AV2: the log's train/val/test folder; "
+    "PCD: the sensor file's).",
 )
 @click.option(
     "--sensor-file",
