@@ -7,9 +7,11 @@ av2_vlp32c / the AV2 sweep): cars' LiDAR points by 10 m range bin (median, quart
 the number of cars behind each median, boxes with at least one point on both sides), the
 ratio sim / real and a flag where they differ by more than 1.5x with at least 5 cars on each
 side; then per scan the fill rate (returns over beams x columns), the share of returns in
-the lower, middle and upper third of the beams, and reflectance quantiles.
+the lower, middle and upper third of the beams, and reflectance quantiles; and a picture
+(--figure, docs/img/sim_vs_real.png) of each pair's returns per ring against its elevation
+and reflectance histograms.
 
-    .venv/bin/python scripts/sim_vs_real.py [--logs 6] [--frames 5] [--work DIR]
+    .venv/bin/python scripts/sim_vs_real.py [--logs 6] [--frames 5] [--work DIR] [--figure PNG]
 """
 
 from __future__ import annotations
@@ -97,14 +99,94 @@ def scan_summary(ds: Dataset, sensor: str) -> str:
     )
 
 
+def ring_fill(ds: Dataset, sensor: str) -> tuple[np.ndarray, np.ndarray]:
+    """(elevation deg, share of the ring's columns that returned) per ring of the first scan."""
+    frame = ds.frame(0)
+    scan, stats = frame.lidar[sensor], lidar_stats(ds, sensor)
+    columns = round(360 / (stats.angular_step_deg or stats.achieved_step_deg or 0.2))
+    elevation = np.degrees(np.arctan2(scan.z, np.hypot(scan.x, scan.y)))
+    assert scan.ring is not None
+    rings = np.unique(scan.ring)
+    # each ring at the median elevation of its far returns: a beam table may be absent
+    far = np.hypot(scan.x, scan.y) > 10
+    at = [
+        np.median(
+            elevation[(scan.ring == r) & far]
+            if np.any((scan.ring == r) & far)
+            else elevation[scan.ring == r]
+        )
+        for r in rings
+    ]
+    counts = np.array([np.sum(scan.ring == r) for r in rings]) / columns
+    return np.asarray(at), counts
+
+
+def reflectance(ds: Dataset, sensor: str) -> np.ndarray | None:
+    frame = ds.frame(0)
+    factor = frame.calibration[sensor].reflectance_factor
+    return None if factor is None else frame.lidar[sensor].intensity.astype(float) * factor
+
+
+def draw(
+    pairs: list[tuple[str, Dataset, Dataset, tuple[str, ...], tuple[str, ...]]], out: Path
+) -> None:
+    """Per pair: returns per ring against elevation, and reflectance histograms."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(pairs), 2, figsize=(11, 3.2 * len(pairs)), squeeze=False)
+    for row, (preset, real, sim, real_sensors, sim_sensors) in enumerate(pairs):
+        fill_ax, hist_ax = axes[row]
+        for name, ds, sensors, style in (
+            ("sim", sim, sim_sensors, "-"),
+            ("real", real, real_sensors, "--"),
+        ):
+            for sensor in sensors:
+                at, fill = ring_fill(ds, sensor)
+                fill_ax.plot(at, np.minimum(fill, 1.0), style, marker=".", label=f"{name} {sensor}")
+                values = reflectance(ds, sensor)
+                if values is not None:
+                    hist_ax.hist(
+                        np.clip(values, 0, 1),
+                        bins=50,
+                        range=(0, 1),
+                        histtype="step",
+                        density=True,
+                        linestyle=style,
+                        label=f"{name} {sensor}",
+                    )
+        fill_ax.set(
+            title=f"{preset}: returns per ring",
+            xlabel="ring elevation (deg)",
+            ylabel="share of columns returned",
+            ylim=(0, 1.05),
+        )
+        hist_ax.set(
+            title=f"{preset}: reflectance",
+            xlabel="intensity as reflectance",
+            ylabel="density",
+            yscale="log",
+        )
+        fill_ax.legend(fontsize=7)
+        hist_ax.legend(fontsize=7)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--logs", type=int, default=6)
     parser.add_argument("--frames", type=int, default=5)
     parser.add_argument("--work", type=Path, default=None)
+    parser.add_argument("--figure", type=Path, default=None, help="Write the picture here.")
     args = parser.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="sim_vs_real_"))
     summaries = []
+    drawn = []
     for preset, (relative, kind, real_sensors, sim_sensors) in PAIRS.items():
         source = DATA / relative
         if not source.exists():
@@ -116,6 +198,7 @@ def main() -> None:
         spec = SynthSpec(logs=args.logs, frames=args.frames, rig="none", lidar_model=preset)
         synthesize(sim_root, spec, progress=False)
         real, sim = Dataset.open(real_root), Dataset.open(sim_root)
+        drawn.append((preset, real, sim, real_sensors, sim_sensors))
         real_rows, sim_rows = car_rows(real, real_sensors), car_rows(sim, sim_sensors)
         frames = f"{len(real)} real, {len(sim)} synthetic frames"
         print(f"\n**{preset} against the real {kind} data ({frames})**\n")
@@ -145,6 +228,9 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(summaries))
+    if args.figure is not None:
+        draw(drawn, args.figure)
+        print(f"\nwrote {args.figure}")
 
 
 if __name__ == "__main__":

@@ -66,3 +66,21 @@ def test_bad_scene_options_are_usage_errors(tmp_path: Path) -> None:
         main, ["synth", "--out", str(tmp_path / "x"), "--traffic-gap", "40,12"]
     )
     assert result.exit_code == 2 and "--traffic-gap: expected MIN,MAX" in result.output
+
+
+def test_the_default_scene_is_recorded_as_before(tmp_path: Path) -> None:
+    """A default scene is left out of the recorded spec, so a dataset made before scenes
+    could be set (the same world) is still the finished output of the same command."""
+    import json
+
+    runner = CliRunner()
+    args = ["synth", "--out", str(tmp_path / "ds"), "--logs", "1", "--frames", "1", "--rig", "none"]
+    assert runner.invoke(main, args).exit_code == 0
+    manifest = json.loads((tmp_path / "ds" / "manifest.json").read_text())
+    assert "scene" not in manifest["provenance"]["spec"]
+    again = runner.invoke(main, args)
+    assert again.exit_code == 0, again.output
+    info = runner.invoke(main, ["info", str(tmp_path / "ds")])
+    assert "scene     settings: the defaults" in info.output
+    changed = runner.invoke(main, [*args, "--lanes", "3"])
+    assert changed.exit_code != 0 and "scene" in changed.output

@@ -276,6 +276,15 @@ def sensor_info(spec: SynthSpec) -> dict[str, dict[str, dict[str, Any]]]:
     }
 
 
+def recorded_spec(spec: SynthSpec) -> dict[str, Any]:
+    """The spec as the output's claim and provenance record it: the default scene is left
+    out, so datasets made before the scene could be set (the same world) still match."""
+    recorded: dict[str, Any] = as_json(dataclasses.asdict(spec))
+    if spec.scene == SceneParams():
+        del recorded["scene"]
+    return recorded
+
+
 def synthesize(
     out: Path | str,
     spec: SynthSpec,
@@ -294,7 +303,7 @@ def synthesize(
     root = Path(out)
     return run_writing_job(
         root,
-        OutputClaim(COMMAND, as_json(dataclasses.asdict(spec))),
+        OutputClaim(COMMAND, recorded_spec(spec)),
         [shard_name(i) for i in range(spec.logs)],
         partial(synth_shard, root, spec),
         lambda _: OutputDescription(sensor_info(spec), {"seed": spec.seed}),

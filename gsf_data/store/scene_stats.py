@@ -95,8 +95,12 @@ def scene_statistics(ds: Dataset) -> dict[str, Any] | None:
     visibility = boxes.column("visibility").to_numpy(zero_copy_only=False).astype(np.float64)
     known = np.isfinite(visibility)
     occluded = float(np.mean(visibility[known] < OCCLUDED_BELOW)) if known.any() else None
-    spec = ds.manifest.provenance.get("spec")
-    settings = spec.get("scene") if isinstance(spec, dict) else None
+    provenance = ds.manifest.provenance
+    spec = provenance.get("spec")
+    settings = None
+    if provenance.get("command") == "gsf-data synth" and isinstance(spec, dict):
+        # synth records only a scene that differs from its defaults
+        settings = spec.get("scene", "the defaults (synthetic.md, Scene settings)")
     return {
         "tracks": dict(sorted(tracks.items())),
         "occluded_share": occluded,
@@ -108,8 +112,10 @@ def format_scene(stats: dict[str, Any]) -> list[str]:
     """Lines of `gsf-data info`."""
     lines = []
     settings = stats["settings"]
-    if settings:
+    if isinstance(settings, dict):
         lines.append("scene     settings: " + ", ".join(f"{k} {v}" for k, v in settings.items()))
+    elif settings:
+        lines.append(f"scene     settings: {settings}")
     parts = []
     for category, t in stats["tracks"].items():
         parked = "" if t["parked_share"] is None else f", {100 * t['parked_share']:.0f} % parked"
