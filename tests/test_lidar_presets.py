@@ -105,3 +105,14 @@ def test_a_rig_file_of_ones_own(tmp_path: Path) -> None:
     assert ds.lidar_sensors == ("puck",)
     cal = ds.calibration(ds.log_ids[0])["puck"]
     np.testing.assert_allclose(np.rad2deg(cal.beam_elevations), np.arange(-15, 16, 2))
+
+
+def test_mount_angles_are_fixed_axis_roll_pitch_yaw() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from gsf_data.sim.lidar_rig import rotation_from_rpy
+
+    for rpy in ([0.0, 0.0, 0.0], [-179.93, -0.04, -11.56], [10.0, 20.0, 30.0]):
+        expected = Rotation.from_euler("xyz", rpy, degrees=True).as_matrix()
+        np.testing.assert_allclose(rotation_from_rpy(*np.deg2rad(rpy)), expected, atol=1e-12)
+    assert not np.signbit(rotation_from_rpy(0.0, 0.0, 0.0)).any()  # no -0.0 in the identity

@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from gsf_data.errors import GsfError
 from gsf_data.sim.lidar import LidarModel
@@ -102,6 +101,18 @@ def load_lidar_rig(name: str) -> LidarRig:
     return LidarRig(Path(name).stem, str(data.get("description", "")), built)
 
 
+def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """(3, 3) rotation by roll, pitch and yaw (radians) about the ego's fixed x, y and z axes,
+    in that order: Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    # + 0.0: no negative zeros, so a level mount's calibration is the identity bit for bit
+    rotation: np.ndarray = rz @ ry @ rx + 0.0
+    return rotation
+
+
 def _unit(table: Any, where: str) -> LidarUnit:
     if not isinstance(table, dict):
         raise GsfError(f"{where}: expected a table")
@@ -132,9 +143,7 @@ def _unit(table: Any, where: str) -> LidarUnit:
             "finite numbers, 0 < azimuth_step_deg <= 180 and 0 <= dropout < 1"
         )
     pose = np.eye(4)
-    # roll, pitch, yaw about the ego's fixed x, y, z axes, in that order
-    # + 0.0: no negative zeros, so a level mount's calibration is the identity bit for bit
-    pose[:3, :3] = Rotation.from_euler("xyz", rpy, degrees=True).as_matrix() + 0.0
+    pose[:3, :3] = rotation_from_rpy(*np.deg2rad(rpy))
     pose[:3, 3] = translation
     model = LidarModel(
         name=str(table.get("model", table["name"])),
