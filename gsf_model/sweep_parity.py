@@ -8,7 +8,9 @@ supervision from a sensor, so like encoders they may differ. Two runs on the sam
 different sensor sets must read the sensors they share through the same encoder: "adding
 vision" must leave the LiDAR encoder as it was. Runs with the same sensors compare encoders by
 design (stereo cost volume vs Raycast), and across datasets the sensor itself changes (HD vs
-LD LiDAR), and its encoder with it.
+LD LiDAR), and its encoder with it. Every camera encoder of a sweep reads its images through
+the same image featurizer (channels, blocks, out_channels, output_stride): the paper's stereo
+approaches share one, so a gap between them is the uplift's, not the featurizer's.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any, cast
 
 from gsf_model.backbone import HourglassConfig
 from gsf_model.config import ModelConfig, part_config
+from gsf_model.encoders.image_features import ImageFeatureConfig
 from gsf_model.heads import DETECTION_HEADS, HEADS, CentreHead
 
 # [train] settings that do not change what is learnt
@@ -86,7 +89,40 @@ def parity_problems(entries: Sequence[SweepEntry]) -> list[str]:
     for i, a in enumerate(entries):
         for b in entries[i + 1 :]:
             problems += _encoder_problems(a, b)
-    return problems
+    return problems + _featurizer_problems(entries)
+
+
+def image_featurizers(config: ModelConfig) -> list[tuple[str, dict[str, Any]]]:
+    """(encoder name, its image featurizer with every default filled in) of each camera
+    encoder (one with `cameras`) of a config."""
+    return [
+        (
+            str(e["name"]),
+            _resolved(
+                part_config(
+                    ImageFeatureConfig,
+                    e.get("features", {}),
+                    f"{config.source}: encoder {e['name']}.features",
+                )
+            ),
+        )
+        for e in config.encoders
+        if "cameras" in e
+    ]
+
+
+def _featurizer_problems(entries: Sequence[SweepEntry]) -> list[str]:
+    """One line per camera encoder whose image featurizer differs from the sweep's first."""
+    found = [(entry.name, *f) for entry in entries for f in image_featurizers(entry.config)]
+    if not found:
+        return []
+    run, encoder, reference = found[0]
+    return [
+        f"runs {run!r} and {other!r} differ in their image featurizer (encoders {encoder!r} "
+        f"and {name!r}): {_difference(reference, features)}"
+        for other, name, features in found[1:]
+        if features != reference
+    ]
 
 
 def _encoder_problems(a: SweepEntry, b: SweepEntry) -> list[str]:

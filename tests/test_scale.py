@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 from functools import partial
@@ -11,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from gsf_data.errors import DatasetError
-from gsf_data.jobs.job_output import as_json, claim_output
+from gsf_data.jobs.job_output import claim_output
 from gsf_data.jobs.shard_jobs import Executor, ShardJobError, run_shard_jobs
 from gsf_data.jobs.writing_job import recording_results
 from gsf_data.lidar.ld_job import simulate_lidar
@@ -19,6 +18,7 @@ from gsf_data.lidar.ld_simulation import LdSpec
 from gsf_data.sim.synth_job import (
     COMMAND,
     SynthSpec,
+    recorded_spec,
     sensor_info,
     synth_shard,
     synthesize,
@@ -135,7 +135,7 @@ def test_interrupted_ray_job_resumes_from_committed_shards(
     out = tmp_path / "resumed"
     # a driver that claimed the output, committed log 0 on the cluster (its job recorded its
     # result, as synthesize's jobs do), then died
-    claim_output(out, COMMAND, as_json(dataclasses.asdict(SPEC)))
+    claim_output(out, COMMAND, recorded_spec(SPEC))
     names = [shard_name(i) for i in range(SPEC.logs)]
     job = recording_results(out, names, partial(synth_shard, out, SPEC))
     run_shard_jobs(job, [0], executor=RAY, progress=False)

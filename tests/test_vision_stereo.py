@@ -8,6 +8,8 @@ import torch
 from vision_fixtures import stereo_dataset  # noqa: F401 (fixture)
 
 from gsf_data.store.dataset import Dataset
+from gsf_model.ablate import load_sweep, run_config
+from gsf_model.config import from_dict
 from gsf_model.encoders.image_features import ImageFeatureConfig
 from gsf_model.encoders.stereo_cost_volume import (
     StereoCostVolumeConfig,
@@ -17,6 +19,7 @@ from gsf_model.encoders.stereo_cost_volume import (
 from gsf_model.encoders.stereo_warp import stereo_baseline, warp_right_to_left
 from gsf_model.losses.depth import photometric_loss, ssim, supervised_depth_loss
 from gsf_model.primitives.space import CartesianSpace
+from gsf_model.sweep_parity import SweepEntry, image_featurizers, parity_problems
 
 
 def _shifted_pair(shift: int, channels: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
@@ -106,3 +109,61 @@ def test_cost_volume_encoder_on_a_synthetic_pair(stereo_dataset: Path) -> None: 
         assert set(aux) == ({"depth"} if loss == "supervised" else {"photometric", "smoothness"})
         sum(aux.values()).backward()
         assert encoder.depth_logits.weight.grad is not None
+
+
+def test_hourglass_and_monodepth2_cost_volume_on_a_synthetic_pair(
+    stereo_dataset: Path,  # noqa: F811
+) -> None:
+    """The hour-glass aggregation and the monodepth2 losses keep the plain encoder's Grid."""
+    torch.set_num_threads(1)
+    frame = Dataset.open(stereo_dataset).frame(0)
+    space = CartesianSpace((0.0, -9.6, -1.0), (19.2, 9.6, 3.0), (0.6, 0.6, 1.0))
+    features = ImageFeatureConfig(channels=(8, 8), blocks=(1, 1), out_channels=8)
+    shapes = []
+    for aggregation, loss in (("plain", "ssim_l1"), ("hourglass", "monodepth2")):
+        torch.manual_seed(0)
+        config = StereoCostVolumeConfig(
+            features=features,
+            depth=(2.0, 30.0, 7),  # an odd plane count: the hour-glass pads and crops
+            volume_channels=6,
+            volume_layers=1,
+            aggregation=aggregation,  # type: ignore[arg-type]
+            hourglass_stacks=2,
+            depth_loss="unsupervised",
+            unsupervised_loss=loss,  # type: ignore[arg-type]
+            loss_scales=3,
+        )
+        encoder = StereoCostVolumeEncoder(space, config)
+        prepare = encoder.make_input()
+        sample = prepare.prepare(frame)
+        grid = encoder(prepare.collate([sample, sample]))
+        shapes.append(grid.features.shape)
+        aux = encoder.auxiliary_losses()
+        assert set(aux) == {"photometric", "smoothness"}
+        assert all(bool(torch.isfinite(v)) for v in aux.values())
+        (sum(aux.values()) + grid.features.mean()).backward()
+        assert encoder.depth_logits.weight.grad is not None
+        assert encoder.features.stem[0].weight.grad is not None
+    assert shapes[0] == shapes[1] == (2, 7, *space.shape)
+
+
+@pytest.mark.parametrize("tiny", [False, True], ids=["full", "tiny"])
+def test_every_stereo_approach_shares_one_image_featurizer(tiny: bool) -> None:
+    """The paper's stereo approaches share one image featurizer: every camera encoder of the
+    stereo sweep's configs (cost volume, Raycast stereo, Raycast mono) has the same one, and
+    parity reports a run whose featurizer differs."""
+    sweep = load_sweep("stereo").tiny() if tiny else load_sweep("stereo")
+    entries = [SweepEntry(r.name, r.dataset, run_config(sweep, r, {})) for r in sweep.runs]
+    featurizers = [f for e in entries for _, f in image_featurizers(e.config)]
+    assert len(featurizers) == len(entries) == 5
+    assert all(f == featurizers[0] for f in featurizers), featurizers
+    assert parity_problems(entries) == []
+    first = entries[0].config
+    encoder = {
+        **first.encoders[0],
+        "features": {**first.encoders[0]["features"], "out_channels": 8},
+    }
+    narrow = from_dict({**first.raw, "encoders": [encoder]}, "narrow.toml")
+    problems = parity_problems([*entries[1:], SweepEntry("narrow", "stereo", narrow)])
+    assert len(problems) == 1 and "image featurizer" in problems[0]
+    assert "'narrow'" in problems[0] and "out_channels" in problems[0]

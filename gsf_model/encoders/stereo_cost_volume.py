@@ -4,14 +4,17 @@ Left and right images go through the shared featurizer. For each depth plane the
 features are warped to the left view by that plane's disparity (fx * baseline / depth, the
 baseline read from calibration); left features, warped right features and their correlation
 form a (N, 2C + 1, D, h, w) volume over a FrustumSpace of the left camera. 3D convolutions
-aggregate it; a 1-channel 3D conv gives per-plane depth logits, whose softmax is the depth
-distribution (expected depth = soft-argmin). The frustum Grid (aggregated features weighted
-by that distribution, plus the distribution itself) is SpaceWarped into the encoder's
-CartesianSpace.
+aggregate it ("aggregation": "plain", volume_layers conv layers, or "hourglass", a DSGN-style
+stacked 3D hour-glass, see encoders/hourglass.py); a 1-channel 3D conv gives per-plane depth
+logits, whose softmax is the depth distribution (expected depth = soft-argmin). The frustum
+Grid (aggregated features weighted by that distribution, plus the distribution itself) is
+SpaceWarped into the encoder's CartesianSpace.
 
 Auxiliary depth ("depth_loss"): "supervised" (smooth L1 against the LiDAR projected into the
 left image), "unsupervised" (photometric reconstruction of the left image from the right one,
-SSIM + L1, with edge-aware smoothness) or "none".
+SSIM + L1, with edge-aware smoothness) or "none". "unsupervised_loss" picks the unsupervised
+loss: "ssim_l1" (one scale, every pixel inside the right view scored) or "monodepth2"
+(losses/photometric.py: per-pixel minimum reprojection, auto-masking, multi-scale).
 """
 
 from __future__ import annotations
@@ -27,13 +30,15 @@ from torch import nn
 
 from gsf_data.geometry.se3 import inverse
 from gsf_data.store.frame import Frame
-from gsf_model.config import part_config
+from gsf_model.config import ConfigError, part_config
 from gsf_model.encoders.base import Encoder
 from gsf_model.encoders.camera_input import CameraImagesInput
+from gsf_model.encoders.hourglass import HourglassAggregation
 from gsf_model.encoders.image_features import ImageFeatureConfig, ImageFeatureNet
 from gsf_model.encoders.raycast_encoder import check_image_size
 from gsf_model.encoders.stereo_warp import disparity_of_depth, stereo_baseline, warp_right_to_left
 from gsf_model.losses.depth import photometric_loss, smoothness_loss, supervised_depth_loss
+from gsf_model.losses.photometric import stereo_multiscale_losses
 from gsf_model.primitives.camera import PinholeCamera, scale_intrinsics
 from gsf_model.primitives.frustum_space import FrustumSpace, uniform_depth_bins
 from gsf_model.primitives.grid import Grid
@@ -43,6 +48,8 @@ from gsf_model.primitives.space_warp import space_warp
 
 DepthLoss = Literal["supervised", "unsupervised", "none"]
 DEPTH_LOSSES: tuple[DepthLoss, ...] = get_args(DepthLoss)
+Aggregation = Literal["plain", "hourglass"]
+UnsupervisedLoss = Literal["ssim_l1", "monodepth2"]
 
 
 def lidar_depth_image(
@@ -102,10 +109,15 @@ class StereoCostVolumeConfig:
 
     cameras: (left, right) of a rectified pair; features: the shared image featurizer's
     table; image_size: (W, H) pixels the images are resized to (None: native); depth: (min,
-    max, count) plane depths in metres; volume_channels / volume_layers: the 3D aggregation;
-    depth_loss: see the module; depth_sensor: the LiDAR giving supervised targets;
-    depth_loss_weight: the depth (or photometric) loss's weight; smoothness_weight: the
-    unsupervised smoothness term's.
+    max, count) plane depths in metres; aggregation: "plain" (volume_layers 3D conv layers
+    of volume_channels) or "hourglass" (volume_layers stem layers of volume_channels, then
+    hourglass_stacks residual 3D hour-glass stacks of that width); depth_loss: see the
+    module; depth_sensor: the LiDAR giving supervised targets; depth_loss_weight: the depth
+    (or photometric) loss's weight; smoothness_weight: the unsupervised smoothness term's;
+    unsupervised_loss: "ssim_l1" or "monodepth2", whose min_reprojection (per-pixel minimum
+    over the source views, else their mean), automask (mask pixels the unwarped right view
+    already matches at least as well) and loss_scales (scales of the multi-scale loss) apply
+    to it alone.
     """
 
     cameras: tuple[str, str] = ("stereo_left", "stereo_right")
@@ -114,10 +126,16 @@ class StereoCostVolumeConfig:
     depth: tuple[float, float, int] = (2.0, 60.0, 48)
     volume_channels: int = 32
     volume_layers: int = 2
+    aggregation: Aggregation = "plain"
+    hourglass_stacks: int = 1
     depth_loss: DepthLoss = "supervised"
     depth_sensor: str = "lidar_top"
     depth_loss_weight: float = 1.0
     smoothness_weight: float = 1e-3
+    unsupervised_loss: UnsupervisedLoss = "ssim_l1"
+    min_reprojection: bool = True
+    automask: bool = True
+    loss_scales: int = 1
 
 
 class StereoCostVolumeEncoder(Encoder):
@@ -154,18 +172,7 @@ class StereoCostVolumeEncoder(Encoder):
         self.depth_sensor = config.depth_sensor
         self.depth_loss_weight = float(config.depth_loss_weight)
         self.smoothness_weight = float(config.smoothness_weight)
-        c = self.features.out_channels
-        volume_channels = config.volume_channels
-        layers: list[nn.Module] = []
-        width = 2 * c + 1
-        for _ in range(int(config.volume_layers)):
-            layers += [
-                nn.Conv3d(width, volume_channels, 3, 1, 1, bias=False),
-                nn.BatchNorm3d(volume_channels),
-                nn.ReLU(inplace=True),
-            ]
-            width = volume_channels
-        self.aggregate = nn.Sequential(*layers)
+        self.aggregate, width = _aggregation(config, 2 * self.features.out_channels + 1)
         self.depth_logits = nn.Conv3d(width, 1, 3, 1, 1)
         self.out_channels = int(width) + 1
         self.register_buffer("_depths", torch.tensor(self.depth_bins), False)
@@ -178,6 +185,10 @@ class StereoCostVolumeEncoder(Encoder):
         if "space" not in table:
             raise ValueError(f"{where}: missing [space] table (range_min, range_max, resolution)")
         check_image_size(config.image_size, f"{where}.image_size")
+        for key in ("volume_layers", "hourglass_stacks", "loss_scales"):
+            value, low = getattr(config, key), 0 if key == "volume_layers" else 1
+            if value < low:
+                raise ConfigError(f"{where}.{key} = {value!r}; expected an int >= {low}")
         return StereoCostVolumeEncoder(
             CartesianSpace.from_config(table["space"], f"{where}.space"), config
         )
@@ -251,9 +262,23 @@ class StereoCostVolumeEncoder(Encoder):
             loss = supervised_depth_loss(full, target, max_depth=self.depth_bins[-1])
             return {"depth": loss * self.depth_loss_weight}
         fx_image = intrinsics[:, 0, 0] * width / size[1]
-        disparity = disparity_of_depth(full, fx_image, baseline)
         left_image = images[:, 0].to(depth.dtype) / 255.0
         right_image = images[:, 1].to(depth.dtype) / 255.0
+        if self.config.unsupervised_loss == "monodepth2":
+            photometric, smooth = stereo_multiscale_losses(
+                disparity_of_depth(depth, fx_image, baseline),
+                left_image,
+                right_image,
+                warp_right_to_left,
+                scales=self.config.loss_scales,
+                automask=self.config.automask,
+                minimum=self.config.min_reprojection,
+            )
+            return {
+                "photometric": photometric * self.depth_loss_weight,
+                "smoothness": smooth * self.smoothness_weight,
+            }
+        disparity = disparity_of_depth(full, fx_image, baseline)
         reconstruction, inside = warp_right_to_left(right_image, disparity)
         photometric = photometric_loss(left_image, reconstruction, inside)
         smooth = smoothness_loss(disparity, left_image)
@@ -261,3 +286,33 @@ class StereoCostVolumeEncoder(Encoder):
             "photometric": photometric * self.depth_loss_weight,
             "smoothness": smooth * self.smoothness_weight,
         }
+
+
+def _aggregation(config: StereoCostVolumeConfig, in_channels: int) -> tuple[nn.Module, int]:
+    """The 3D aggregation of a (N, in_channels, D, h, w) volume and its output channels:
+    "plain" (volume_layers conv + batch norm + ReLU layers) or "hourglass"
+    (HourglassAggregation of volume_channels width, volume_layers stem layers and
+    hourglass_stacks stacks)."""
+    layers, stacks, width = int(config.volume_layers), int(config.hourglass_stacks), in_channels
+    if config.aggregation == "hourglass":
+        if layers < 1 or stacks < 1:
+            raise ValueError(
+                "StereoCostVolumeEncoder: the hourglass aggregation needs volume_layers >= 1 and "
+                f"hourglass_stacks >= 1, got {layers} and {stacks}"
+            )
+        module = HourglassAggregation(in_channels, config.volume_channels, stacks, layers)
+        return module, module.out_channels
+    if config.aggregation != "plain":
+        raise ValueError(
+            "StereoCostVolumeEncoder.aggregation: expected 'plain' or 'hourglass', got "
+            f"{config.aggregation!r}"
+        )
+    plain: list[nn.Module] = []
+    for _ in range(layers):
+        plain += [
+            nn.Conv3d(width, config.volume_channels, 3, 1, 1, bias=False),
+            nn.BatchNorm3d(config.volume_channels),
+            nn.ReLU(inplace=True),
+        ]
+        width = config.volume_channels
+    return nn.Sequential(*plain), width

@@ -1,0 +1,106 @@
+"""The stereo cost volume's 3D aggregation: the DSGN-style hour-glass against the two-layer
+(plain) version it replaced, forward + backward time and peak memory on CPU.
+
+The rest of the encoder (featurizer, plane sweep, depth softmax, lifting, SpaceWarp) is the
+same for both, so the aggregation alone is timed, on a plane-sweep volume of the shape each
+setting builds: (1, 2C + 1, D, H / s, W / s) for C feature channels at stride s (left
+features, warped right features, their correlation). Settings: `tiny` (the tiny configs:
+192 x 90 images, C 16, stride 4, 24 planes, width 16; plain 2 layers against a 2-layer stem
+and 1 stack), `full` (the full configs: 768 x 360, C 64, stride 8, 64 planes, width 32;
+plain 4 layers against a 4-layer stem and 3 stacks) and `paper` (the paper's 1536 x 720
+images, otherwise as full; slow and several GB: one timed run). Each (setting, aggregation)
+runs in its own process, so its peak RSS is its own; torch uses --threads threads.
+
+    .venv/bin/python benchmarks/bench_cost_volume.py [--sizes tiny full] [--repeat 3] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+SETTINGS = {
+    # name: (image W, H, feature channels C, stride, planes, width, plain layers, stem, stacks)
+    "tiny": (192, 90, 16, 4, 24, 16, 2, 2, 1),
+    "full": (768, 360, 64, 8, 64, 32, 4, 4, 3),
+    "paper": (1536, 720, 64, 8, 64, 32, 4, 4, 3),
+}
+
+
+def run_one(setting: str, aggregation: str, repeat: int, threads: int) -> dict[str, float]:
+    """Time forward + backward of one aggregation in this process; its peak RSS."""
+    import torch
+
+    from gsf_model.encoders.stereo_cost_volume import StereoCostVolumeConfig, _aggregation
+
+    torch.set_num_threads(threads)
+    width, height, channels, stride, planes, volume_width, plain, stem, stacks = SETTINGS[setting]
+    config = StereoCostVolumeConfig(
+        volume_channels=volume_width,
+        volume_layers=plain if aggregation == "plain" else stem,
+        aggregation=aggregation,  # type: ignore[arg-type]
+        hourglass_stacks=stacks,
+    )
+    module, _ = _aggregation(config, 2 * channels + 1)
+    shape = (1, 2 * channels + 1, planes, height // stride, width // stride)
+    volume = torch.randn(shape, requires_grad=True)
+
+    def step() -> None:
+        module.zero_grad()
+        module(volume).square().mean().backward()
+
+    step()  # warm-up: allocations, oneDNN primitives
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - start)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    params = sum(p.numel() for p in module.parameters())
+    return {"seconds": statistics.median(times), "peak_mb": peak_mb, "parameters": params}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", nargs="+", default=["tiny", "full"], choices=list(SETTINGS))
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--one", nargs=2, metavar=("SETTING", "AGGREGATION"), help=argparse.SUPPRESS
+    )
+    args = parser.parse_args()
+    if args.one:
+        print(json.dumps(run_one(args.one[0], args.one[1], args.repeat, args.threads)))
+        return
+    threads = f"{args.threads} thread(s)"
+    print(f"forward + backward of the 3D aggregation, median of {args.repeat}, {threads}")
+    print(
+        "| setting | volume (C, D, h, w) | plain s | hourglass s | ratio | plain peak MB | "
+        "hourglass peak MB | parameters (plain / hourglass) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for setting in args.sizes:
+        results = {}
+        repeat = 1 if setting == "paper" else args.repeat
+        for aggregation in ("plain", "hourglass"):
+            command = [sys.executable, __file__, "--one", setting, aggregation]
+            command += ["--repeat", str(repeat), "--threads", str(args.threads)]
+            out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
+            results[aggregation] = json.loads(out.strip().splitlines()[-1])
+        w, h, c, s, d = SETTINGS[setting][:5]
+        plain, hour = results["plain"], results["hourglass"]
+        print(
+            f"| {setting} | ({2 * c + 1}, {d}, {h // s}, {w // s}) | {plain['seconds']:.3f} | "
+            f"{hour['seconds']:.3f} | {hour['seconds'] / plain['seconds']:.2f} | "
+            f"{plain['peak_mb']:.0f} | {hour['peak_mb']:.0f} | "
+            f"{plain['parameters']:,} / {hour['parameters']:,} |"
+        )
+
+
+if __name__ == "__main__":
+    main()

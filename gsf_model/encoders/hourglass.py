@@ -1,0 +1,94 @@
+"""3D aggregation of a plane-sweep cost volume: a stacked hour-glass (DSGN / PSMNet style).
+
+A stem of 3x3x3 conv + batch norm + ReLU layers maps the (N, C_in, D, H, W) volume to `width`
+channels; each stack is an encoder-decoder over (depth, height, width): two stride-2 3D conv
+levels (2 * width channels) down, two stride-2 transposed 3D convs back up, the first level's
+features added back on the way up (skip connection), and the stack's output added to its
+input (residual across stacks). The last batch norm of every stack starts at zero, so an
+untrained stack is the identity and the hour-glass starts as its stem. Sizes that are not
+multiples of 4 are replicate-padded at their far ends and cropped back.
+"""
+
+from __future__ import annotations
+
+from itertools import pairwise
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+# the volume's D, H and W are padded to a multiple of this (two stride-2 levels)
+HOURGLASS_MULTIPLE = 4
+
+
+def conv3d_bn_relu(in_channels: int, out_channels: int, stride: int = 1) -> nn.Sequential:
+    """3x3x3 conv (padding 1, no bias) + BatchNorm3d + ReLU."""
+    return nn.Sequential(
+        nn.Conv3d(in_channels, out_channels, 3, stride, 1, bias=False),
+        nn.BatchNorm3d(out_channels),
+        nn.ReLU(inplace=True),
+    )
+
+
+def _up(in_channels: int, out_channels: int) -> nn.Sequential:
+    """Stride-2 3x3x3 transposed conv (doubles D, H, W exactly) + BatchNorm3d."""
+    return nn.Sequential(
+        nn.ConvTranspose3d(in_channels, out_channels, 3, 2, 1, output_padding=1, bias=False),
+        nn.BatchNorm3d(out_channels),
+    )
+
+
+class Hourglass3d(nn.Module):
+    """One hour-glass: (N, width, D, H, W) -> the same shape (D, H, W multiples of 4).
+
+    down1 / down2: stride-2 levels of 2 * width channels; up2 / up1: transposed convs back to
+    the first level and to the input size. Returns input + decoder output (a residual stack).
+    """
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        inner = 2 * width
+        self.down1 = nn.Sequential(conv3d_bn_relu(width, inner, 2), conv3d_bn_relu(inner, inner))
+        self.down2 = nn.Sequential(conv3d_bn_relu(inner, inner, 2), conv3d_bn_relu(inner, inner))
+        self.up2 = _up(inner, inner)
+        self.up1 = _up(inner, width)
+        last_norm = self.up1[1]
+        assert isinstance(last_norm, nn.BatchNorm3d)
+        nn.init.zeros_(last_norm.weight)  # the untrained stack is the identity
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        level1 = self.down1(x)  # (N, 2w, D/2, H/2, W/2)
+        level2 = self.down2(level1)  # (N, 2w, D/4, H/4, W/4)
+        up = F.relu(self.up2(level2) + level1)  # skip connection at the first level
+        out: torch.Tensor = x + self.up1(up)
+        return out
+
+
+class HourglassAggregation(nn.Module):
+    """(N, in_channels, D, H, W) cost volume -> (N, width, D, H, W) aggregated features.
+
+    stem_layers (>= 1) conv layers to `width` channels, then `stacks` (>= 1) residual
+    Hourglass3d stacks; any D, H, W (padded to a multiple of 4 inside, cropped back).
+    """
+
+    def __init__(self, in_channels: int, width: int, stacks: int = 1, stem_layers: int = 2) -> None:
+        super().__init__()
+        if stacks < 1 or stem_layers < 1 or width < 1:
+            raise ValueError(
+                f"HourglassAggregation: expected width, stacks and stem_layers >= 1, got "
+                f"width={width}, stacks={stacks}, stem_layers={stem_layers}"
+            )
+        widths = [in_channels] + [width] * stem_layers
+        self.stem = nn.Sequential(*(conv3d_bn_relu(a, b) for a, b in pairwise(widths)))
+        self.stacks = nn.ModuleList(Hourglass3d(width) for _ in range(stacks))
+        self.out_channels = int(width)
+
+    def forward(self, volume: torch.Tensor) -> torch.Tensor:
+        d, h, w = volume.shape[2:]
+        pads = [(-size) % HOURGLASS_MULTIPLE for size in (w, h, d)]
+        if any(pads):
+            volume = F.pad(volume, (0, pads[0], 0, pads[1], 0, pads[2]), mode="replicate")
+        x: torch.Tensor = self.stem(volume)
+        for stack in self.stacks:
+            x = stack(x)
+        return x[:, :, :d, :h, :w]

@@ -1,0 +1,122 @@
+"""The stacked 3D hour-glass aggregation of the stereo cost volume."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from gsf_model.config import ConfigError
+from gsf_model.encoders.hourglass import HourglassAggregation
+from gsf_model.encoders.image_features import ImageFeatureConfig
+from gsf_model.encoders.stereo_cost_volume import StereoCostVolumeConfig, StereoCostVolumeEncoder
+from gsf_model.primitives.space import CartesianSpace
+
+# several intra-op threads on a small shared CPU spin against each other
+torch.set_num_threads(1)
+
+SPACE_TABLE = {
+    "range_min": [0.0, -9.6, -1.0],
+    "range_max": [19.2, 9.6, 3.0],
+    "resolution": [0.6, 0.6, 1.0],
+}
+
+
+def _encoder(aggregation: str, **keys: object) -> StereoCostVolumeEncoder:
+    table = {
+        "features": {"channels": [8, 8], "blocks": [1, 1], "out_channels": 8},
+        "depth": [2.0, 30.0, 8],
+        "volume_channels": 6,
+        "volume_layers": 1,
+        "aggregation": aggregation,
+        "space": SPACE_TABLE,
+        **keys,
+    }
+    return StereoCostVolumeEncoder.from_config(table, "test.toml: encoders[0] (stereo)")
+
+
+@pytest.mark.parametrize("size", [(8, 12, 16), (7, 11, 13), (5, 23, 48), (1, 1, 1)])
+def test_hourglass_keeps_the_plain_aggregations_shapes(size: tuple[int, int, int]) -> None:
+    torch.manual_seed(0)
+    volume = torch.randn(2, 17, *size)
+    plain = _encoder("plain").aggregate
+    hourglass = HourglassAggregation(17, 6, stacks=2, stem_layers=1)
+    out = hourglass(volume)
+    assert out.shape == plain(volume).shape == (2, 6, *size)
+    out.square().mean().backward()
+    assert all(p.grad is not None for p in hourglass.parameters())
+
+
+def test_an_untrained_stack_is_the_identity_and_then_learns() -> None:
+    torch.manual_seed(0)
+    hourglass = HourglassAggregation(5, 4, stacks=2, stem_layers=2).eval()
+    volume = torch.randn(1, 5, 8, 12, 16)  # multiples of 4: no padding
+    torch.testing.assert_close(hourglass(volume), hourglass.stem(volume))
+    hourglass.train()
+    optimizer = torch.optim.SGD(hourglass.parameters(), lr=0.1)
+    for _ in range(2):  # the first step opens the zero-initialised last norms
+        optimizer.zero_grad()
+        hourglass(volume).sin().sum().backward()
+        optimizer.step()
+    down = hourglass.stacks[0].down1[0][0].weight
+    assert down.grad is not None and bool(down.grad.abs().sum() > 0)
+
+
+def test_soft_argmin_recovers_a_known_depth_after_aggregation() -> None:
+    """A noisy plane-sweep volume whose matching cost is lowest at a known plane per pixel: a
+    few Adam steps of hour-glass + depth logits bring the soft-argmin to that plane."""
+    torch.manual_seed(0)
+    d, h, w = 8, 9, 11
+    best = torch.randint(0, d, (1, h, w)).float()
+    planes = torch.arange(d, dtype=torch.float32)[None, :, None, None]
+    cost = (planes - best[:, None]).abs()  # (1, D, h, w)
+    volume = torch.stack([-cost, torch.randn_like(cost), torch.randn_like(cost)], 1)
+    volume = volume + 0.3 * torch.randn_like(volume)
+    aggregate = HourglassAggregation(3, 8, stacks=1, stem_layers=1)
+    logits = nn.Conv3d(8, 1, 3, 1, 1)
+    parameters = [*aggregate.parameters(), *logits.parameters()]
+    optimizer = torch.optim.Adam(parameters, lr=1e-2)
+
+    def error() -> torch.Tensor:
+        probability = torch.softmax(logits(aggregate(volume))[:, 0], dim=1)
+        return ((probability * planes).sum(1) - best).abs().mean()
+
+    before = float(error().detach())
+    for _ in range(60):
+        optimizer.zero_grad()
+        loss = error()
+        loss.backward()
+        optimizer.step()
+    after = float(error().detach())
+    assert after < 0.25 and before > 1.0, (before, after)
+
+
+def test_stacks_and_width_follow_the_config() -> None:
+    encoder = _encoder("hourglass", hourglass_stacks=2, volume_layers=2, volume_channels=5)
+    aggregate = encoder.aggregate
+    assert isinstance(aggregate, HourglassAggregation)
+    assert len(aggregate.stacks) == 2 and len(aggregate.stem) == 2
+    assert aggregate.out_channels == 5 and encoder.out_channels == 6
+    assert encoder.depth_logits.in_channels == 5
+    # the plain aggregation keeps its module layout, so old checkpoints still load
+    plain = StereoCostVolumeEncoder(
+        CartesianSpace((0.0, -9.6, -1.0), (19.2, 9.6, 3.0), (0.6, 0.6, 1.0)),
+        StereoCostVolumeConfig(
+            features=ImageFeatureConfig(channels=(8, 8), blocks=(1, 1), out_channels=8),
+            volume_channels=6,
+            volume_layers=2,
+        ),
+    )
+    assert [k for k in plain.state_dict() if k.startswith("aggregate.")][:2] == [
+        "aggregate.0.weight",
+        "aggregate.1.weight",
+    ]
+
+
+def test_bad_aggregation_keys_name_the_file_and_key() -> None:
+    with pytest.raises(ConfigError, match=r"test\.toml.*aggregation"):
+        _encoder("pyramid")
+    with pytest.raises(ConfigError, match=r"test\.toml.*hourglass_stacks"):
+        _encoder("hourglass", hourglass_stacks=0)
+    with pytest.raises(ConfigError, match=r"test\.toml.*loss_scales"):
+        _encoder("plain", loss_scales=0)
