@@ -19,8 +19,6 @@ from functools import partial
 from multiprocessing import get_context
 from typing import Any, TypeVar
 
-import numba
-
 from gsf_data.errors import DatasetError
 from gsf_data.progress import progress_bar
 
@@ -76,7 +74,10 @@ _worker_reports: Any = None  # a worker process's queue of (unit, items) reports
 
 
 def _single_threaded() -> None:
-    # jobs already run side by side; nested numba threads would only contend for cores
+    # jobs already run side by side; nested numba threads would only contend for cores.
+    # Imported here: every gsf-data command imports this module, and numba costs 0.2 s
+    import numba
+
     numba.set_num_threads(1)
 
 
