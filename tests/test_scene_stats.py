@@ -47,7 +47,7 @@ def test_info_measures_what_synth_was_set_to(tmp_path: Path) -> None:
     dense = scene_statistics(Dataset.open(tmp_path / "dense"))
     assert sparse is not None and dense is not None
     assert sparse["settings"]["parked_share"] == 0.0 and dense["settings"]["parked_share"] == 1.0
-    assert dense["tracks"]["car"]["parked_share"] > sparse["tracks"]["car"]["parked_share"]
+    assert dense["tracks"]["car"]["static_share"] > sparse["tracks"]["car"]["static_share"]
     # a parked track is one whose box stays put in the world: checked against the scene
     ds = Dataset.open(tmp_path / "dense")
     boxes = boxes_from_table(ds.read_component("boxes"))

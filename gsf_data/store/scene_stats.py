@@ -4,7 +4,8 @@ What makes LiDAR points per object differ between two datasets is often the scen
 sensor: how many vehicles are parked (close to the curb, side by side, occluding each other)
 or moving, how densely they line the street, how many objects are occluded. These are measured
 the same way for synthetic and converted data, so the sim-vs-real table can be matched
-against them: a track is parked when its box moves less than PARKED_SPEED in the world frame
+against them: a track is static (a parked car, a standing pedestrian) when its box moves
+less than STATIC_SPEED in the world frame
 between its first and last frame (single-frame tracks cannot tell); density is the mean
 number of a category's boxes within NEAR_M (BEV) of the ego per frame, which a single sweep
 measures as well as a log; occlusion is the share of boxes whose visibility (from `gsf-data
@@ -22,14 +23,14 @@ from gsf_data.store import component as comp
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.tables import poses
 
-PARKED_SPEED = 0.5  # m/s: slower than a walk between a track's first and last box
+STATIC_SPEED = 0.5  # m/s: slower than a walk between a track's first and last box
 OCCLUDED_BELOW = 0.3  # visibility under the default validity threshold
 NEAR_M = 50.0  # the range within which densities count boxes
 PEDESTRIANS = ("pedestrian", "human.pedestrian.adult", "human.pedestrian.child")
 
 
 def scene_statistics(ds: Dataset) -> dict[str, Any] | None:
-    """{"tracks": {category: {"tracks", "timed", "parked", "parked_share", "near_per_frame"}},
+    """{"tracks": {category: {"tracks", "timed", "static", "static_share", "near_per_frame"}},
     "occluded_share" (None without visibility), "settings" (a synthetic spec's scene, or
     None)}; None for a dataset without boxes."""
     if comp.BOXES not in ds.components:
@@ -79,18 +80,18 @@ def scene_statistics(ds: Dataset) -> dict[str, Any] | None:
     seconds = (stamps[index[last]] - stamps[index[first]]) / 1e9
     distance = np.hypot(*(world[last] - world[first]).T)
     timed = seconds > 0
-    parked = timed & (distance < PARKED_SPEED * np.where(timed, seconds, 1.0))
+    static = timed & (distance < STATIC_SPEED * np.where(timed, seconds, 1.0))
     tracks: dict[str, dict[str, Any]] = {}
     for category in np.unique(categories[first]):
         mine = categories[first] == category
         tracks[str(category)] = {
             "tracks": int(mine.sum()),
             "timed": int((mine & timed).sum()),
-            "parked": int((mine & parked).sum()),
+            "static": int((mine & static).sum()),
         }
     near = np.hypot(centres[:, 0], centres[:, 1]) < NEAR_M
     for category, entry in tracks.items():
-        entry["parked_share"] = entry["parked"] / entry["timed"] if entry["timed"] else None
+        entry["static_share"] = entry["static"] / entry["timed"] if entry["timed"] else None
         entry["near_per_frame"] = float(np.sum(near & (categories == category))) / len(stamps)
     visibility = boxes.column("visibility").to_numpy(zero_copy_only=False).astype(np.float64)
     known = np.isfinite(visibility)
@@ -118,8 +119,8 @@ def format_scene(stats: dict[str, Any]) -> list[str]:
         lines.append(f"scene     settings: {settings}")
     parts = []
     for category, t in stats["tracks"].items():
-        parked = "" if t["parked_share"] is None else f", {100 * t['parked_share']:.0f} % parked"
-        parts.append(f"{category} {t['tracks']} ({t['near_per_frame']:.1f} a frame{parked})")
+        still = "" if t["static_share"] is None else f", {100 * t['static_share']:.0f} % static"
+        parts.append(f"{category} {t['tracks']} ({t['near_per_frame']:.1f} a frame{still})")
     lines.append(f"scene     tracks (within {NEAR_M:g} m a frame): " + "; ".join(parts))
     occluded = stats["occluded_share"]
     lines.append(
