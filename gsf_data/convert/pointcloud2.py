@@ -171,7 +171,9 @@ def decode_points(layout: CloudLayout, data: bytes | np.ndarray, where: str) -> 
     return np.ascontiguousarray(rows).view(dtype).reshape(-1)
 
 
-def _first(names: Sequence[str], available: Sequence[str]) -> str | None:
+def first_field(names: Sequence[str], available: Sequence[str]) -> str | None:
+    """The first of `names` (lower case) among the `available` field names, any case, as
+    spelled there; None for none (PointCloud2 and PCD fields are found alike)."""
     lower = {a.lower(): a for a in available}
     return next((lower[n] for n in names if n in lower), None)
 
@@ -189,10 +191,10 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
     missing = [axis for axis in "xyz" if axis not in names]
     if missing:
         raise ConversionError(f"{where}: PointCloud2 has fields {list(names)}; expected x, y and z")
-    intensity_name = _first(INTENSITY_NAMES, names)
-    ring_name = _first(RING_NAMES, names)
-    time_name = _first(TIME_NAMES, names)
-    azimuth_name = _first(AZIMUTH_NAMES, names)
+    intensity_name = first_field(INTENSITY_NAMES, names)
+    ring_name = first_field(RING_NAMES, names)
+    time_name = first_field(TIME_NAMES, names)
+    azimuth_name = first_field(AZIMUTH_NAMES, names)
     for name in (*"xyz", intensity_name, ring_name, time_name, azimuth_name):
         # one value a point: a field of count 3 named "x" is not a coordinate gsf can read
         if name is not None and points.dtype[name].shape != ():

@@ -12,7 +12,7 @@ from gsf_data.errors import DatasetError
 from gsf_data.store import component as comp
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.manifest import MANIFEST_FILE
-from gsf_data.store.scene_stats import format_scene, scene_statistics
+from gsf_data.store.scene_stats import BOX_COLUMNS, format_scene, scene_statistics
 
 
 def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
@@ -45,6 +45,7 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
         "lidar": {},
         "camera": {},
         "boxes": None,
+        "scene": None,
         "components": {},
     }
     for sensor in ds.lidar_sensors:
@@ -69,7 +70,9 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
             "encodings": dict(Counter(table.column("encoding").to_pylist())),
         }
     if comp.BOXES in ds.components:
-        table = ds.read_component(comp.BOXES, columns=["category", "num_lidar_points", "valid"])
+        # one read for the summary and the scene statistics
+        columns = sorted({"num_lidar_points", "valid", *BOX_COLUMNS})
+        table = ds.read_component(comp.BOXES, columns=columns)
         points = table.column("num_lidar_points").to_numpy()
         summary["boxes"] = {
             "count": table.num_rows,
@@ -77,7 +80,7 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
             "per_category": dict(sorted(Counter(table.column("category").to_pylist()).items())),
             "mean_num_lidar_points": float(points.mean()) if len(points) else None,
         }
-    summary["scene"] = scene_statistics(ds)
+        summary["scene"] = scene_statistics(ds, table)
     for name in ds.components:
         owner = ds.owner(name)
         files = owner.manifest.components[name]

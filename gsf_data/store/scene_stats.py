@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 
 from gsf_data.store import component as comp
 from gsf_data.store.dataset import Dataset
@@ -26,13 +27,16 @@ from gsf_data.store.tables import poses
 STATIC_SPEED = 0.5  # m/s: slower than a walk between a track's first and last box
 OCCLUDED_BELOW = 0.3  # visibility under the default validity threshold
 NEAR_M = 50.0  # the range within which densities count boxes
-PEDESTRIANS = ("pedestrian", "human.pedestrian.adult", "human.pedestrian.child")
 
 
-def scene_statistics(ds: Dataset) -> dict[str, Any] | None:
+BOX_COLUMNS = ["log_id", "frame_id", "track_id", "category", "x", "y", "z", "visibility"]
+
+
+def scene_statistics(ds: Dataset, boxes: pa.Table | None = None) -> dict[str, Any] | None:
     """{"tracks": {category: {"tracks", "timed", "static", "static_share", "near_per_frame"}},
     "occluded_share" (None without visibility), "settings" (a synthetic spec's scene, or
-    None)}; None for a dataset without boxes."""
+    None)}; None for a dataset without boxes. boxes: the boxes component with at least
+    BOX_COLUMNS, where the caller has read it already."""
     if comp.BOXES not in ds.components:
         return None
     frames = ds.read_component(
@@ -51,10 +55,8 @@ def scene_statistics(ds: Dataset) -> dict[str, Any] | None:
     }
     stamps = frames.column("timestamp_ns").to_numpy()
     logs = np.array(frames.column("log_id").to_pylist(), dtype=object)
-    boxes = ds.read_component(
-        comp.BOXES,
-        columns=["log_id", "frame_id", "track_id", "category", "x", "y", "z", "visibility"],
-    )
+    if boxes is None:
+        boxes = ds.read_component(comp.BOXES, columns=BOX_COLUMNS)
     index = np.array(
         [
             key_of[(log, int(f))]

@@ -25,6 +25,7 @@ from typing import Any
 import numba
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.feather as feather
 
 from gsf_data.convert.errors import ConversionError, CorruptInputError
@@ -340,7 +341,7 @@ def read_boxes(
     annotation's own num_interior_pts (for the check); (None, empty) without annotations."""
     if annotations is None:
         return None, np.zeros(0, np.int64)
-    rows = annotations.filter(pa.compute.equal(annotations.column("timestamp_ns"), timestamp_ns))
+    rows = annotations.filter(pc.equal(annotations.column("timestamp_ns"), timestamp_ns))
     n = rows.num_rows
     centres = np.column_stack([rows.column(c).to_numpy() for c in ("tx_m", "ty_m", "tz_m")])
     dims = np.column_stack([rows.column(c).to_numpy() for c in ("length_m", "width_m", "height_m")])

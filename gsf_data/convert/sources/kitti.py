@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gsf_data.convert.bin_file import read_bin
 from gsf_data.convert.detect import kitti_root
 from gsf_data.convert.errors import ConversionError, CorruptInputError
 from gsf_data.convert.images import image_file
@@ -118,25 +119,8 @@ def read_labels(
 
 
 def read_scan(path: Path) -> np.ndarray:
-    """(N, 4) float32 x, y, z, reflectance of a KITTI Velodyne .bin scan.
-
-    Raises CorruptInputError for an empty scan or one cut inside a 16-byte record (at the
-    byte where the cut record starts).
-    """
-    raw = np.fromfile(path, dtype=np.uint8)
-    whole = raw.size - raw.size % 16
-    if raw.size == 0:
-        raise CorruptInputError(
-            str(path), 0, "scan is empty; expected 16-byte float32 x, y, z, reflectance records"
-        )
-    if whole != raw.size:
-        raise CorruptInputError(
-            str(path),
-            whole,
-            f"file is truncated ({raw.size} bytes: the 16-byte float32 x, y, z, reflectance "
-            "record starting here is cut off)",
-        )
-    return raw.view(np.float32).reshape(-1, 4)
+    """(N, 4) float32 x, y, z, reflectance of a KITTI Velodyne .bin scan (`bin_file.read_bin`)."""
+    return read_bin(path, ("x", "y", "z", "reflectance"))
 
 
 def kitti_frames(path: Path) -> Iterator[tuple[Frame, list[SensorCalibration]]]:

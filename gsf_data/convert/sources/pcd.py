@@ -32,12 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from gsf_data.convert.errors import ConversionError, CorruptInputError
+from gsf_data.convert.bin_file import read_bin
+from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.pcd_file import read_pcd
 from gsf_data.convert.pointcloud2 import (
     INTENSITY_NAMES,
     RING_NAMES,
     TIME_NAMES,
+    first_field,
     intensity_units_of,
 )
 from gsf_data.convert.sensor_file import SensorFile
@@ -62,8 +64,7 @@ class ScanPoints:
     """One file's finite points in the sensor frame: xyz (N, 3) float64 metres; intensity
     (N,) float32 (zeros without a field); laser (N,) int64 or None; row, column (N,) int64
     of an organised cloud or None; times (N,) the time field or None; dropped: points left
-    out as NaN/inf; intensity_units by the field's type; laser_field, intensity_field:
-    their names or None."""
+    out as NaN/inf; intensity_units by the field's type; intensity_field: its name or None."""
 
     xyz: np.ndarray
     intensity: np.ndarray
@@ -73,7 +74,6 @@ class ScanPoints:
     times: np.ndarray | None
     dropped: int
     intensity_units: str
-    laser_field: str | None
     intensity_field: str | None
 
 
@@ -137,15 +137,12 @@ def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str
     return stamps, f"from file names ({rule.removeprefix('name_')})"
 
 
-def _field(names: tuple[str, ...], fields: dict[str, np.ndarray]) -> str | None:
-    lower = {name.lower(): name for name in fields}
-    return next((lower[n] for n in names if n in lower), None)
-
-
 def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
     """The finite points of one .pcd or .bin file, in the sensor frame."""
     if path.suffix.lower() == ".bin":
-        fields, viewpoint, width, height = read_bin(path, sensor.bin_fields), None, 0, 1
+        records = read_bin(path, sensor.bin_fields)
+        fields = {name: records[:, i].copy() for i, name in enumerate(sensor.bin_fields)}
+        viewpoint, width, height = None, 0, 1
     else:
         cloud = read_pcd(path)
         fields, width, height = cloud.fields, cloud.width, cloud.height
@@ -158,9 +155,9 @@ def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
         if values.ndim != 1:
             raise ConversionError(f"{path}: field {name!r} has count {values.shape[1]}; expected 1")
     xyz = np.column_stack([columns[a].astype(np.float64) for a in "xyz"])
-    intensity_name = _field(INTENSITY_NAMES, fields)
-    laser_name = _field(RING_NAMES, fields)
-    time_name = _field(TIME_NAMES, fields)
+    intensity_name = first_field(INTENSITY_NAMES, list(fields))
+    laser_name = first_field(RING_NAMES, list(fields))
+    time_name = first_field(TIME_NAMES, list(fields))
     intensity = (
         fields[intensity_name].astype(np.float32)
         if intensity_name
@@ -196,25 +193,8 @@ def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
         times=None if time_name is None else fields[time_name][index],
         dropped=int(len(xyz) - len(index)),
         intensity_units=units,
-        laser_field=laser_name,
         intensity_field=intensity_name,
     )
-
-
-def read_bin(path: Path, names: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """A .bin scan of float32 records with the fields `names` (KITTI: x, y, z, intensity)."""
-    raw = np.fromfile(path, dtype=np.uint8)
-    record = 4 * len(names)
-    if raw.size == 0 or raw.size % record:
-        whole = raw.size - raw.size % record
-        raise CorruptInputError(
-            str(path),
-            whole,
-            f"{raw.size} bytes is not a whole number of {record}-byte records of float32 "
-            f"{', '.join(names)}" + (" (the file is empty)" if raw.size == 0 else ""),
-        )
-    values = raw.view(np.float32).reshape(-1, len(names))
-    return {name: values[:, i].copy() for i, name in enumerate(names)}
 
 
 class _LogRings:
@@ -292,7 +272,7 @@ def pcd_frames(
     stamps, how = timestamps_of(files, sensor)
     rings = _LogRings(sensor)
     units: str | None = sensor.intensity_units
-    times_kept = times_dropped = 0
+    times_dropped = 0
     no_intensity = False
     calibration: list[SensorCalibration] = []
     for frame_id, (file, stamp) in enumerate(zip(files, stamps, strict=True)):
@@ -305,7 +285,6 @@ def pcd_frames(
             units = points.intensity_units
         no_intensity |= points.intensity_field is None
         offsets = sweep_time_offsets(points.times, stamp, points.xyz[:, 0], points.xyz[:, 1])
-        times_kept += offsets is not None
         times_dropped += offsets is None and points.times is not None
         scan = LidarScan(
             x=points.xyz[:, 0].astype(np.float32),
