@@ -60,6 +60,56 @@ def test_to_numpy_and_to_objects_read_sliced_and_chunked_columns() -> None:
         arrays.to_numpy(pa.array([1, None]))
 
 
+@settings(max_examples=100, deadline=None)
+@given(
+    rows=st.lists(st.one_of(st.none(), st.floats(-1e3, 1e3, width=32)), max_size=20),
+    cut=st.integers(0, 20),
+)
+def test_readers_agree_with_pyarrow_on_sliced_chunked_columns_with_nulls(rows, cut) -> None:
+    cut = min(cut, len(rows))
+    floats = pa.array(rows, pa.float32())
+    column = pa.chunked_array([floats.slice(cut), floats.slice(0, cut)], pa.float32())
+    expected = np.array([np.nan if v is None else v for v in column.to_pylist()], np.float64)
+    np.testing.assert_array_equal(arrays.to_floats(column), expected)
+    assert arrays.is_null(column).tolist() == [v is None for v in column.to_pylist()]
+    flags = pa.array([None if v is None else v > 0 for v in rows], pa.bool_())
+    sliced = pa.chunked_array([flags.slice(cut), flags.slice(0, cut)], pa.bool_())
+    assert arrays.to_booleans(sliced).tolist() == [bool(v) for v in sliced.to_pylist()]
+    kind = pa.list_(pa.float32())
+    lists = pa.array([None if v is None else [v] * (i % 3) for i, v in enumerate(rows)], kind)
+    lists = pa.chunked_array([lists.slice(cut), lists.slice(0, cut)], lists.type)
+    assert arrays.list_lengths(lists).tolist() == [len(v or []) for v in lists.to_pylist()]
+
+
+def test_empty_table_has_the_schema_and_no_rows() -> None:
+    schema = pa.schema([pa.field("a", pa.float32()), pa.field("b", pa.list_(pa.int16()))])
+    table = arrays.empty_table(schema)
+    assert table.schema == schema and table.num_rows == 0
+    assert arrays.to_numpy(table.column("a")).dtype == np.float32
+
+
+def test_info_and_validate_import_no_pandas_numba_nor_compute(tmp_path) -> None:
+    """Start-up of the commands that only read (issue 23's 0.3 s): pandas (~0.13 s), numba
+    (~0.1 s) and pyarrow.compute (~0.04 s) would be most of it, and neither command needs one."""
+    from gsf_data.sim.synth_job import SynthSpec, synthesize
+
+    synthesize(tmp_path / "synth", SynthSpec(logs=1, frames=2, rig="none"), progress=False)
+    for command in ("info", "validate"):
+        code = f"""
+import sys
+import gsf_data.cli
+sys.argv = ["gsf-data", {command!r}, {str(tmp_path / "synth")!r}]
+try:
+    gsf_data.cli.run()
+except SystemExit as e:
+    assert not e.code, e.code
+print(*(name in sys.modules for name in ("pandas", "numba", "pyarrow.compute")))
+"""
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.split()[-3:] == ["False"] * 3, (command, out.stdout)
+
+
 def test_empty_is_writable_pool_memory() -> None:
     block = arrays.empty((3, 4), np.float32)
     block[:] = 1.0

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 
@@ -49,19 +48,6 @@ def transform_points_each(a_from_b: np.ndarray, points_b: np.ndarray) -> np.ndar
     translation = a_from_b[:, :3, 3]
     moved: np.ndarray = np.einsum("nij,nj->ni", rotation, points_b) + translation
     return moved
-
-
-@numba.njit(cache=True, inline="always")
-def transform_point(
-    a_from_b: np.ndarray, x: float, y: float, z: float
-) -> tuple[float, float, float]:
-    """One point (metres, frame b) in frame a, for per-point loops inside numba kernels."""
-    T = a_from_b
-    return (
-        T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3],
-        T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3],
-        T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3],
-    )
 
 
 def yaw_of(pose: np.ndarray) -> float:

@@ -1,4 +1,5 @@
-"""Arrow arrays built straight from numpy buffers and Python values: the one way gsf makes them.
+"""Arrow arrays built straight from numpy buffers and Python values, and read back into numpy:
+the one way gsf makes and unpacks them.
 
 `pyarrow.array` imports pandas on its first call (to ask whether its argument is a pandas
 object), ~0.2 s in every process that builds a table; a conversion worker otherwise never
@@ -6,6 +7,10 @@ needs pandas. These builders wrap numpy memory with `Array.from_buffers` instead
 arrays share the numpy buffer (no copy), strings and validity bitmaps are packed once.
 `empty` hands out numpy arrays in Arrow's memory pool, which recycles its blocks, so buffers
 filled once per frame do not page-fault afresh each time.
+
+The readers (`to_numpy`, `to_floats`, `to_booleans`, `list_lengths`, `is_null`) view the
+buffers for the same reason: pyarrow's own `to_numpy` imports pandas on its first call, which
+would be most of the start-up of a command such as `gsf-data info`.
 """
 
 from __future__ import annotations
@@ -175,3 +180,69 @@ def to_objects(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
     array = np.empty(len(values), dtype=object)
     array[:] = values
     return array
+
+
+def _bits(buffer: pa.Buffer | None, offset: int, length: int, absent: bool) -> np.ndarray:
+    """(length,) bool of an Arrow bitmap (LSB first) from bit `offset`; `absent` where the
+    buffer is None (a validity bitmap is omitted when nothing is null)."""
+    if buffer is None:
+        return np.full(length, absent)
+    packed = np.frombuffer(buffer, dtype=np.uint8)
+    return np.unpackbits(packed, bitorder="little")[offset : offset + length].astype(bool)
+
+
+def _chunks(column: pa.Array | pa.ChunkedArray) -> list[pa.Array]:
+    return list(column.chunks) if isinstance(column, pa.ChunkedArray) else [column]
+
+
+def to_floats(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """(N,) float64 of a numeric column, NaN for nulls (pandas' and pyarrow's convention,
+    without `to_numpy`, which imports pandas)."""
+    parts = [np.zeros(0)]
+    for chunk in _chunks(column):
+        data = chunk.buffers()[1]
+        dtype = numpy_dtype(chunk.type)
+        raw = np.frombuffer(data, dtype=dtype) if data is not None else np.zeros(0, dtype)
+        values = raw[chunk.offset : chunk.offset + len(chunk)].astype(np.float64)
+        if chunk.null_count:
+            values[~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True)] = np.nan
+        parts.append(values)
+    return np.concatenate(parts)
+
+
+def to_booleans(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """(N,) bool of a boolean column, False for nulls."""
+    parts = [np.zeros(0, dtype=bool)]
+    for chunk in _chunks(column):
+        valid, data = chunk.buffers()
+        values = _bits(data, chunk.offset, len(chunk), False)
+        parts.append(values & _bits(valid, chunk.offset, len(chunk), True))
+    return np.concatenate(parts)
+
+
+def list_lengths(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """(N,) int64 element counts of a list column's rows (0 for nulls)."""
+    parts = [np.zeros(0, dtype=np.int64)]
+    for chunk in _chunks(column):
+        if not len(chunk):
+            continue
+        offsets = np.frombuffer(chunk.buffers()[1], dtype=np.int32)
+        ends = offsets[chunk.offset : chunk.offset + len(chunk) + 1].astype(np.int64)
+        lengths = np.diff(ends)
+        if chunk.null_count:
+            lengths[~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True)] = 0
+        parts.append(lengths)
+    return np.concatenate(parts)
+
+
+def is_null(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """(N,) bool, True where a row is null."""
+    parts = [np.zeros(0, dtype=bool)]
+    for chunk in _chunks(column):
+        parts.append(~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True))
+    return np.concatenate(parts)
+
+
+def empty_table(schema: pa.Schema) -> pa.Table:
+    """A table of `schema` with no rows (`Schema.empty_table` imports pandas)."""
+    return pa.Table.from_batches([], schema=schema)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
 import pyarrow as pa
 
 from gsf_data.errors import DatasetError
@@ -42,7 +41,7 @@ def merge_staged(tables: Sequence[pa.Table], where: str) -> pa.Table:
     Rows repeated by shards sharing a log must be equal; differing ones raise DatasetError.
     """
     if not tables:
-        return CALIBRATION.empty_table()
+        return arrays.empty_table(CALIBRATION)
     table = pa.concat_tables(tables)
     rows = table.to_pylist()
     first: dict[tuple[str, str], int] = {}
@@ -65,5 +64,7 @@ def merge_staged(tables: Sequence[pa.Table], where: str) -> pa.Table:
 def override(base: pa.Table, child: pa.Table) -> pa.Table:
     """`base` rows not replaced by a (log_id, sensor) of `child`, followed by `child`'s rows."""
     replaced = set(calibration_keys(child))
-    kept = np.array([key not in replaced for key in calibration_keys(base)], dtype=bool)
-    return pa.concat_tables([base.filter(arrays.booleans(kept)), child])
+    kept = [i for i, key in enumerate(calibration_keys(base)) if key not in replaced]
+    # row slices, not `filter`, for the reason `merge` gives
+    parts = [base.slice(0, 0), *(base.slice(i, 1) for i in kept), child]
+    return pa.concat_tables(parts).combine_chunks()

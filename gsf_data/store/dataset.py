@@ -25,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from gsf_data.errors import DatasetError
+from gsf_data.store import arrow as arrays
 from gsf_data.store import calibration as calib
 from gsf_data.store import component as comp
 from gsf_data.store.boxes import Boxes
@@ -395,7 +396,7 @@ class Dataset:
                 )
             cached = _ShardFrames(
                 keys=FrameKeys.of(table),
-                split=np.asarray(table.column("split").to_numpy(zero_copy_only=False)),
+                split=arrays.to_objects(table.column("split")),
             )
             self._shards[shard] = cached
         return cached
@@ -433,7 +434,7 @@ class Dataset:
         path = self._path(component, shard)
         pf = self._parquet(component, shard)
         if stop <= start:
-            return component_schema(component).empty_table()
+            return arrays.empty_table(component_schema(component))
         offsets = self._group_offsets[path]
         first = int(np.searchsorted(offsets, start, side="right")) - 1
         last = int(np.searchsorted(offsets, stop - 1, side="right")) - 1
@@ -462,7 +463,7 @@ class Dataset:
             base = (
                 self.parent._calibration_table()
                 if self.parent is not None
-                else CALIBRATION.empty_table()
+                else arrays.empty_table(CALIBRATION)
             )
             own = self.manifest.components.get(comp.CALIBRATION)
             if own:

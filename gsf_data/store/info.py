@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from gsf_data.errors import DatasetError
+from gsf_data.store import arrow as arrays
 from gsf_data.store import component as comp
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.manifest import MANIFEST_FILE
@@ -28,9 +29,6 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
     moving, densities, occlusion, a synthetic spec's scene settings) or None, components
     ({name: files, bytes, source}).
     """
-    # loaded here, not with the module: every gsf-data command imports this one (~0.05 s)
-    import pyarrow.compute as pc
-
     ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
     num_frames, splits, logs = _frame_counts(ds)
     summary: dict[str, Any] = {
@@ -50,11 +48,11 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
     }
     for sensor in ds.lidar_sensors:
         table = ds.read_component(f"lidar/{sensor}", columns=["x", "num_invalid_dropped"])
-        points = pc.list_value_length(table.column("x")).to_numpy(zero_copy_only=False)
+        points = arrays.list_lengths(table.column("x"))
         summary["lidar"][sensor] = {
             "scans": table.num_rows,
             "points_per_scan": _stats(points),
-            "invalid_dropped": int(pc.sum(table.column("num_invalid_dropped")).as_py() or 0),
+            "invalid_dropped": int(arrays.to_numpy(table.column("num_invalid_dropped")).sum()),
         }
     for sensor in ds.camera_sensors:
         table = ds.read_component(f"camera/{sensor}", columns=["width", "height", "encoding"])
@@ -73,10 +71,10 @@ def summarize(dataset: Dataset | Path | str) -> dict[str, Any]:
         # one read for the summary and the scene statistics
         columns = sorted({"num_lidar_points", "valid", *BOX_COLUMNS})
         table = ds.read_component(comp.BOXES, columns=columns)
-        points = table.column("num_lidar_points").to_numpy()
+        points = arrays.to_floats(table.column("num_lidar_points"))
         summary["boxes"] = {
             "count": table.num_rows,
-            "valid": int(pc.sum(table.column("valid")).as_py() or 0),
+            "valid": int(arrays.to_booleans(table.column("valid")).sum()),
             "per_category": dict(sorted(Counter(table.column("category").to_pylist()).items())),
             "mean_num_lidar_points": float(points.mean()) if len(points) else None,
         }

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from gsf_data.store import arrow as arrays
 from gsf_data.store import component as comp
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.tables import poses
@@ -53,7 +54,7 @@ def scene_statistics(ds: Dataset, boxes: pa.Table | None = None) -> dict[str, An
             )
         )
     }
-    stamps = frames.column("timestamp_ns").to_numpy()
+    stamps = arrays.to_numpy(frames.column("timestamp_ns"))
     logs = np.array(frames.column("log_id").to_pylist(), dtype=object)
     if boxes is None:
         boxes = ds.read_component(comp.BOXES, columns=BOX_COLUMNS)
@@ -68,7 +69,9 @@ def scene_statistics(ds: Dataset, boxes: pa.Table | None = None) -> dict[str, An
         ],
         dtype=np.int64,
     )
-    centres = np.column_stack([boxes.column(c).to_numpy() for c in "xyz"] + [np.ones(len(index))])
+    centres = np.column_stack(
+        [arrays.to_floats(boxes.column(c)) for c in "xyz"] + [np.ones(len(index))]
+    )
     world = np.einsum("nij,nj->ni", world_from_ego[index], centres)[:, :2]
     track_ids = np.array(boxes.column("track_id").to_pylist(), dtype=object)
     categories = np.array(boxes.column("category").to_pylist(), dtype=object)
@@ -95,7 +98,7 @@ def scene_statistics(ds: Dataset, boxes: pa.Table | None = None) -> dict[str, An
     for category, entry in tracks.items():
         entry["static_share"] = entry["static"] / entry["timed"] if entry["timed"] else None
         entry["near_per_frame"] = float(np.sum(near & (categories == category))) / len(stamps)
-    visibility = boxes.column("visibility").to_numpy(zero_copy_only=False).astype(np.float64)
+    visibility = arrays.to_floats(boxes.column("visibility"))
     known = np.isfinite(visibility)
     occluded = float(np.mean(visibility[known] < OCCLUDED_BELOW)) if known.any() else None
     provenance = ds.manifest.provenance

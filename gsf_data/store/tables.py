@@ -238,8 +238,10 @@ def calibration_table(log_id: str, calibrations: Iterable[SensorCalibration]) ->
 def poses(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     """(R, 4, 4) float64 matrices of a fixed_size_list<double>[16] column (row-major)."""
     array = _single_chunk(column)
-    matrices: np.ndarray = array.flatten().to_numpy(zero_copy_only=False)
-    return matrices.reshape(len(array), 4, 4)
+    # the child values sliced by hand: `flatten` and `to_numpy` import pyarrow.compute and
+    # pandas, a tenth of a second in a command that only reads poses
+    values = array.values.slice(16 * array.offset, 16 * len(array))
+    return arrays.to_numpy(values).reshape(len(array), 4, 4)
 
 
 def lidar_scan_from_row(table: pa.Table, row: int) -> LidarScan:
@@ -261,8 +263,8 @@ def lidar_scans_from_table(table: pa.Table) -> list[LidarScan]:
     """Every scan of a "lidar/<sensor>" table, in row order."""
     points = {name: _required_list_rows(table, name) for name in ("x", "y", "z", "intensity")}
     per_beam = {name: _list_rows(table.column(name)) for name in OPTIONAL_POINT_COLUMNS}
-    timestamps = table.column("timestamp_ns").to_numpy()
-    dropped = table.column("num_invalid_dropped").to_numpy()
+    timestamps = arrays.to_numpy(table.column("timestamp_ns"))
+    dropped = arrays.to_numpy(table.column("num_invalid_dropped"))
     return [
         LidarScan(
             x=points["x"][i],
@@ -295,14 +297,13 @@ def boxes_from_table(table: pa.Table) -> Boxes:
     n = table.num_rows
 
     def floats(name: str) -> np.ndarray:
-        column: np.ndarray = table.column(name).to_numpy()
-        return column.astype(np.float64, copy=False)
+        return arrays.to_floats(table.column(name))
 
-    visibility = _single_chunk(table.column("visibility")).to_numpy(zero_copy_only=False)
+    visibility = arrays.to_floats(table.column("visibility"))
     sensor_map = _single_chunk(table.column("num_lidar_points_by_sensor"))
-    offsets = sensor_map.offsets.to_numpy()
-    keys = sensor_map.keys.to_numpy(zero_copy_only=False)
-    items = sensor_map.items.to_numpy(zero_copy_only=False)
+    offsets = arrays.to_numpy(sensor_map.offsets)
+    keys = arrays.to_objects(sensor_map.keys)
+    items = arrays.to_numpy(sensor_map.items)
     # Sliced map arrays keep the parent's key/item buffers: offsets index into them.
     owner = np.repeat(np.arange(n), np.diff(offsets))
     keys = keys[offsets[0] : offsets[-1]] if n else keys[:0]
@@ -314,8 +315,8 @@ def boxes_from_table(table: pa.Table) -> Boxes:
         counts[owner[mine]] = items[mine]
         by_sensor[str(sensor)] = counts
     return Boxes(
-        track_id=np.asarray(table.column("track_id").to_numpy(zero_copy_only=False), dtype=object),
-        category=np.asarray(table.column("category").to_numpy(zero_copy_only=False), dtype=object),
+        track_id=arrays.to_objects(table.column("track_id")),
+        category=arrays.to_objects(table.column("category")),
         x=floats("x"),
         y=floats("y"),
         z=floats("z"),
@@ -323,10 +324,12 @@ def boxes_from_table(table: pa.Table) -> Boxes:
         width=floats("width"),
         height=floats("height"),
         yaw=floats("yaw"),
-        num_lidar_points=table.column("num_lidar_points").to_numpy().astype(np.int32, copy=False),
+        num_lidar_points=arrays.to_numpy(table.column("num_lidar_points")).astype(
+            np.int32, copy=False
+        ),
         num_lidar_points_by_sensor=by_sensor,
         visibility=np.asarray(visibility, dtype=np.float32),
-        valid=table.column("valid").to_numpy().astype(bool, copy=False),
+        valid=arrays.to_booleans(table.column("valid")),
     )
 
 
@@ -334,14 +337,14 @@ def visibility_from_table(table: pa.Table) -> Visibility:
     """All rows of a "visibility" table as one Visibility (the key columns are not kept)."""
 
     def strings(name: str) -> np.ndarray:
-        return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=object)
+        return arrays.to_objects(table.column(name))
 
     return Visibility(
         track_id=strings("track_id"),
         sensor=strings("sensor"),
         kind=strings("kind"),
-        visible_fraction=table.column("visible_fraction").to_numpy().astype(np.float32, copy=False),
-        num_samples=table.column("num_samples").to_numpy().astype(np.int32, copy=False),
+        visible_fraction=arrays.to_floats(table.column("visible_fraction")).astype(np.float32),
+        num_samples=arrays.to_numpy(table.column("num_samples")).astype(np.int32, copy=False),
     )
 
 
@@ -417,7 +420,7 @@ def _single_chunk(column: pa.ChunkedArray | pa.Array) -> pa.Array:
 
 def _list_row(column: pa.ChunkedArray, row: int) -> np.ndarray | None:
     values = column[row].values
-    return None if values is None else values.to_numpy(zero_copy_only=True)
+    return None if values is None else arrays.to_numpy(values)
 
 
 def _required_list_row(table: pa.Table, name: str, row: int) -> np.ndarray:
@@ -431,15 +434,15 @@ def _required_list_row(table: pa.Table, name: str, row: int) -> np.ndarray:
 def _list_slices(array: pa.Array) -> list[np.ndarray]:
     """Each row's values of a list array, views on Arrow memory (whatever a null row spans)."""
     # offsets index the whole values buffer, also for a sliced array
-    offsets = array.offsets.to_numpy()
-    values = array.values.to_numpy(zero_copy_only=True)
+    offsets = arrays.to_numpy(array.offsets)
+    values = arrays.to_numpy(array.values)
     return [values[offsets[i] : offsets[i + 1]] for i in range(len(array))]
 
 
 def _list_rows(column: pa.ChunkedArray) -> list[np.ndarray | None]:
     """Each row's values of a list column, None for a null row."""
     array = _single_chunk(column)
-    nulls = array.is_null().to_numpy(zero_copy_only=False)
+    nulls = arrays.is_null(array)
     return [None if null else v for null, v in zip(nulls, _list_slices(array), strict=True)]
 
 

@@ -18,6 +18,7 @@ import pyarrow as pa
 
 from gsf_data.errors import DatasetError
 from gsf_data.progress import progress_bar
+from gsf_data.store import arrow as arrays
 from gsf_data.store import calibration as calib
 from gsf_data.store import component as comp
 from gsf_data.store.conform import check_schema
@@ -312,7 +313,7 @@ def _check_calibration(
     chain: list[_Level], frames: list[FrameKeys], errors: list[str], readable: set[Path]
 ) -> None:
     """One row per (log, sensor), covering every sensor component for every log."""
-    merged = CALIBRATION.empty_table()
+    merged = arrays.empty_table(CALIBRATION)
     for level in reversed(chain):
         files = level.manifest.components.get(comp.CALIBRATION)
         if not files:

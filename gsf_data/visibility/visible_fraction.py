@@ -37,7 +37,8 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from gsf_data.geometry.se3 import inverse, transform_point
+from gsf_data.geometry.se3 import inverse
+from gsf_data.geometry.se3_kernel import transform_point
 from gsf_data.store.boxes import Boxes
 from gsf_data.store.lidar_scan import LidarScan
 from gsf_data.store.sensor_calibration import SensorCalibration
