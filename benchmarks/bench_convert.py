@@ -13,6 +13,9 @@ The floor reads with the mcap library's defaults (no CRC checks); convert checks
 data-section CRCs as it always does. Where the time goes: docs/convert.md, "Speed and memory".
 
     .venv/bin/python benchmarks/bench_convert.py [--mb 300 600 1200] [--repeat 3] [--work DIR]
+        [--quick] [--json PATH]
+
+Target (docs/results.md): convert at >= 0.5 of the floor's MB/s, with flat memory.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from record import Record, add_options, quick_defaults
 
 DISTINCT_FRAMES = 20
 
@@ -178,10 +183,18 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--work", type=Path, default=None)
     parser.add_argument("--child", nargs="+", default=None, help=argparse.SUPPRESS)
+    add_options(parser)
     args = parser.parse_args()
+    quick_defaults(parser, args, mb=[5.0], repeat=1)
     if args.child:
         {"floor": floor, "convert": run_convert}[args.child[0]](*args.child[1:])
         return
+    with Record(__file__, args) as record:
+        if record.require("open3d", "the synthetic log", "pip install 'gsf[sim]'"):
+            bench_sizes(args, record)
+
+
+def bench_sizes(args: argparse.Namespace, record: Record) -> None:
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_convert_"))
     results = []
     for mb in args.mb:
@@ -190,6 +203,17 @@ def main() -> None:
         results.append(bench(size_work, mb, args.repeat))
         shutil.rmtree(size_work / "out", ignore_errors=True)
     print(json.dumps(results if len(results) > 1 else results[0], indent=2))
+    for r in results:
+        record.add(
+            f"ROS 2 MCAP of {r['mcap_mb']:g} MB, {r['frames']} frames",
+            r["convert_mb_per_s"],
+            "MB/s",
+            "floor: mcap read + CDR decode",
+            r["floor_mb_per_s"],
+            "ours / floor",
+            ">= 0.5",
+            r["convert_peak_rss_mb"],
+        )
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)
 

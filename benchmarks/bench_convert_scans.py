@@ -3,8 +3,8 @@
 Inputs are built from the shared real scans (../shared/data, or $GSF_TEST_DATA): an AV2 log
 of --sweeps copies of the shared sweep (each with its own timestamp, pose and cuboids) and a
 folder of --sweeps copies of the shared VLP-32C PCD, written as binary and as
-binary_compressed (open3d, where it is installed). Without the shared files, synthetic scans
-of the same sizes stand in (and the output says so).
+binary_compressed (open3d, where it is installed). Without the shared files nothing is
+measured, and the output says so.
 
 In one process, per input: (a) the floor, every file read as bytes and decoded to arrays
 (pyarrow's feather reader for AV2; one numpy view over the PCD's binary records, LZF
@@ -15,7 +15,8 @@ bar. Each is run --repeat times after a warm-up, alternating, and the medians ar
 MB/s of input with the ratio convert / floor (the issue's target is >= 0.5) and the peak
 memory each allocated (tracemalloc for numpy and Python, plus Arrow's pool).
 
-    .venv/bin/python benchmarks/bench_convert_scans.py [--sweeps 50] [--repeat 3]
+    .venv/bin/python benchmarks/bench_convert_scans.py [--sweeps 50] [--repeat 3] [--quick]
+        [--json PATH]
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.feather as feather
+from record import Record, add_options, quick_defaults
 
 from gsf_data.convert.convert_job import convert
 from gsf_data.convert.input_plan import plan_inputs
@@ -152,17 +154,29 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sweeps", type=int, default=50)
     parser.add_argument("--repeat", type=int, default=3)
+    add_options(parser)
     args = parser.parse_args()
-    if not AV2_LOG.is_dir() or not VLP32.is_file():
-        raise SystemExit(f"the shared scans are absent from {DATA}: set GSF_TEST_DATA")
+    quick_defaults(parser, args, sweeps=3, repeat=1)
+    with Record(__file__, args) as record:
+        if not AV2_LOG.is_dir() or not VLP32.is_file():
+            record.skip(
+                "every figure", f"the shared scans are absent from {DATA}: set GSF_TEST_DATA"
+            )
+        else:
+            bench(args.sweeps, args.repeat, record)
+
+
+def bench(sweeps: int, repeat: int, record: Record) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         inputs: dict[str, tuple[Path, str, Callable[[Path], None]]] = {
-            "av2": (build_av2(work, args.sweeps), "av2", av2_floor)
+            "av2": (build_av2(work, sweeps), "av2", av2_floor)
         }
-        for name, folder in build_pcds(work, args.sweeps).items():
+        for name, folder in build_pcds(work, sweeps).items():
             inputs[name] = (folder, "pcd", pcd_floor)
-        print(f"{args.sweeps} sweeps per input, medians of {args.repeat} runs after a warm-up")
+        if "pcd binary_compressed" not in inputs:
+            record.skip("pcd binary_compressed", "open3d (gsf[sim]), which writes it, is absent")
+        print(f"{sweeps} sweeps per input, medians of {repeat} runs after a warm-up")
         print(
             f"{'input':22} {'MB':>6} {'floor MB/s':>11} {'read stage MB/s':>16} "
             f"{'convert MB/s':>13} {'ratio':>6} {'floor peak MB':>14} {'convert peak MB':>16}"
@@ -173,15 +187,26 @@ def main() -> None:
             read_fn = functools.partial(frames_only, source, kind)
             floor_fn(), read_fn(), run()  # warm-up: numba caches, page cache
             floors, reads, ours = [], [], []
-            for _ in range(args.repeat):
+            for _ in range(repeat):
                 floors.append(seconds(floor_fn))
                 reads.append(seconds(read_fn))
                 ours.append(seconds(run))
             mb = input_mb(source)
             floor_s, read_s, ours_s = (statistics.median(t) for t in (floors, reads, ours))
+            floor_peak, convert_peak = peak_mb(floor_fn), peak_mb(run)
             print(
                 f"{name:22} {mb:6.1f} {mb / floor_s:11.1f} {mb / read_s:16.1f} {mb / ours_s:13.1f} "
-                f"{floor_s / ours_s:6.2f} {peak_mb(floor_fn):14.1f} {peak_mb(run):16.1f}"
+                f"{floor_s / ours_s:6.2f} {floor_peak:14.1f} {convert_peak:16.1f}"
+            )
+            record.add(
+                f"{name}, {sweeps} sweeps, {mb:.1f} MB, 1 worker",
+                mb / ours_s,
+                "MB/s",
+                "floor: read the files into arrays",
+                mb / floor_s,
+                "ours / floor",
+                ">= 0.5",
+                convert_peak,
             )
 
 

@@ -12,6 +12,9 @@ images, otherwise as full; slow and several GB: one timed run). Each (setting, a
 runs in its own process, so its peak RSS is its own; torch uses --threads threads.
 
     .venv/bin/python benchmarks/bench_cost_volume.py [--sizes tiny full] [--repeat 3] [--threads 1]
+        [--quick] [--json PATH]
+
+No target: the figure is what the hour-glass costs over the plain aggregation.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import statistics
 import subprocess
 import sys
 import time
+
+from record import Record, add_options, quick_defaults
 
 SETTINGS = {
     # name: (image W, H, feature channels C, stride, planes, width, plain layers, stem, stacks)
@@ -73,10 +78,17 @@ def main() -> None:
     parser.add_argument(
         "--one", nargs=2, metavar=("SETTING", "AGGREGATION"), help=argparse.SUPPRESS
     )
+    add_options(parser)
     args = parser.parse_args()
+    quick_defaults(parser, args, sizes=["tiny"], repeat=1)
     if args.one:
         print(json.dumps(run_one(args.one[0], args.one[1], args.repeat, args.threads)))
         return
+    with Record(__file__, args) as record:
+        bench(args, record)
+
+
+def bench(args: argparse.Namespace, record: Record) -> None:
     threads = f"{args.threads} thread(s)"
     print(f"forward + backward of the 3D aggregation, median of {args.repeat}, {threads}")
     print(
@@ -99,6 +111,15 @@ def main() -> None:
             f"{hour['seconds']:.3f} | {hour['seconds'] / plain['seconds']:.2f} | "
             f"{plain['peak_mb']:.0f} | {hour['peak_mb']:.0f} | "
             f"{plain['parameters']:,} / {hour['parameters']:,} |"
+        )
+        record.add(
+            f"{setting} ({w} x {h}), 3D aggregation forward + backward, {threads}",
+            hour["seconds"],
+            "s",
+            "plain two-layer aggregation",
+            plain["seconds"],
+            "ours / plain",
+            peak_mib=hour["peak_mb"],
         )
 
 

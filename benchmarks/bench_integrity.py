@@ -16,7 +16,8 @@ machine disturbs less; the
 peak memory of each variant (process RSS and Arrow's pool) is measured once in a fresh
 process of its own.
 Run: .venv/bin/python benchmarks/bench_integrity.py [--frames 64 --points 120000 --repeats 5]
-     [--dir /dev/shm]
+     [--dir /dev/shm] [--quick] [--json PATH]
+Target (issue #16, docs/reliability.md): the checks cost at most 5 % of the user CPU time.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from unittest import mock
 
 import numpy as np
 import pyarrow as pa
+from record import Record, add_options, quick_defaults
 
 from gsf_data.lidar.ld_job import simulate_lidar
 from gsf_data.lidar.ld_simulation import LdSpec
@@ -121,6 +123,7 @@ def shard_tables(frames: int, points: int) -> dict[str, pa.Table]:
         azimuth_step=2 * np.pi / (points // beams),
         min_range=1.0,
         max_range=100.0,
+        intensity_units="reflectance",
     )
     tables["calibration"] = calibration_table("log-0", [lidar])
     return tables
@@ -169,6 +172,9 @@ def peak_memory(job: str, enabled: bool, frames: int, points: int) -> tuple[floa
     return result
 
 
+Times = dict[tuple[str, bool, str], list[float]]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=64)
@@ -180,9 +186,19 @@ def main() -> None:
         help="where to write (default: the system's temporary folder); a tmpfs such as "
         "/dev/shm takes the disk's own variation out of the write timings",
     )
+    add_options(parser)
     args = parser.parse_args()
-    tables = shard_tables(args.frames, args.points)
-    with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
+    # CPU time counts in 10 ms ticks: the quick shard is still big enough to tick
+    quick_defaults(parser, args, frames=8, points=60_000, repeats=1)
+    with Record(__file__, args) as record:
+        tables = shard_tables(args.frames, args.points)
+        size, times = time_jobs(tables, args.repeats, args.dir)
+        report(args, size, times, record)
+
+
+def time_jobs(tables: dict[str, pa.Table], repeats: int, where: str | None) -> tuple[float, Times]:
+    """MiB of the shard's Parquet, and ms per (job, checks enabled, clock) of each repeat."""
+    with tempfile.TemporaryDirectory(dir=where) as tmp:
         roots = {enabled: Path(tmp) / f"read-{enabled}" for enabled in (False, True)}
         for enabled, root in roots.items():
             with checks(enabled):
@@ -214,8 +230,8 @@ def main() -> None:
         # a warm-up call, then the variants interleaved, so that drift on a shared machine hits
         # both alike; the minimum of the repeats is reported beside the median, as the checks'
         # cost (a few per cent) is smaller than the spread of a median on a loaded 2-core box
-        times: dict[tuple[str, bool, str], list[float]] = {}
-        for repeat in range(args.repeats + 1):
+        times: Times = {}
+        for repeat in range(repeats + 1):
             for job, fn in jobs.items():
                 # the order alternates: the second write of a pair pays for the first one's
                 # dirty pages (the kernel throttles the writer that fills its cache)
@@ -229,6 +245,10 @@ def main() -> None:
                         }
                         for clock, seconds in spent.items():
                             times.setdefault((job, enabled, clock), []).append(1e3 * seconds)
+    return size, times
+
+
+def report(args: argparse.Namespace, size: float, times: Times, record: Record) -> None:
     print(
         f"integrity checks on one shard: {args.frames} frames x {args.points} points "
         f"({size:.0f} MiB of Parquet), {args.repeats} repeats"
@@ -237,13 +257,24 @@ def main() -> None:
         f"{'':<20}{'median before/after ms':>24}{'ratio':>7}{'min before/after ms':>22}"
         f"{'ratio':>7}{'peak RSS MiB':>16}{'Arrow peak MiB':>16}"
     )
-    for job in jobs:
+    shard = f"{args.frames} frames x {args.points:,} points"
+    for job in ("write", "read", "simulate-lidar"):
         memory = [peak_memory(job, e, args.frames, args.points) for e in (False, True)]
         for clock in ("wall", "cpu"):
             line = f"{job + ' ' + clock:<20}"
-            for statistic in (np.median, np.min):
+            for label, statistic in (("median", np.median), ("min", np.min)):
                 before, after = (float(statistic(times[(job, e, clock)])) for e in (False, True))
-                line += f"{before:>16.0f} /{after:>5.0f}{after / before:>7.3f}"
+                ratio = after / before if before > 0 else float("nan")
+                line += f"{before:>16.0f} /{after:>5.0f}{ratio:>7.3f}"
+                if clock != "cpu":
+                    continue
+                what = f"{job}, {shard}, user CPU, {label} of {args.repeats}"
+                if min(before, after) <= 0:
+                    record.skip(what, "shorter than a tick of the CPU clock (10 ms)")
+                    continue
+                off = "the store with the checks off"
+                peak = memory[1][0]
+                record.add(what, after, "ms", off, before, "ours / off", "<= 1.05", peak)
             if clock == "wall":
                 (rss_b, pool_b), (rss_a, pool_a) = memory
                 line += f"{rss_b:>8.0f} ->{rss_a:>5.0f}{pool_b:>9.0f} ->{pool_a:>5.0f}"

@@ -4,6 +4,7 @@ The floor reads and copies the same columns (x, y, z, intensity, ring, azimuth_i
 which any implementation must at least do. The plain numpy version computes the same result
 with whole-array operations (beam mask, column mask, detection map, drops). Target: ours
 within 3x of the floor. Run: .venv/bin/python benchmarks/bench_ld_simulation.py [--repeats 500]
+[--quick] [--json PATH]
 
 The three are timed in interleaved rounds (each round: ours, floor, numpy, each the median of
 `repeats` calls), and the figures are the medians over rounds, so a burst of load on a shared
@@ -16,19 +17,29 @@ import argparse
 import resource
 
 import numpy as np
+from record import Record, add_options, quick_defaults
 from timing import median_ms
 
 from gsf_data.counter_rng import uniform_array
 from gsf_data.lidar.ld_simulation import LdScanSimulator, LdSpec, scan_key
 from gsf_data.lidar.pd_map import builtin_ld
-from gsf_data.sim.synth_job import SyntheticLog, SynthSpec
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=200, help="calls per timing")
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    add_options(parser)
     args = parser.parse_args()
+    quick_defaults(parser, args, repeats=20, rounds=1)
+    with Record(__file__, args) as record:
+        if record.require("open3d", "the synthetic world", "pip install 'gsf[sim]'"):
+            bench(args, record)
+
+
+def bench(args: argparse.Namespace, record: Record) -> None:
+    from gsf_data.sim.synth_job import SyntheticLog, SynthSpec
+
     log = SyntheticLog(SynthSpec(logs=1, frames=1, rig="none", seed=0), 0)
     scan = log.frame(0).lidar["lidar_top"]
     calibration = log.calibration()[0]
@@ -43,7 +54,7 @@ def main() -> None:
 
     kept = simulator.kept
 
-    def plain_numpy():
+    def plain_numpy() -> tuple[np.ndarray, ...]:
         mask = np.isin(scan.ring, kept) & (scan.azimuth_idx % 10 == 0)
         r = np.sqrt(scan.x[mask].astype(np.float64) ** 2 + scan.y[mask] ** 2 + scan.z[mask] ** 2)
         p = pd_map(r, scan.intensity[mask])
@@ -76,7 +87,11 @@ def main() -> None:
         f"{max(spread):.2f}); numpy / ours = {numpy_ms / ours:.1f}x; {args.rounds} rounds x "
         f"{args.repeats} calls"
     )
-    print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak RSS: {peak:.0f} MiB")
+    what = f"HD scan -> LD (13 beams, 1/10 columns, builtin:ld), {len(scan):,} points"
+    record.add(what, ours, "ms", "floor: read+copy columns", base, "ours / floor", "<= 3", peak)
+    record.add(what, ours, "ms", "plain numpy", numpy_ms, "numpy / ours", peak_mib=peak)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,9 @@ from the same weights (numerically the same model: the losses must agree to ~1e-
 memory is the max RSS of a child process running one variant's steps alone.
 
     .venv/bin/python benchmarks/bench_train.py [--configs hd_lidar_tiny,hd_lidar_vision_tiny]
-        [--variants baseline,grid_sample_warp,channels_last] [--steps 8]
+        [--variants baseline,grid_sample_warp,channels_last] [--steps 8] [--quick] [--json PATH]
+
+Target (docs/results.md): today's step 1.5x faster than the code before (grid_sample_warp).
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from record import Record, add_options, quick_defaults
 
-from gsf_data.sim.synth_job import SynthSpec, synthesize
 from gsf_data.store.dataset import Dataset
 from gsf_model.config import load_config
 from gsf_model.data import Collate, FrameSamples
@@ -104,7 +106,7 @@ def peak_rss_mib(config: str, variant: str, data: Path, steps: int) -> float:
     return float(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
-def bench(config: str, variants: list[str], data: Path, steps: int) -> None:
+def bench(config: str, variants: list[str], data: Path, steps: int, record: Record) -> None:
     torch.manual_seed(0)
     base = GSFModel.from_config(load_config(config))
     batch = make_batch(base, data)
@@ -123,13 +125,42 @@ def bench(config: str, variants: list[str], data: Path, steps: int) -> None:
     baseline = float(np.median(times[variants[0]]))
     print(f"\n{config}: step of 4 frames, 1 thread, median of {steps}")
     print(f"{'variant':<16}{'ms':>9}{'ratio':>8}{'first step s':>14}{'loss 1':>12}{'peak MiB':>10}")
+    peaks = {}
     for variant in variants:
         median = float(np.median(times[variant]))
-        mib = peak_rss_mib(config, variant, data, 2)
+        mib = peaks[variant] = peak_rss_mib(config, variant, data, 2)
         print(
             f"{variant:<16}{1e3 * median:>9.0f}{baseline / median:>7.2f}x{first_s[variant]:>14.1f}"
             f"{first_loss[variant]:>12.6f}{mib:>10.0f}"
         )
+    step_of = f"step of 4 frames, 1 thread, median of {steps}"
+    ms = {v: 1e3 * float(np.median(times[v])) for v in variants}
+    for variant in variants[1:]:
+        if variant == "grid_sample_warp":
+            what = f"{config}, training {step_of}"
+            before = "the code before: grid_sample warp"
+            record.add(
+                what,
+                ms["baseline"],
+                "ms",
+                before,
+                ms[variant],
+                "before / ours",
+                ">= 1.5",
+                peak_mib=peaks["baseline"],
+            )
+        else:
+            what = f"{config}, training {step_of}, {variant}"
+            today = "today's model (baseline variant)"
+            record.add(
+                what,
+                ms[variant],
+                "ms",
+                today,
+                ms["baseline"],
+                "today / ours",
+                peak_mib=peaks[variant],
+            )
 
 
 def main() -> None:
@@ -137,7 +168,19 @@ def main() -> None:
     parser.add_argument("--configs", default="hd_lidar_tiny,hd_lidar_vision_tiny")
     parser.add_argument("--variants", default="baseline,grid_sample_warp,channels_last")
     parser.add_argument("--steps", type=int, default=8)
+    add_options(parser)
     args = parser.parse_args()
+    quick_defaults(
+        parser, args, configs="hd_lidar_tiny", variants="baseline,grid_sample_warp", steps=1
+    )
+    with Record(__file__, args) as record:
+        if record.require("open3d", "the synthetic training frames", "pip install 'gsf[sim]'"):
+            run(args, record)
+
+
+def run(args: argparse.Namespace, record: Record) -> None:
+    from gsf_data.sim.synth_job import SynthSpec, synthesize
+
     torch.set_num_threads(1)
     variants = args.variants.split(",")
     if variants[0] != "baseline":
@@ -151,7 +194,7 @@ def main() -> None:
             f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB"
         )
         for config in args.configs.split(","):
-            bench(config, variants, data, args.steps)
+            bench(config, variants, data, args.steps, record)
 
 
 if __name__ == "__main__":

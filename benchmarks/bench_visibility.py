@@ -8,6 +8,7 @@ differ per face; its fractions are checked against ours. Both run on one core: n
 BLAS/OpenMP threads 1. Target (issue 3): under 20 ms per frame.
 
 Run: .venv/bin/python benchmarks/bench_visibility.py [--repeats N] [--image-size WxH ...]
+     [--quick] [--json PATH]
 """
 
 from __future__ import annotations
@@ -24,24 +25,22 @@ from collections.abc import Callable  # noqa: E402
 
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
+from record import Record, add_options, quick_defaults  # noqa: E402
 from timing import median_ms  # noqa: E402
 
 from gsf_data.counter_rng import stream_key  # noqa: E402
 from gsf_data.geometry.se3 import inverse  # noqa: E402
-from gsf_data.sim.lidar import simulate_scan  # noqa: E402
-from gsf_data.sim.lidar_rig import load_lidar_rig  # noqa: E402
-from gsf_data.sim.synth_job import SyntheticLog, SynthSpec  # noqa: E402
 from gsf_data.store.boxes import Boxes  # noqa: E402
 from gsf_data.store.lidar_scan import LidarScan  # noqa: E402
 from gsf_data.store.sensor_calibration import SensorCalibration  # noqa: E402
 from gsf_data.store.visibility import Visibility  # noqa: E402
-
-ROOF = load_lidar_rig("hd64").units[0]
 from gsf_data.visibility.camera_depth import MIN_DEPTH, CameraProjection, DepthGrid  # noqa: E402
 from gsf_data.visibility.range_image import MIN_RETURN_RANGE  # noqa: E402
 from gsf_data.visibility.visible_fraction import VisibilityConfig, frame_visibility  # noqa: E402
 
 NUM_BOXES = 50
+BUDGET_MS = 20.0  # issue 3's target, at the synthetic default image size
+DEFAULT_SIZE = "320x180"
 
 
 # ------------------------------------------------------------------------------ numpy version
@@ -313,25 +312,46 @@ def main() -> None:
     parser.add_argument(
         "--image-size",
         nargs="+",
-        default=["320x180", "960x540"],
+        default=[DEFAULT_SIZE, "960x540"],
         help="camera sizes to run (the synthetic default; the paper's half resolution)",
     )
+    add_options(parser)
     args = parser.parse_args()
+    quick_defaults(parser, args, repeats=2, image_size=[DEFAULT_SIZE])
     numba.set_num_threads(1)
+    with Record(__file__, args) as record:
+        if record.require("open3d", "the synthetic frame", "pip install 'gsf[sim]'"):
+            bench(args, record)
 
+
+def synthetic_frame() -> tuple[LidarScan, SensorCalibration, Boxes]:
+    """Frame 5 of a panoramic log: its hd64 scan, the LiDAR's calibration, the boxes nearest
+    the ego."""
+    from gsf_data.sim.lidar import simulate_scan
+    from gsf_data.sim.lidar_rig import load_lidar_rig
+    from gsf_data.sim.synth_job import SyntheticLog, SynthSpec
+
+    roof = load_lidar_rig("hd64").units[0]
     spec = SynthSpec(logs=1, frames=20, rig="panoramic", seed=0)
     log = SyntheticLog(spec, 0)
     frame_id = 5
     world = log.world(frame_id)
     world_from_ego = log.scene.world_from_ego(log.time(frame_id))
     scan = simulate_scan(
-        ROOF.model, world, world_from_ego @ ROOF.ego_from_sensor, stream_key(0, "bench"), 0
+        roof.model, world, world_from_ego @ roof.ego_from_sensor, stream_key(0, "bench"), 0
     )
-    boxes = log.boxes(frame_id, scan)
+    boxes = log.boxes(frame_id, {roof.name: scan})
     if len(boxes) < NUM_BOXES:
         raise SystemExit(f"the frame has {len(boxes)} boxes; expected at least {NUM_BOXES}")
     boxes = boxes.select(np.argsort(np.hypot(boxes.x, boxes.y), kind="stable")[:NUM_BOXES])
     lidar = {c.sensor: c for c in log.calibration()}["lidar_top"]
+    return scan, lidar, boxes
+
+
+def bench(args: argparse.Namespace, record: Record) -> None:
+    from gsf_data.sim.synth_job import SynthSpec
+
+    scan, lidar, boxes = synthetic_frame()
     config = VisibilityConfig()
     print(
         f"frame: {len(scan)} LiDAR points, {len(boxes)} boxes (nearest, up to "
@@ -365,11 +385,19 @@ def main() -> None:
         if not np.array_equal(np.isnan(a), np.isnan(b)):
             raise SystemExit("numpy and numba versions disagree on which fractions are defined")
         diff = float(np.nanmax(np.abs(a - b))) if np.isfinite(a).any() else 0.0
+        peak = peak_mib(ours_run)
         print(
             f"{size:<10}{ours:>9.2f}{baseline:>10.1f}{baseline / ours:>9.1f}x{diff:>12.4f}"
-            f"{peak_mib(ours_run):>10.1f}{peak_mib(numpy_run):>12.1f}"
+            f"{peak:>10.1f}{peak_mib(numpy_run):>12.1f}"
         )
-    print("target: < 20 ms per frame on one core (ours); peak: memory allocated during one call")
+        what = f"{len(boxes)} boxes, 7 cameras {size}, one core"
+        record.add(what, ours, "ms", "plain numpy", baseline, "numpy / ours", peak_mib=peak)
+        if size == DEFAULT_SIZE:
+            record.add(what, ours, "ms", "budget: 20 ms a frame", BUDGET_MS, "ours / budget", "< 1")
+    print(
+        f"target: < {BUDGET_MS:.0f} ms per frame on one core (ours) at {DEFAULT_SIZE}; peak: "
+        "memory allocated during one call"
+    )
 
 
 if __name__ == "__main__":

@@ -10,7 +10,8 @@ points and writes them once (N x F floats, the bytes any voxelizer must read and
 write as features); "output" reads the points and writes a buffer the size of the hard
 voxelization's output (V x P x F floats, padding included, V the voxels made).
 
-    .venv/bin/python benchmarks/bench_voxelize.py [--data DATASET] [--repeats 50]
+    .venv/bin/python benchmarks/bench_voxelize.py [--data DATASET] [--repeats 50] [--quick]
+        [--json PATH]
 
 spconv is a benchmark-only dependency (`pip install spconv`); without it that row is skipped.
 """
@@ -31,6 +32,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from model_fixtures import voxelize_reference
+from record import Record, add_options, quick_defaults
 
 from gsf_data.geometry.se3 import transform_points
 from gsf_data.store.dataset import Dataset
@@ -45,6 +47,11 @@ LATTICES = {
 RANGE_MIN, RANGE_MAX = (-51.2, -51.2, -2.0), (51.2, 51.2, 12.0)
 COPY_FLOOR = "floor: copy points (N x F)"
 OUTPUT_FLOOR = "floor: points -> V x P x F buffer"
+ROWS = "gsf numba Voxelizer, (N, 4) rows"
+OURS = "gsf numba Voxelizer, (4, N) columns"  # the layout of a LidarScan: the pipeline's path
+SPCONV = "spconv PointToVoxel"
+# spconv time / ours at one thread (docs/results.md, "Voxelization speed")
+TARGETS = {"pillars": ">= 3", "3d": ">= 2"}
 
 
 def load_scans(data: str | None) -> list[np.ndarray]:
@@ -146,8 +153,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default=None, help="dataset whose first frame is the scan")
     parser.add_argument("--repeats", type=int, default=50)
+    add_options(parser)
     args = parser.parse_args()
-    scans = load_scans(args.data)
+    quick_defaults(parser, args, repeats=3)
+    with Record(__file__, args) as record:
+        if args.data is not None or record.require(
+            "open3d", "the synthetic scans (no --data)", "pip install 'gsf[sim]'"
+        ):
+            bench(args.data, args.repeats, record)
+
+
+def bench(data: str | None, repeats: int, record: Record) -> None:
+    scans = load_scans(data)
     print(
         f"scans: {[len(s) for s in scans]} points (ego frame), timed alternately; range x, y "
         "[-51.2, 51.2] m, z [-2, 12] m"
@@ -157,25 +174,58 @@ def main() -> None:
     except ImportError:
         PointToVoxel = None
         print("spconv: not installed (pip install spconv); its rows are skipped")
+        record.skip("every comparison with spconv", "spconv is not installed (pip install spconv)")
     for lattice, (resolution, max_points, max_voxels) in LATTICES.items():
-        bench_lattice(
-            scans, lattice, resolution, max_points, max_voxels, args.repeats, PointToVoxel
+        space = CartesianSpace(RANGE_MIN, RANGE_MAX, resolution)
+        rows, memory, same = bench_lattice(
+            scans, lattice, space, max_points, max_voxels, repeats, PointToVoxel
         )
+        print_lattice(scans, rows, memory, same)
+        add_figures(record, scans, lattice, resolution, rows, memory)
+
+
+def add_figures(
+    record: Record,
+    scans: list[np.ndarray],
+    lattice: str,
+    resolution: tuple[float, float, float],
+    rows: list[tuple[int, dict[str, float]]],
+    memory: dict[str, float],
+) -> None:
+    """Ours (the columns path the pipeline takes) at one thread against spconv, with the
+    target docs/results.md states, and against the output-buffer floor."""
+    results = dict(rows)[1]
+    n = float(np.mean([len(s) for s in scans]))
+    what = f"{lattice} {list(resolution)} m, {n / 1e3:.0f}k points, 1 thread"
+    ms = results[OURS]
+    if SPCONV in results:
+        target = TARGETS[lattice]
+        baseline = f"spconv {_spconv_version()} PointToVoxel"
+        record.add(what, ms, "ms", baseline, results[SPCONV], "spconv / ours", target, memory[OURS])
+    record.add(
+        what, ms, "ms", OUTPUT_FLOOR, results[OUTPUT_FLOOR], "ours / floor", None, memory[OURS]
+    )
+
+
+def _spconv_version() -> str:
+    """spconv's version (its wheels are named spconv, spconv-cu118, ...: ask the module)."""
+    import spconv
+
+    return str(getattr(spconv, "__version__", "?"))
 
 
 def bench_lattice(
     scans: list[np.ndarray],
     lattice: str,
-    resolution: tuple[float, float, float],
+    space: CartesianSpace,
     max_points: int,
     max_voxels: int,
     repeats: int,
     point_to_voxel: type | None,
-) -> None:
+) -> tuple[list[tuple[int, dict[str, float]]], dict[str, float], dict[str, str]]:
+    """ms per scan of every implementation at 1 and 2 threads; peak MB; equality verdicts."""
     points = scans[0]
-    n = float(np.mean([len(s) for s in scans]))
-    torch_points = torch.from_numpy(points)
-    space = CartesianSpace(RANGE_MIN, RANGE_MAX, resolution)
+    resolution = space.resolution
     reference = voxelize_reference(
         points, space.range_min, space.resolution, space.shape, max_points, max_voxels
     )
@@ -212,10 +262,8 @@ def bench_lattice(
         results: dict[str, float] = {}
         results[COPY_FLOOR] = timed(lambda p, _: _floor_kernel(p, copy_out), scans, repeats)
         results[OUTPUT_FLOOR] = timed(lambda p, _: _floor_kernel(p, output_out), scans, repeats)
-        results["gsf numba Voxelizer, (N, 4) rows"] = timed(
-            lambda p, _: voxelizer(p, copy=False), scans, repeats
-        )
-        results["gsf numba Voxelizer, (4, N) columns"] = timed(
+        results[ROWS] = timed(lambda p, _: voxelizer(p, copy=False), scans, repeats)
+        results[OURS] = timed(
             lambda c, _: voxelizer.voxelize_columns(c, copy=False), columns, repeats
         )
         results["numpy reference"] = timed(
@@ -231,52 +279,78 @@ def bench_lattice(
             max(3, repeats // 5),
         )
         if spconv_gen is not None:
-            results["spconv PointToVoxel"] = timed(lambda _, t: spconv_gen(t), scans, repeats)
+            results[SPCONV] = timed(lambda _, t: spconv_gen(t), scans, repeats)
         rows.append((threads, results))
-    rows_out = voxelizer(points)
-    columns_out = voxelizer.voxelize_columns(columns[0])
-    got_torch = voxelize_torch(torch_points, space, max_points, max_voxels)
-    same = {
-        "gsf numba Voxelizer, (N, 4) rows": _same(
-            rows_out.features,
-            rows_out.coordinates,
-            rows_out.points_per_voxel,
-            reference,
-            ordered=True,
-        ),
-        "gsf numba Voxelizer, (4, N) columns": _same(
-            columns_out.features,
-            columns_out.coordinates,
-            columns_out.points_per_voxel,
-            reference,
-            ordered=True,
-        ),
-        "torch unique + scatter": _same(*(t.numpy() for t in got_torch), reference, ordered=True),
-    }
-    if spconv_gen is not None:
-        f, c, k = spconv_gen(torch_points)
-        same["spconv PointToVoxel"] = _same(
-            f.numpy(), c.numpy()[:, [0, 2, 1]], k.numpy(), reference, ordered=False
-        )
+    same = equality(voxelizer, points, columns[0], space, max_points, max_voxels, spconv_gen)
     memory = {
-        "gsf numba Voxelizer, (N, 4) rows": peak_mb(lambda: voxelizer(points)),
-        "gsf numba Voxelizer, (4, N) columns": peak_mb(
-            lambda: voxelizer.voxelize_columns(columns[0])
-        ),
+        ROWS: peak_mb(lambda: voxelizer(points)),
+        OURS: peak_mb(lambda: voxelizer.voxelize_columns(columns[0])),
         "numpy reference": peak_mb(
             lambda: voxelize_reference(
                 points, space.range_min, space.resolution, space.shape, max_points, max_voxels
             )
         ),
     }
-    spconv_ms = {t: r.get("spconv PointToVoxel") for t, r in rows}
+    return rows, memory, same
+
+
+def equality(
+    voxelizer: Voxelizer,
+    points: np.ndarray,
+    columns: np.ndarray,
+    space: CartesianSpace,
+    max_points: int,
+    max_voxels: int,
+    spconv_gen: Callable[[torch.Tensor], tuple[torch.Tensor, ...]] | None,
+) -> dict[str, str]:
+    """Each implementation's verdict against the numpy reference on the first scan."""
+    reference = voxelize_reference(
+        points, space.range_min, space.resolution, space.shape, max_points, max_voxels
+    )
+    torch_points = torch.from_numpy(points)
+    rows_out = voxelizer(points)
+    columns_out = voxelizer.voxelize_columns(columns)
+    got_torch = voxelize_torch(torch_points, space, max_points, max_voxels)
+    f, c, k = (t.numpy() for t in got_torch)
+    same = {
+        ROWS: _same(
+            rows_out.features,
+            rows_out.coordinates,
+            rows_out.points_per_voxel,
+            reference,
+            ordered=True,
+        ),
+        OURS: _same(
+            columns_out.features,
+            columns_out.coordinates,
+            columns_out.points_per_voxel,
+            reference,
+            ordered=True,
+        ),
+        "torch unique + scatter": _same(f, c, k, reference, ordered=True),
+    }
+    if spconv_gen is not None:
+        f, c, k = (t.numpy() for t in spconv_gen(torch_points))
+        same[SPCONV] = _same(f, c[:, [0, 2, 1]], k, reference, ordered=False)
+    return same
+
+
+def print_lattice(
+    scans: list[np.ndarray],
+    rows: list[tuple[int, dict[str, float]]],
+    memory: dict[str, float],
+    same: dict[str, str],
+) -> None:
+    n = float(np.mean([len(s) for s in scans]))
+    spconv_ms = {t: r.get(SPCONV) for t, r in rows}
     print(
         f"{'method':36s} {'thr':>3s} {'ms':>8s} {'Mpts/s':>8s} {'vs spconv':>10s} "
         f"{'x copy':>7s} {'x output':>8s} {'peak MB':>8s}  same as reference"
     )
     for threads, results in rows:
         for name, ms in results.items():
-            ratio = f"{spconv_ms[threads] / ms:9.2f}x" if spconv_ms[threads] else "      n/a"
+            spconv = spconv_ms[threads]
+            ratio = f"{spconv / ms:9.2f}x" if spconv else "      n/a"
             mem = f"{memory[name]:8.1f}" if name in memory else "       -"
             print(
                 f"{name:36s} {threads:3d} {ms:8.3f} {n / ms / 1e3:8.1f} {ratio:>10s} "
