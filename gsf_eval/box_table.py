@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 import pyarrow as pa
 
+from gsf_data.store import arrow
 from gsf_eval.errors import EvaluationError
 from gsf_eval.frame_index import FrameIndex
 
@@ -97,7 +98,7 @@ def checked_table(table: pa.Table, where: str, required: Mapping[str, ColumnKind
                 f"{where}: column {name!r} has type {column.type}; expected {_KIND_TEXT[kind]}"
             )
         if column.null_count:
-            row = int(np.flatnonzero(column.is_null().to_numpy(zero_copy_only=False))[0])
+            row = int(np.flatnonzero(arrow.is_null(column))[0])
             raise EvaluationError(
                 f"{where}: column {name!r} has {column.null_count} nulls (first at row {row}); "
                 "expected a value in every row"
@@ -107,8 +108,7 @@ def checked_table(table: pa.Table, where: str, required: Mapping[str, ColumnKind
 
 def float_column(table: pa.Table, name: str) -> np.ndarray:
     """(N,) float64 copy-free where the column already is float64."""
-    values: np.ndarray = table.column(name).to_numpy().astype(np.float64, copy=False)
-    return values
+    return arrow.to_floats(table.column(name))
 
 
 def boxes_from_table(table: pa.Table, frames: np.ndarray, where: str) -> BoxArrays:
@@ -137,7 +137,7 @@ def boxes_from_table(table: pa.Table, frames: np.ndarray, where: str) -> BoxArra
                 f"{where}: column {name!r} is {arrays[name][row]} at row {row} "
                 f"(frame {row_key(table, row)}); expected sizes >= 0 metres"
             )
-    category = np.asarray(table.column("category").to_numpy(zero_copy_only=False), dtype=object)
+    category = arrow.to_objects(table.column("category"))
     return BoxArrays(
         frame=np.asarray(frames, dtype=np.int64),
         category=category,
@@ -155,7 +155,7 @@ def locate_frames(
     strict: raise on the first row whose frame `index` lacks (naming it and `against`);
     otherwise such rows get -1.
     """
-    frame_id = table.column("frame_id").to_numpy().astype(np.int64, copy=False)
+    frame_id = arrow.to_numpy(table.column("frame_id")).astype(np.int64, copy=False)
     positions = index.locate(table.column("log_id"), frame_id)
     if strict:
         unknown = positions < 0

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 
 from gsf_data.store.dataset import Dataset
@@ -328,10 +327,10 @@ def _class_codes(
     gt_category: np.ndarray, pred_category: np.ndarray
 ) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Class names in sorted order and (N,), (P,) int64 codes into them."""
-    codes, names = pd.factorize(
-        np.concatenate([gt_category, pred_category]).astype(object), sort=True
+    names, codes = np.unique(
+        np.concatenate([gt_category, pred_category]).astype(object), return_inverse=True
     )
-    codes = codes.astype(np.int64)
+    codes = codes.astype(np.int64).reshape(-1)
     return [str(n) for n in names], codes[: len(gt_category)], codes[len(gt_category) :]
 
 

@@ -6,10 +6,10 @@ import hashlib
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from gsf_data.store import arrow
 from gsf_eval.errors import EvaluationError
 
 # A composite integer key needs log_code * span + offset to fit in int64 with room to spare.
@@ -44,13 +44,15 @@ class FrameIndex:
         if isinstance(encoded, pa.ChunkedArray):
             encoded = encoded.combine_chunks()
         logs = np.asarray(encoded.dictionary.to_pylist(), dtype=object)
-        codes = encoded.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        codes = arrow.to_numpy(encoded.indices).astype(np.int64)
         frame_id = np.asarray(frame_id, dtype=np.int64)
         index = FrameIndex(logs=logs, log_code=codes, frame_id=frame_id)
         keys = index._composite(codes, frame_id)
         if keys is not None:
             repeated = len(np.unique(keys)) != len(keys)
         else:
+            import pandas as pd  # only for keys too wide to pack (~0.2 s to import)
+
             repeated = bool(pd.MultiIndex.from_arrays([codes, frame_id]).duplicated().any())
         if repeated:
             raise EvaluationError(
@@ -73,10 +75,10 @@ class FrameIndex:
     def locate(self, log_id: pa.ChunkedArray | pa.Array, frame_id: np.ndarray) -> np.ndarray:
         """(N,) int64 position of each (log_id, frame_id) among these frames, -1 where absent."""
         frame_id = np.asarray(frame_id, dtype=np.int64)
-        codes = pc.index_in(log_id, value_set=pa.array(self.logs.tolist(), pa.string()))
-        codes = codes.to_numpy(zero_copy_only=False)
-        # index_in gives null (NaN here) for a log the frames do not have
-        known = ~np.isnan(codes) if codes.dtype.kind == "f" else np.ones(len(codes), bool)
+        codes = pc.index_in(log_id, value_set=arrow.strings(self.logs))
+        # index_in gives null for a log the frames do not have
+        known = ~arrow.is_null(codes)
+        codes = arrow.to_floats(codes)
         codes = np.where(known, codes, -1).astype(np.int64)
         result = np.full(len(frame_id), -1, dtype=np.int64)
         if len(self.frame_id) == 0:
@@ -90,6 +92,8 @@ class FrameIndex:
             hit = (theirs >= 0) & (sorted_keys[at] == theirs)
             result[hit] = order[at[hit]]
             return result
+        import pandas as pd  # only for keys too wide to pack (~0.2 s to import)
+
         table = pd.MultiIndex.from_arrays([self.log_code, self.frame_id])
         found = table.get_indexer(pd.MultiIndex.from_arrays([codes, frame_id]))
         return np.where(known, found, -1).astype(np.int64)

@@ -15,9 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
+from gsf_data.store import arrow
 from gsf_data.store.dataset import Dataset
+from gsf_data.store.tables import poses as pose_matrices
 from gsf_eval.box_table import (
     BEV_COLUMNS,
     GEOMETRY_COLUMNS,
@@ -29,6 +30,7 @@ from gsf_eval.box_table import (
 )
 from gsf_eval.errors import EvaluationError
 from gsf_eval.frame_index import FrameIndex
+from gsf_eval.parquet_input import read_parquet
 
 REQUIRED_COLUMNS: dict[str, ColumnKind] = {
     "log_id": "string",
@@ -93,12 +95,7 @@ def load_ground_truth(
         raise EvaluationError(
             f"{path}: not found; expected a gsf dataset directory or a boxes Parquet file"
         )
-    try:
-        table = pq.read_table(path, page_checksum_verification=True)
-    except (pa.ArrowException, OSError) as e:
-        raise EvaluationError(
-            f"{path}: cannot read Parquet ({e}); expected a boxes Parquet file (or a dataset)"
-        ) from None
+    table = read_parquet(path, "a boxes Parquet file (or a dataset)")
     return ground_truth_from_table(table, str(path))
 
 
@@ -116,7 +113,7 @@ def _from_dataset(
 ) -> GroundTruth:
     # the reader's cached frame keys: the frames shards are read once, for its checks and ours
     keys = [ds.shard_frame_keys(shard) for shard in range(len(ds.shard_names))]
-    log_id = pa.array(np.concatenate([k.log_id for k in keys]).tolist(), pa.string())
+    log_id = arrow.strings(np.concatenate([k.log_id for k in keys]))
     frame_id = np.concatenate([k.frame_id for k in keys])
     frames = FrameIndex.of(log_id, frame_id, f"{ds.root}/frames")
     columns = ["log_id", "frame_id", "category", *BEV_COLUMNS, "valid"]
@@ -134,7 +131,7 @@ def _from_dataset(
         evaluated[ds.frame_indices(split)] = True
         renumber = np.cumsum(evaluated) - 1
         keep = evaluated[positions]
-        table = table.filter(pa.array(keep))
+        table = table.filter(arrow.booleans(keep))
         positions = renumber[positions[keep]]
         frames = frames.take(np.flatnonzero(evaluated))
         poses = None if poses is None else poses[evaluated]
@@ -147,7 +144,7 @@ def _poses(ds: Dataset) -> np.ndarray:
     """(F, 4, 4) world_from_ego of every frame, in the frames component's order (that of the
     reader's frame keys: the key columns need no second read)."""
     column = ds.read_component("frames", columns=["world_from_ego"]).column(0)
-    return np.asarray(column.combine_chunks().flatten().to_numpy().reshape(-1, 4, 4))
+    return pose_matrices(column)
 
 
 def _with_boxes(
@@ -161,17 +158,15 @@ def _with_boxes(
 ) -> GroundTruth:
     boxes = boxes_from_table(table, positions, where)
     valid = (
-        table.column("valid").to_numpy(zero_copy_only=False).astype(bool)
+        arrow.to_booleans(table.column("valid"))
         if "valid" in table.column_names
         else np.ones(len(boxes), dtype=bool)
     )
     track_id = (
-        np.asarray(table.column("track_id").to_numpy(zero_copy_only=False), dtype=object)
-        if "track_id" in table.column_names
-        else None
+        arrow.to_objects(table.column("track_id")) if "track_id" in table.column_names else None
     )
     num_points = (
-        table.column("num_lidar_points").to_numpy(zero_copy_only=False).astype(np.int64)
+        arrow.to_numpy(table.column("num_lidar_points")).astype(np.int64)
         if "num_lidar_points" in table.column_names
         else None
     )
@@ -193,4 +188,4 @@ def _checked_optional(table: pa.Table, where: str) -> pa.Table:
 
 def _distinct_frames(table: pa.Table, where: str) -> FrameIndex:
     keys = table.select(["log_id", "frame_id"]).group_by(["log_id", "frame_id"]).aggregate([])
-    return FrameIndex.of(keys.column("log_id"), keys.column("frame_id").to_numpy(), where)
+    return FrameIndex.of(keys.column("log_id"), arrow.to_numpy(keys.column("frame_id")), where)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from gsf_data.store import arrow
 from gsf_data.store.dataset import Dataset
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.frame_index import FrameIndex
@@ -91,21 +92,26 @@ class BoxOutcomes:
         frames = np.concatenate([self.gt_frame, self.pred_frame])
         log_codes = self.frames.log_code[frames]
         log_id = pa.DictionaryArray.from_arrays(
-            pa.array(log_codes.astype(np.int32)), pa.array(self.frames.logs.tolist(), pa.string())
+            arrow.numeric(log_codes.astype(np.int32), pa.int32()), arrow.strings(self.frames.logs)
         )
         kind = np.concatenate(
             [np.zeros(len(self.gt_frame), np.int8), np.ones(len(self.pred_frame), np.int8)]
         )
         status = np.concatenate([self.gt_status, self.pred_status + len(GT_STATUS)])
         index = np.concatenate([self.gt_index_in_frame(), np.arange(len(self.pred_frame))])
-        return pa.table(
-            {
-                "log_id": log_id.cast(pa.string()),
-                "frame_id": self.frames.frame_id[frames],
-                "kind": pa.DictionaryArray.from_arrays(pa.array(kind), pa.array(KINDS)),
-                "index": index.astype(np.int64),
-                "status": pa.DictionaryArray.from_arrays(
-                    pa.array(status), pa.array([*GT_STATUS, *PRED_STATUS])
-                ),
-            }
+
+        def labelled(codes: np.ndarray, labels: list[str]) -> pa.DictionaryArray:
+            values = arrow.numeric(codes.astype(np.int8), pa.int8())
+            return pa.DictionaryArray.from_arrays(values, arrow.strings(labels))
+
+        # built from buffers (gsf_data.store.arrow): pa.table and pa.array load pandas
+        return pa.Table.from_arrays(
+            [
+                log_id.cast(pa.string()),
+                arrow.numeric(self.frames.frame_id[frames].astype(np.int64), pa.int64()),
+                labelled(kind, list(KINDS)),
+                arrow.numeric(index.astype(np.int64), pa.int64()),
+                labelled(status, [*GT_STATUS, *PRED_STATUS]),
+            ],
+            names=["log_id", "frame_id", "kind", "index", "status"],
         )

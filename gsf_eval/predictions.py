@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from gsf_eval.box_table import (
     GEOMETRY_COLUMNS,
@@ -27,6 +26,7 @@ from gsf_eval.box_table import (
 )
 from gsf_eval.errors import EvaluationError
 from gsf_eval.frame_index import FrameIndex
+from gsf_eval.parquet_input import read_parquet
 
 REQUIRED_COLUMNS: dict[str, ColumnKind] = {
     "log_id": "string",
@@ -56,10 +56,7 @@ def load_predictions(path: Path | str, frames: FrameIndex, against: str) -> Pred
         raise EvaluationError(
             f"{path}: not found; expected the run's detections (columns {list(REQUIRED_COLUMNS)})"
         )
-    try:
-        table = pq.read_table(path, page_checksum_verification=True)
-    except (pa.ArrowException, OSError) as e:
-        raise EvaluationError(f"{path}: cannot read Parquet ({e})") from None
+    table = read_parquet(path)
     return predictions_from_table(table, frames, str(path), against)
 
 

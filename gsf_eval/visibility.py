@@ -18,11 +18,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from gsf_data.store import arrow
 from gsf_data.store.dataset import Dataset
 from gsf_eval.box_table import ColumnKind, checked_table, float_column, locate_frames, row_key
 from gsf_eval.errors import EvaluationError
@@ -108,15 +108,17 @@ def visible_in_all(
         raise EvaluationError(
             f"{where}: no rows for cameras {missing}; expected cameras among {sorted(present)}"
         )
+    import pandas as pd  # its MultiIndex joins boxes to rows; only --visible-in needs it
+
     visible = np.ones(len(gt), dtype=bool)
     boxes = pd.MultiIndex.from_arrays([gt.boxes.frame, gt.track_id])
     for camera in cameras:
         rows = table.filter(pc.equal(table.column("camera"), camera))
         frames = locate_frames(rows, gt.frames, where, gt.source, strict=False)
         keep = frames >= 0
-        rows = rows.filter(pa.array(keep))
+        rows = rows.filter(arrow.booleans(keep))
         frames = frames[keep]
-        track = np.asarray(rows.column("track_id").to_numpy(zero_copy_only=False), dtype=object)
+        track = arrow.to_objects(rows.column("track_id"))
         keys = pd.MultiIndex.from_arrays([frames, track])
         repeated = keys.duplicated()
         if repeated.any():

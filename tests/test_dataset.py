@@ -56,15 +56,16 @@ def test_sequential_iteration_reads_each_row_group_once(
     ds = Dataset.open(dataset_path)
     frames = list(ds.iter_frames(components=[f"lidar/{LIDAR}", "boxes"]))
     assert len(frames) == 10
-    # 2 shards x 2 row groups (5 frames, 4 per group) per component
-    assert reads.count("split") == 4  # frames
+    # 2 shards x 2 row groups (5 frames, 4 per group) of a sensor; one of the small frames rows
+    assert reads.count("split") == 2  # frames
     assert reads.count("x") == 4  # lidar
     assert reads.count("category") == sum(
         pq.ParquetFile(dataset_path / "boxes" / f"part-0000{s}.parquet").num_row_groups
         for s in (0, 1)
     )
-    ds.frame(2, components=[])
-    assert reads.count("split") == 5  # random access rereads just one row group
+    ds.frame(2, components=[f"lidar/{LIDAR}"])
+    assert reads.count("x") == 5  # random access rereads just one row group
+    assert reads.count("split") == 2  # the frames rows it needs are still decoded
 
 
 def test_read_component_and_calibration(dataset_path: Path, logs: list[Log]) -> None:

@@ -37,7 +37,8 @@ def test_overfits_two_frames(tiny_dataset: Path) -> None:  # noqa: F811
     batch = Collate(samples.inputs, samples.targets)([samples[0], samples[1]])
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
     losses = []
-    for _ in range(40):
+    # 80 steps: at 40 the cars found ranged 14-17 of 21 across CPU kinds and thread counts
+    for _ in range(80):
         loss = model.losses(model(batch["inputs"]), batch["targets"])["total"]
         optimizer.zero_grad()
         loss.backward()

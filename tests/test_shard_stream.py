@@ -64,8 +64,12 @@ def test_stream_flushes_files_to_disk_as_they_grow(tmp_path: Path, monkeypatch) 
     for start in range(0, len(log.frames), FRAMES_PER_ROW_GROUP):
         stream.append(frame_tables(log.frames[start : start + FRAMES_PER_ROW_GROUP]))
     stream.commit(calibration_table(log.log_id, log.calibration))
-    per_frame_files = [n for n in frame_tables(log.frames[:1]) if comp.is_per_frame(n)]
-    assert len(synced) >= 3 * len(per_frame_files)  # three row groups of each
+    sensor_files = [
+        n
+        for n in frame_tables(log.frames[:1])
+        if comp.is_per_frame(n) and not comp.has_small_rows(n)
+    ]
+    assert len(synced) >= 3 * len(sensor_files)  # three row groups of each sensor's file
     write_shard(tmp_path / "whole", "part-00000", frame_tables(log.frames))
     assert _files(tmp_path / "stream") == _files(tmp_path / "whole")
 

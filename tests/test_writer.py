@@ -166,7 +166,7 @@ def _no_temporaries(root: Path) -> None:
 def test_interrupted_rewrite_keeps_previous_dataset(
     dataset_path: Path, logs: list[Log], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # Shard 0 takes 9 row-group writes (frames 2, lidar 2, camera 2, boxes 2, calibration 1):
+    # Shard 0 takes 8 row-group writes (frames 1, lidar 2, camera 2, boxes 2, calibration 1):
     # crash in the middle of shard 1.
     with monkeypatch.context() as patch:
         _fail_after(patch, 12)
@@ -199,7 +199,7 @@ def test_interrupted_first_write_resumes(
 ) -> None:
     root = tmp_path / "new"
     with monkeypatch.context() as patch:
-        _fail_after(patch, 3)  # inside shard 0's lidar file
+        _fail_after(patch, 2)  # inside shard 0's lidar file (after the frames file's one group)
         with pytest.raises(_Interrupt):
             write_dataset(root, logs)
     _no_temporaries(root)

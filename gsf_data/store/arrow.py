@@ -158,20 +158,33 @@ def fixed_size_lists(rows: Sequence[np.ndarray | None], kind: pa.FixedSizeListTy
     )
 
 
+def _chunks(column: pa.Array | pa.ChunkedArray) -> list[pa.Array]:
+    return list(column.chunks) if isinstance(column, pa.ChunkedArray) else [column]
+
+
+def _values(chunk: pa.Array) -> np.ndarray:
+    """(len(chunk),) read-only view of a fixed-width chunk's values (whatever its nulls hold):
+    Arrow memory is shared, e.g. by the dataset's cache of decoded row groups."""
+    dtype = numpy_dtype(chunk.type)
+    data = chunk.buffers()[1]
+    if data is None:
+        return np.zeros(0, dtype)
+    view = np.frombuffer(data, dtype=dtype)[chunk.offset : chunk.offset + len(chunk)]
+    view.flags.writeable = False
+    return view
+
+
 def to_numpy(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
-    """(N,) values of a fixed-width column without nulls (a view where it is one chunk)."""
-    chunks = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
-    dtype = numpy_dtype(column.type)
+    """(N,) values of a fixed-width column without nulls: a read-only view where it is one
+    chunk, else a copy."""
     parts = []
-    for chunk in chunks:
+    for chunk in _chunks(column):
         if chunk.null_count:
             raise ValueError(f"to_numpy: a {chunk.type} column with nulls")
-        data = chunk.buffers()[1]
-        values = np.frombuffer(data, dtype=dtype) if data is not None else np.zeros(0, dtype)
-        parts.append(values[chunk.offset : chunk.offset + len(chunk)])
+        parts.append(_values(chunk))
     if len(parts) == 1:
         return parts[0]
-    return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=numpy_dtype(column.type))
 
 
 def to_objects(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
@@ -191,23 +204,19 @@ def _bits(buffer: pa.Buffer | None, offset: int, length: int, absent: bool) -> n
     return np.unpackbits(packed, bitorder="little")[offset : offset + length].astype(bool)
 
 
-def _chunks(column: pa.Array | pa.ChunkedArray) -> list[pa.Array]:
-    return list(column.chunks) if isinstance(column, pa.ChunkedArray) else [column]
-
-
 def to_floats(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
-    """(N,) float64 of a numeric column, NaN for nulls (pandas' and pyarrow's convention,
-    without `to_numpy`, which imports pandas)."""
-    parts = [np.zeros(0)]
+    """(N,) float64 of a numeric column, NaN for nulls (pyarrow's `to_numpy` convention, which
+    imports pandas); a read-only view for one float64 chunk without nulls."""
+    parts = []
     for chunk in _chunks(column):
-        data = chunk.buffers()[1]
-        dtype = numpy_dtype(chunk.type)
-        raw = np.frombuffer(data, dtype=dtype) if data is not None else np.zeros(0, dtype)
-        values = raw[chunk.offset : chunk.offset + len(chunk)].astype(np.float64)
+        values = _values(chunk)
         if chunk.null_count:
+            values = values.astype(np.float64)
             values[~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True)] = np.nan
         parts.append(values)
-    return np.concatenate(parts)
+    if len(parts) == 1:
+        return parts[0].astype(np.float64, copy=False)
+    return np.concatenate([np.zeros(0), *parts])
 
 
 def to_booleans(column: pa.Array | pa.ChunkedArray) -> np.ndarray:

@@ -64,6 +64,12 @@ def is_per_object(name: str) -> bool:
     return name in PER_OBJECT
 
 
+def has_small_rows(name: str) -> bool:
+    """Whether a component's rows are small (~100 bytes: frames, boxes, visibility), so its
+    row groups span many frames (a reader pays per row group and page, not per byte)."""
+    return name == FRAMES or is_per_object(name)
+
+
 def is_sharded(name: str) -> bool:
     """Whether a component is stored as one file per shard (all but calibration)."""
     return name != CALIBRATION

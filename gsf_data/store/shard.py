@@ -36,12 +36,13 @@ from gsf_data.store.manifest import FileRecord
 from gsf_data.store.parquet_file import write_parquet
 from gsf_data.store.staging import STAGING_DIR, commit_path, staged_calibration_path
 
-# Four frames per row group keeps one frame a cheap read while row groups stay large enough
-# for columnar compression of the list columns.
+# Four frames per row group keeps one frame of a sensor a cheap read while row groups stay
+# large enough for columnar compression of the list columns.
 FRAMES_PER_ROW_GROUP = 4
-# Per-object rows are small (~100 bytes), so their row groups span more frames: whole-component
-# reads (evaluation over a test set) pay per row group, and a frame's boxes stay one cheap read.
-FRAMES_PER_OBJECT_ROW_GROUP = 64
+# The rows of the frames and per-object components are small (~100 bytes), so their row groups
+# span more frames: whole-component reads (a dataset's frame keys on open, evaluation over a
+# test set) pay per row group and page, and one frame's rows stay a cheap read.
+FRAMES_PER_SMALL_ROW_GROUP = 64
 # Per-object rows without frames to align to (a derived shard of boxes or visibility only) are
 # grouped by this many rows.
 BOX_ROWS_PER_ROW_GROUP = 1024
@@ -213,10 +214,13 @@ def write_shard(
 
     files: dict[str, FileRecord] = {}
     for name, table in tables.items():
-        if comp.is_per_frame(name):
-            groups = np.arange(table.num_rows) // FRAMES_PER_ROW_GROUP
-        else:
+        if comp.is_per_object(name):
             groups = object_groups[name]
+        else:
+            per_group = (
+                FRAMES_PER_SMALL_ROW_GROUP if comp.has_small_rows(name) else FRAMES_PER_ROW_GROUP
+            )
+            groups = np.arange(table.num_rows) // per_group
         files[name] = write_parquet(root, comp.shard_file(name, shard_name), table, groups)
 
     if frame_keys is not None:
@@ -251,7 +255,7 @@ def grouped_objects(
             order = np.argsort(positions, kind="stable")
             table = table.take(arrays.numeric(order, pa.int64()))
             positions = positions[order]
-        return table, positions // FRAMES_PER_OBJECT_ROW_GROUP
+        return table, positions // FRAMES_PER_SMALL_ROW_GROUP
     # Without frames the frame order is the parent's, checked in finalize; here the rows must
     # at least come grouped by frame.
     if len(keys) == 0:

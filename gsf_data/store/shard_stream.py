@@ -19,8 +19,8 @@ from gsf_data.store.keys import FrameKeys, check_aligned, check_unique
 from gsf_data.store.parquet_file import ParquetFile
 from gsf_data.store.schema import component_schema
 from gsf_data.store.shard import (
-    FRAMES_PER_OBJECT_ROW_GROUP,
     FRAMES_PER_ROW_GROUP,
+    FRAMES_PER_SMALL_ROW_GROUP,
     ShardRecord,
     commit_shard,
     grouped_objects,
@@ -33,13 +33,14 @@ class ShardStream:
 
     The result is the shard `write_shard` makes of the same rows, byte for byte: `append` takes
     the components of the next FRAMES_PER_ROW_GROUP frames (fewer only for the shard's last
-    batch), each per-frame table becoming one row group at once and per-object rows waiting
-    for their FRAMES_PER_OBJECT_ROW_GROUP frames; `commit` finishes the files, renames them
-    into place, stages the calibration and writes the commit record last; `abort` removes the
-    temporary files instead. Parquet encoding, compression and hashing run on background
-    threads, one per file (they release the GIL), while the caller produces the next batch; at
-    most `max_pending` batches wait for them. One thread per file keeps each file's row groups
-    in order and lets the small files' writes run beside the LiDAR file's, the longest.
+    batch), each sensor's table becoming one row group at once and the small rows (frames,
+    per-object components) waiting for their FRAMES_PER_SMALL_ROW_GROUP frames; `commit`
+    finishes the files, renames them into place, stages the calibration and writes the commit
+    record last; `abort` removes the temporary files instead. Parquet encoding, compression
+    and hashing run on background threads, one per file (they release the GIL), while the
+    caller produces the next batch; at most `max_pending` batches wait for them. One thread
+    per file keeps each file's row groups in order and lets the small files' writes run beside
+    the LiDAR file's, the longest.
     """
 
     def __init__(
@@ -53,7 +54,7 @@ class ShardStream:
         self._keys: list[FrameKeys] = []
         self._frames = 0
         self._short = False
-        self._objects: dict[str, list[pa.Table]] = {}
+        self._small: dict[str, list[pa.Table]] = {}
         self._background = background
         self._lanes: dict[str, ThreadPoolExecutor] = {}
         self._hasher = ThreadPoolExecutor(1, "gsf-shard-hash") if background else None
@@ -101,11 +102,11 @@ class ShardStream:
                 check_aligned(
                     keys, FrameKeys.of(tables[name]), self._where(name), self._where(reference)
                 )
-        for name in [n for n in tables if comp.is_per_object(n)]:
-            table, _ = grouped_objects(
-                tables[name], keys, self._where(name), self._where(reference)
-            )
-            self._objects.setdefault(name, []).append(table)
+        for name in [n for n in tables if comp.has_small_rows(n)]:
+            table = tables[name]
+            if comp.is_per_object(name):
+                table, _ = grouped_objects(table, keys, self._where(name), self._where(reference))
+            self._small.setdefault(name, []).append(table)
         for name in tables:
             if name not in self._files:
                 self._files[name] = ParquetFile(
@@ -115,19 +116,20 @@ class ShardStream:
         self._frames += len(keys)
         self._pending.append([])
         for name in per_frame:
-            self._submit(name, tables[name])
-        if self._frames % FRAMES_PER_OBJECT_ROW_GROUP == 0:
-            self._flush_objects()
+            if not comp.has_small_rows(name):
+                self._submit(name, tables[name])
+        if self._frames % FRAMES_PER_SMALL_ROW_GROUP == 0:
+            self._flush_small()
         while len(self._pending) > self._max_pending:
             for future in self._pending.popleft():
                 future.result()
 
-    def _flush_objects(self) -> None:
-        for name, parts in self._objects.items():
+    def _flush_small(self) -> None:
+        for name, parts in self._small.items():
             if parts:
                 # one chunk, as a slice of write_shard's table is, so the bytes are the same
                 self._submit(name, pa.concat_tables(parts).combine_chunks())
-        self._objects = {name: [] for name in self._objects}
+        self._small = {name: [] for name in self._small}
 
     def _lane(self, name: str) -> ThreadPoolExecutor:
         if name not in self._lanes:
@@ -154,7 +156,7 @@ class ShardStream:
         if self._done or not self._keys:
             raise RuntimeError(f"shard {self.name!r}: commit without rows, or twice")
         try:
-            self._flush_objects()
+            self._flush_small()
             keys = FrameKeys(
                 log_id=np.concatenate([k.log_id for k in self._keys]),
                 frame_id=np.concatenate([k.frame_id for k in self._keys]),
