@@ -6,14 +6,16 @@ duplicates and false positives, scores on a 1e-3 grid so ties occur) as a gsf da
 run directory. Times the whole `report` (read both, match, AP overall and in every 5 m ring,
 depth error, metrics.json, report.md, both plots), then ours against a baseline computing the
 same definitions with shapely polygons (vectorised intersections of candidate pairs, greedy
-matching and AP in plain Python/numpy), on the same loaded arrays, and checks they agree.
+matching and AP in plain Python/numpy; eval_baseline.py), on the same loaded arrays, and checks
+they agree.
 Also times `report --gt boxes.parquet`, the same ground truth as one bare Parquet file: the
 dataset's boxes sit in row groups of 4 frames (cheap single-frame reads), so reading the
 whole component pays a per-row-group cost that the bare file does not. The comparison with
 the baseline runs without bootstrap intervals (the baseline has none); `report --bootstrap N`
 (gsf-eval's default, 1,000) is timed on its own line.
+Targets (docs/results.md): the report under 1.5 s, the evaluation >= 10x the baseline.
 Run: .venv/bin/python benchmarks/bench_eval.py [--frames N] [--repeats N] [--workdir DIR]
-     [--bootstrap N]
+     [--bootstrap N] [--quick] [--json PATH]
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import shapely
+from eval_baseline import baseline_evaluate
+from record import Record, add_options, quick_defaults
 
 from gsf_data.store.finalize import finalize
 from gsf_data.store.schema import BOXES
@@ -41,6 +44,7 @@ from gsf_data.store.shard import shard_name, write_shard
 from gsf_data.store.tables import frames_table
 from gsf_eval.evaluate import evaluate
 from gsf_eval.ground_truth import GroundTruth, load_ground_truth
+from gsf_eval.metrics import Evaluation
 from gsf_eval.predictions import Predictions, load_predictions
 from gsf_eval.protocols.nuscenes import evaluate_nuscenes
 from gsf_eval.protocols.waymo import evaluate_waymo
@@ -177,113 +181,6 @@ def make_test_set(root: Path, frames: int, seed: int) -> Path:
     return run_dir
 
 
-# -------------------------------------------------------------------------------- baseline
-
-
-def _polygons(x: np.ndarray, y: np.ndarray, length: np.ndarray, width: np.ndarray, yaw):
-    c, s = np.cos(yaw), np.sin(yaw)
-    corners = np.array([(1, 1), (-1, 1), (-1, -1), (1, -1)], dtype=float) * 0.5
-    dx = corners[None, :, 0] * length[:, None]
-    dy = corners[None, :, 1] * width[:, None]
-    px = x[:, None] + c[:, None] * dx - s[:, None] * dy
-    py = y[:, None] + s[:, None] * dx + c[:, None] * dy
-    return shapely.polygons(np.stack([px, py], axis=2))
-
-
-def _baseline_ap(score: np.ndarray, is_tp: np.ndarray, num_gt: int) -> float | None:
-    """VOC all-points AP written independently: one PR point per distinct score."""
-    if num_gt == 0:
-        return None
-    if len(score) == 0:
-        return 0.0
-    order = np.argsort(-score, kind="mergesort")
-    tp = np.cumsum(is_tp[order])
-    fp = np.cumsum(~is_tp[order])
-    s = score[order]
-    keep = np.r_[s[1:] != s[:-1], True]
-    recall = np.r_[0.0, tp[keep] / num_gt, 1.0]
-    precision = np.r_[0.0, tp[keep] / (tp[keep] + fp[keep]), 0.0]
-    for i in range(len(precision) - 2, -1, -1):
-        precision[i] = max(precision[i], precision[i + 1])
-    changes = np.flatnonzero(recall[1:] != recall[:-1])
-    return float(np.sum((recall[changes + 1] - recall[changes]) * precision[changes + 1]))
-
-
-def baseline_evaluate(
-    gt: GroundTruth, pred: Predictions, iou_threshold: float, bucket_width: float
-) -> dict[str, Any]:
-    """The same definitions with shapely: AP, AP per ring, mean depth error (car only)."""
-    g, p = gt.boxes, pred.boxes
-    g_poly = _polygons(g.x, g.y, g.length, g.width, g.yaw)
-    p_poly = _polygons(p.x, p.y, p.length, p.width, p.yaw)
-    g_area = shapely.area(g_poly)
-    p_area = shapely.area(p_poly)
-    # candidate pairs of a frame whose circumscribed circles overlap
-    g_order = np.argsort(g.frame, kind="stable")
-    g_start = np.searchsorted(g.frame[g_order], np.arange(len(gt.frames) + 1))
-    pairs_p, pairs_g = [], []
-    p_order = np.argsort(p.frame, kind="stable")
-    p_start = np.searchsorted(p.frame[p_order], np.arange(len(gt.frames) + 1))
-    for f in range(len(gt.frames)):
-        dets = p_order[p_start[f] : p_start[f + 1]]
-        boxes = g_order[g_start[f] : g_start[f + 1]]
-        if len(dets) == 0 or len(boxes) == 0:
-            continue
-        dd, bb = np.meshgrid(dets, boxes, indexing="ij")
-        pairs_p.append(dd.ravel())
-        pairs_g.append(bb.ravel())
-    pp = np.concatenate(pairs_p)
-    gg = np.concatenate(pairs_g)
-    reach = 0.5 * (np.hypot(p.length[pp], p.width[pp]) + np.hypot(g.length[gg], g.width[gg]))
-    near = np.hypot(p.x[pp] - g.x[gg], p.y[pp] - g.y[gg]) < reach
-    pp, gg = pp[near], gg[near]
-    inter = shapely.area(shapely.intersection(p_poly[pp], g_poly[gg]))
-    iou = inter / (p_area[pp] + g_area[gg] - inter)
-    overlaps: dict[int, list[tuple[int, float]]] = {}
-    for d, b, v in zip(pp.tolist(), gg.tolist(), iou.tolist(), strict=True):
-        overlaps.setdefault(d, []).append((b, v))
-
-    # greedy matching per frame: descending score, file order on ties
-    taken = np.zeros(len(g.x), dtype=bool)
-    status = np.zeros(len(p.x), dtype=np.int8)
-    matched = np.full(len(p.x), -1)
-    order = np.lexsort((np.arange(len(p.x)), -pred.score, p.frame))
-    for d in order.tolist():
-        best, best_iou, ignored = -1, -1.0, False
-        for b, v in overlaps.get(d, ()):
-            if v < iou_threshold:
-                continue
-            if gt.valid[b]:
-                if not taken[b] and v > best_iou:
-                    best, best_iou = b, v
-            else:
-                ignored = True
-        if best >= 0:
-            taken[best] = True
-            status[d], matched[d] = 1, best
-        elif ignored:
-            status[d] = -1
-    scored = status >= 0
-    is_tp = status == 1
-    g_range = np.hypot(g.x, g.y)
-    p_range = np.hypot(p.x, p.y)
-    depth = float(np.mean(np.abs(g_range[matched[is_tp]] - p_range[is_tp])))
-    rings = int(np.floor(g_range[gt.valid].max() / bucket_width)) + 1
-    g_ring = np.floor(g_range / bucket_width).astype(int)
-    p_ring = np.where(is_tp, g_ring[np.maximum(matched, 0)], np.floor(p_range / bucket_width))
-    by_ring = []
-    for r in range(rings):
-        sel = scored & (p_ring == r)
-        by_ring.append(
-            _baseline_ap(pred.score[sel], is_tp[sel], int((gt.valid & (g_ring == r)).sum()))
-        )
-    return {
-        "ap": _baseline_ap(pred.score[scored], is_tp[scored], int(gt.valid.sum())),
-        "ap_by_distance": by_ring,
-        "mean_depth_error_m": depth,
-    }
-
-
 # ------------------------------------------------------------------------------- measuring
 
 
@@ -304,9 +201,10 @@ def timed(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
 
 def bench_protocols(
     dataset: Path, run_dir: Path, root: Path, repeats: int, devkit_frames: int
-) -> list[str]:
+) -> tuple[list[str], tuple[float, float] | None]:
     """Each benchmark protocol on its own, and the nuScenes one against nuscenes-devkit's
-    accumulate on the boxes of the first `devkit_frames` frames (in its own environment)."""
+    accumulate on the boxes of the first `devkit_frames` frames (in its own environment):
+    the lines to print, and (gsf s, devkit s) of that metric where the devkit is present."""
     gt = load_ground_truth(dataset, "val", with_camera_columns=False, with_protocol_columns=True)
     pred = load_predictions(run_dir / "predictions.parquet", gt.frames, gt.source)
     nus_s, _, _ = timed(lambda: evaluate_nuscenes(gt, pred), repeats)
@@ -332,7 +230,7 @@ def bench_protocols(
         return [
             *lines,
             f"nuscenes-devkit comparison skipped: no {python} (scripts/nuscenes_env.sh)",
-        ]
+        ], None
     arrays: dict[str, np.ndarray] = {"gt_points": few_gt.num_points, "pred_score": few.score}
     for side, boxes in (("gt", few_gt.boxes), ("pred", few.boxes)):
         for name in ("frame", "x", "y", "z", "length", "width", "height", "yaw"):
@@ -359,7 +257,28 @@ def bench_protocols(
         f"{'  (devkit building its EvalBoxes)':<46}{devkit['build_s']:>9.3f}",
         f"ratio devkit / gsf, the metric itself: {devkit['metric_s'] / ours_s:.0f}x; figures "
         f"agree with the devkit's (1e-6): {agree}",
-    ]
+    ], (ours_s, devkit["metric_s"])
+
+
+@dataclasses.dataclass
+class Measured:
+    """Median seconds (and peak MiB) of every step timed, with what they computed."""
+
+    report: tuple[float, float]
+    bootstrap_s: float
+    bare_s: float
+    gt_s: float
+    pred_s: float
+    ours: tuple[float, float]
+    write_s: float
+    base: tuple[float, float]
+    every: tuple[float, float]
+    gt: GroundTruth
+    pred: Predictions
+    result: Evaluation
+    baseline: dict[str, Any]
+    protocol_lines: list[str]
+    devkit: tuple[float, float] | None
 
 
 def main() -> None:
@@ -377,51 +296,63 @@ def main() -> None:
         default=1000,
         help="Frames given to nuscenes-devkit's accumulate (pure Python: minutes at 9,000).",
     )
+    add_options(parser)
     args = parser.parse_args()
+    quick_defaults(parser, args, frames=200, repeats=1, bootstrap=20, devkit_frames=50)
+    with Record(__file__, args) as record, tempfile.TemporaryDirectory() as tmp:
+        measured = measure(args.workdir or Path(tmp), args)
+        agree = report(args, measured, record)
+        if not agree:
+            raise SystemExit("ours and the baseline disagree")
 
-    with tempfile.TemporaryDirectory() as tmp:
-        root = args.workdir or Path(tmp)
-        run_dir = root / "run"
-        if not (run_dir / "run.json").exists():
-            start = time.perf_counter()
-            make_test_set(root, args.frames, args.seed)
-            print(f"generated {args.frames} frames in {time.perf_counter() - start:.1f} s")
-        # the baseline computes no intervals: compare like with like, and time the bootstrap
-        # (on by default in gsf-eval) separately
-        settings = EvalSettings(bootstrap=0)
-        with_intervals = EvalSettings(bootstrap=args.bootstrap)
-        report_run(run_dir, with_intervals)  # warm-up: numba loads (or compiles) its kernels
 
-        report_s, report_mib, _ = timed(lambda: report_run(run_dir, settings), args.repeats)
-        bootstrap_s, _, _ = timed(lambda: report_run(run_dir, with_intervals), args.repeats)
-        bare = root / "boxes.parquet"
-        bare_s, _, _ = timed(
-            lambda: report_run(run_dir, settings, gt=bare, out=root / "eval_bare"), args.repeats
-        )
-        dataset = root / "dataset"
-        gt_s, _, gt = timed(
-            lambda: load_ground_truth(dataset, "val", with_camera_columns=False), args.repeats
-        )
-        pred_s, _, pred = timed(
-            lambda: load_predictions(run_dir / "predictions.parquet", gt.frames, gt.source),
-            args.repeats,
-        )
-        ours_s, ours_mib, ours = timed(lambda: evaluate(gt, pred, settings), args.repeats)
-        write_s, _, _ = timed(
-            lambda: write_report(ours, root / "eval", title="bench"), args.repeats
-        )
-        base_s, base_mib, base = timed(
-            lambda: baseline_evaluate(gt, pred, settings.iou_threshold, settings.bucket_width),
-            1,
-        )
-        every = EvalSettings(bootstrap=0, protocols=("gsf", "nuscenes", "waymo"))
-        report_run(run_dir, every, out=root / "eval_all")  # warm-up of the protocols' kernels
-        all_s, all_mib, _ = timed(
-            lambda: report_run(run_dir, every, out=root / "eval_all"), args.repeats
-        )
-        protocol_lines = bench_protocols(dataset, run_dir, root, args.repeats, args.devkit_frames)
+def measure(root: Path, args: argparse.Namespace) -> Measured:
+    run_dir = root / "run"
+    if not (run_dir / "run.json").exists():
+        start = time.perf_counter()
+        make_test_set(root, args.frames, args.seed)
+        print(f"generated {args.frames} frames in {time.perf_counter() - start:.1f} s")
+    # the baseline computes no intervals: compare like with like, and time the bootstrap
+    # (on by default in gsf-eval) separately
+    settings = EvalSettings(bootstrap=0)
+    with_intervals = EvalSettings(bootstrap=args.bootstrap)
+    report_run(run_dir, with_intervals)  # warm-up: numba loads (or compiles) its kernels
 
-    head = ours.headline
+    report_s, report_mib, _ = timed(lambda: report_run(run_dir, settings), args.repeats)
+    bootstrap_s, _, _ = timed(lambda: report_run(run_dir, with_intervals), args.repeats)
+    bare = root / "boxes.parquet"
+    bare_s, _, _ = timed(
+        lambda: report_run(run_dir, settings, gt=bare, out=root / "eval_bare"), args.repeats
+    )
+    dataset = root / "dataset"
+    gt_s, _, gt = timed(
+        lambda: load_ground_truth(dataset, "val", with_camera_columns=False), args.repeats
+    )
+    pred_s, _, pred = timed(
+        lambda: load_predictions(run_dir / "predictions.parquet", gt.frames, gt.source),
+        args.repeats,
+    )
+    ours_s, ours_mib, ours = timed(lambda: evaluate(gt, pred, settings), args.repeats)
+    write_s, _, _ = timed(lambda: write_report(ours, root / "eval", title="bench"), args.repeats)
+    base_s, base_mib, base = timed(
+        lambda: baseline_evaluate(gt, pred, settings.iou_threshold, settings.bucket_width), 1
+    )
+    every = EvalSettings(bootstrap=0, protocols=("gsf", "nuscenes", "waymo"))
+    report_run(run_dir, every, out=root / "eval_all")  # warm-up of the protocols' kernels
+    all_s, all_mib, _ = timed(
+        lambda: report_run(run_dir, every, out=root / "eval_all"), args.repeats
+    )
+    lines, devkit = bench_protocols(dataset, run_dir, root, args.repeats, args.devkit_frames)
+    return Measured(
+        (report_s, report_mib), bootstrap_s, bare_s, gt_s, pred_s, (ours_s, ours_mib),
+        write_s, (base_s, base_mib), (all_s, all_mib), gt, pred, ours, base, lines, devkit,
+    )  # fmt: skip
+
+
+def report(args: argparse.Namespace, m: Measured, record: Record) -> bool:
+    """Print the figures and record them; whether ours and the baseline agree."""
+    head, base = m.result.headline, m.baseline
+    (report_s, report_mib), (ours_s, ours_mib), (base_s, base_mib) = m.report, m.ours, m.base
     rings = [r.ap for r in head.ap_by_distance]
     agree = (
         abs(head.ap - base["ap"]) < 1e-9
@@ -433,32 +364,58 @@ def main() -> None:
         )
     )
     print(
-        f"{len(gt.frames)} frames, {head.num_gt + head.num_gt_ignored} ground-truth cars "
-        f"({head.num_gt_ignored} ignored), {len(pred)} detections; AP {100 * head.ap:.2f}%, "
+        f"{len(m.gt.frames)} frames, {head.num_gt + head.num_gt_ignored} ground-truth cars "
+        f"({head.num_gt_ignored} ignored), {len(m.pred)} detections; AP {100 * head.ap:.2f}%, "
         f"mean depth error {100 * head.mean_depth_error_m:.1f} cm, {len(rings)} rings"
     )
     print(f"{'step (median of ' + str(args.repeats) + ')':<46}{'seconds':>9}{'peak MiB':>10}")
     print(f"{'report end to end (ours, --bootstrap 0)':<46}{report_s:>9.3f}{report_mib:>10.1f}")
-    print(f"{f'report end to end, --bootstrap {args.bootstrap}':<46}{bootstrap_s:>9.3f}")
-    print(f"{'  load ground truth (dataset reader)':<46}{gt_s:>9.3f}")
-    print(f"{'  load predictions':<46}{pred_s:>9.3f}")
+    print(f"{f'report end to end, --bootstrap {args.bootstrap}':<46}{m.bootstrap_s:>9.3f}")
+    print(f"{'  load ground truth (dataset reader)':<46}{m.gt_s:>9.3f}")
+    print(f"{'  load predictions':<46}{m.pred_s:>9.3f}")
     print(f"{'  evaluate: match, AP, all rings, depth':<46}{ours_s:>9.3f}{ours_mib:>10.1f}")
-    print(f"{'  write metrics.json, matches, report.md, plots':<46}{write_s:>9.3f}")
-    print(f"{'report end to end, --gt boxes.parquet':<46}{bare_s:>9.3f}")
+    print(f"{'  write metrics.json, matches, report.md, plots':<46}{m.write_s:>9.3f}")
+    print(f"{'report end to end, --gt boxes.parquet':<46}{m.bare_s:>9.3f}")
     print(f"{'evaluate, shapely baseline (same arrays)':<46}{base_s:>9.3f}{base_mib:>10.1f}")
     print(f"ratio baseline / ours, evaluate: {base_s / ours_s:.1f}x")
     end_to_end = (base_s + report_s - ours_s) / report_s
     print(f"ratio baseline / ours, report end to end (same reading and plots): {end_to_end:.1f}x")
     print(f"results agree with the baseline (AP, every ring, depth error, 1e-9): {agree}")
+    all_s, all_mib = m.every
     print(f"{'report end to end, --protocol nuscenes waymo':<46}{all_s:>9.3f}{all_mib:>10.1f}")
     print(f"ratio all three protocols / gsf alone, report end to end: {all_s / report_s:.2f}x")
-    for line in protocol_lines:
+    for line in m.protocol_lines:
         print(line)
     print(f"process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
     print(f"Arrow memory pool peak: {pa.default_memory_pool().max_memory() / 2**20:.0f} MiB")
     print("(peak MiB: tracemalloc, numpy and Python allocations of one call)")
-    if not agree:
-        raise SystemExit("ours and the baseline disagree")
+
+    scale = f"{len(m.gt.frames):,} frames, {head.num_gt + head.num_gt_ignored:,} cars"
+    shapely_name = "shapely evaluator (same arrays)"
+    record.add(
+        f"report end to end, {scale}, --bootstrap 0", report_s, "s", "budget: 1.5 s", 1.5,
+        "ours / budget", "< 1", report_mib,
+    )  # fmt: skip
+    record.add(
+        f"evaluate: match, AP, all rings, depth, {scale}", ours_s, "s", shapely_name, base_s,
+        "shapely / ours", ">= 10", ours_mib,
+    )  # fmt: skip
+    record.add(
+        f"report end to end, {scale}, --bootstrap 0", report_s, "s",
+        "shapely evaluator with our reading and plots", base_s + report_s - ours_s,
+        "shapely / ours", peak_mib=report_mib,
+    )  # fmt: skip
+    record.add(
+        f"report end to end, {scale}, --bootstrap {args.bootstrap}", m.bootstrap_s, "s",
+        "the same report, --bootstrap 0", report_s, "ours / no intervals",
+    )  # fmt: skip
+    if m.devkit is None:
+        record.skip("nuscenes-devkit comparison", "no .venv-nuscenes (scripts/nuscenes_env.sh)")
+    else:
+        gsf_s, devkit_s = m.devkit
+        what = f"nuScenes car metric, first {args.devkit_frames:,} frames"
+        record.add(what, gsf_s, "s", "nuscenes-devkit accumulate", devkit_s, "devkit / ours")
+    return agree
 
 
 if __name__ == "__main__":
