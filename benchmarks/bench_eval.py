@@ -393,7 +393,7 @@ def report(args: argparse.Namespace, m: Measured, record: Record) -> bool:
     scale = f"{len(m.gt.frames):,} frames, {head.num_gt + head.num_gt_ignored:,} cars"
     shapely_name = "shapely evaluator (same arrays)"
     record.add(
-        f"report end to end, {scale}, --bootstrap 0", report_s, "s", "budget: 1.5 s", 1.5,
+        f"report end to end, {scale}, --bootstrap 0", report_s, "s", "budget", 1.5,
         "ours / budget", "< 1", report_mib,
     )  # fmt: skip
     record.add(

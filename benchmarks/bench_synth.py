@@ -102,7 +102,7 @@ def bench(args: argparse.Namespace, record: Record) -> None:
         f"whole panoramic frame: LiDAR + 7 cameras {width}x{height}, JPEG, boxes",
         frame,
         "ms",
-        "budget: 1 s a frame",
+        "budget",
         FRAME_BUDGET_MS,
         "ours / budget",
         "< 1",

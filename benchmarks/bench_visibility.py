@@ -393,7 +393,7 @@ def bench(args: argparse.Namespace, record: Record) -> None:
         what = f"{len(boxes)} boxes, 7 cameras {size}, one core"
         record.add(what, ours, "ms", "plain numpy", baseline, "numpy / ours", peak_mib=peak)
         if size == DEFAULT_SIZE:
-            record.add(what, ours, "ms", "budget: 20 ms a frame", BUDGET_MS, "ours / budget", "< 1")
+            record.add(what, ours, "ms", "budget", BUDGET_MS, "ours / budget", "< 1")
     print(
         f"target: < {BUDGET_MS:.0f} ms per frame on one core (ours) at {DEFAULT_SIZE}; peak: "
         "memory allocated during one call"
