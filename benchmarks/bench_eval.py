@@ -135,7 +135,29 @@ def make_test_set(root: Path, frames: int, seed: int) -> Path:
         json.dumps({"name": "bench", "dataset": str(dataset), "split": "val"}) + "\n"
     )
 
-    # ground truth: one shard of LOGS_PER_SHARD logs, frames then boxes grouped by frame
+    shards = write_ground_truth(
+        dataset, log_names, log_of_frame, frame_id, frame, gt, points, valid
+    )
+    finalize(dataset, shards, sensors={}, provenance={"command": "bench_eval", "seed": seed})
+    # the same ground truth as one bare boxes Parquet in large row groups (`--gt` input)
+    boxes = pq.read_table(dataset / "boxes")
+    pq.write_table(boxes, root / "boxes.parquet", compression="zstd", row_group_size=1 << 20)
+    return run_dir
+
+
+def write_ground_truth(
+    dataset: Path,
+    log_names: np.ndarray,
+    log_of_frame: np.ndarray,
+    frame_id: np.ndarray,
+    frame: np.ndarray,
+    gt: dict[str, np.ndarray],
+    points: np.ndarray,
+    valid: np.ndarray,
+) -> list[str]:
+    """The dataset's shards of frames and boxes; their names."""
+    num_logs = len(log_names)
+    # one shard of LOGS_PER_SHARD logs, frames then boxes grouped by frame
     shards = []
     for s, first_log in enumerate(range(0, num_logs, LOGS_PER_SHARD)):
         logs = range(first_log, min(first_log + LOGS_PER_SHARD, num_logs))
@@ -174,11 +196,7 @@ def make_test_set(root: Path, frames: int, seed: int) -> Path:
         name = shard_name(s)
         write_shard(dataset, name, {"frames": pa.concat_tables(frame_tables), "boxes": boxes})
         shards.append(name)
-    finalize(dataset, shards, sensors={}, provenance={"command": "bench_eval", "seed": seed})
-    # the same ground truth as one bare boxes Parquet in large row groups (`--gt` input)
-    boxes = pq.read_table(dataset / "boxes")
-    pq.write_table(boxes, root / "boxes.parquet", compression="zstd", row_group_size=1 << 20)
-    return run_dir
+    return shards
 
 
 # ------------------------------------------------------------------------------- measuring

@@ -33,7 +33,7 @@ def main() -> None:
     quick_defaults(parser, args, logs=2, frames=2)
     with Record(__file__, args) as record:
         if record.require("open3d", "the synthetic HD dataset", "pip install 'gsf[sim]'"):
-            with_ray = record.require("ray", "its run", "pip install 'gsf[ray]'", what=RAY)
+            with_ray = record.require("ray", "a Ray cluster", "pip install 'gsf[ray]'", what=RAY)
             bench(args, record, with_ray)
 
 

@@ -192,9 +192,8 @@ class Record:
         try:
             import_module(module)
         except ImportError as error:  # open3d raises it for a missing system library too
-            self.skip(
-                what, f"{needed_by} needs {module}, which does not import ({error}); {install}"
-            )
+            why = f"{module}, needed for {needed_by}, does not import ({error}); {install}"
+            self.skip(what, why)
             return False
         return True
 
