@@ -188,18 +188,23 @@ def report_command(run_dir: Path, out: Path | None, gallery: int, **options: Any
     positives, seen from above), loss_curve.png (from the run's metrics.jsonl), and
     nuscenes.png, waymo.png with --protocol; prints a short table.
     """
+    from gsf_eval.figure_pool import FigurePool
     from gsf_eval.report import report_run, summary_table
 
     gt, split, visibility = options.pop("gt"), options.pop("split"), options.pop("visibility")
-    evaluation, _, out_dir = report_run(
-        run_dir,
-        _settings(options),
-        gt=gt,
-        split=split,
-        visibility=visibility,
-        out=out,
-        gallery=gallery,
-    )
+    settings = _settings(options)
+    # the figures' process starts before the evaluation, so matplotlib loads beside it
+    with FigurePool(background=True) as figures:
+        evaluation, _, out_dir = report_run(
+            run_dir,
+            settings,
+            gt=gt,
+            split=split,
+            visibility=visibility,
+            out=out,
+            gallery=gallery,
+            figures=figures,
+        )
     for warning in evaluation.warnings:
         click.echo(f"warning: {warning}", err=True)
     click.echo(summary_table(evaluation))

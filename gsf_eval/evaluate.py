@@ -327,9 +327,9 @@ def _class_codes(
     gt_category: np.ndarray, pred_category: np.ndarray
 ) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Class names in sorted order and (N,), (P,) int64 codes into them."""
-    names, codes = np.unique(
-        np.concatenate([gt_category, pred_category]).astype(object), return_inverse=True
-    )
+    # fixed-width strings: numpy sorts them in C (an object array compares Python strings)
+    every = np.concatenate([gt_category, pred_category]).astype(str)
+    names, codes = np.unique(every, return_inverse=True)
     codes = codes.astype(np.int64).reshape(-1)
     return [str(n) for n in names], codes[: len(gt_category)], codes[len(gt_category) :]
 

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+from concurrent.futures import Future
+from contextlib import nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from gsf_data.store.atomic import atomic_path, atomic_write_bytes, write_json
 from gsf_data.store.dataset import Dataset
 from gsf_eval.evaluate import evaluate_run
+from gsf_eval.figure_pool import FigurePool
 from gsf_eval.ground_truth import GroundTruth
 from gsf_eval.metrics import ClassMetrics, Evaluation
 from gsf_eval.outcomes import BoxOutcomes
-from gsf_eval.plots import plot_ap_vs_distance, plot_loss_curve, plot_precision_recall
 from gsf_eval.run_dir import METRICS as TRAINING_LOG
 from gsf_eval.run_dir import RunInfo
 from gsf_eval.settings import EvalSettings
@@ -38,17 +41,29 @@ def report_run(
     visibility: Path | str | None = None,
     out: Path | str | None = None,
     gallery: int = GALLERY_FRAMES,
+    figures: FigurePool | None = None,
 ) -> tuple[Evaluation, RunInfo, Path]:
     """Evaluate a run and write its report to `out` (default RUN_DIR/eval); see evaluate_run.
 
     gallery: frames per reason (most misses, most false positives) drawn for the report's
-    gallery when the ground truth is a dataset (0: none).
+    gallery when the ground truth is a dataset (0: none). figures: where the figures are
+    drawn (default: in this process); the command passes one whose helper process started
+    before the evaluation, so the drawing runs beside it.
     """
     evaluation, run = evaluate_run(run_dir, settings, gt=gt, split=split, visibility=visibility)
     out_dir = Path(out) if out is not None else run.eval_dir
     # the reader the evaluation read the ground truth through (frame keys cached)
     dataset = evaluation.outcomes.dataset if evaluation.outcomes is not None else None
-    write_report(evaluation, out_dir, title=run.name, run=run, dataset=dataset, gallery=gallery)
+    with FigurePool(background=False) if figures is None else nullcontext(figures) as pool:
+        write_report(
+            evaluation,
+            out_dir,
+            title=run.name,
+            run=run,
+            dataset=dataset,
+            gallery=gallery,
+            figures=pool,
+        )
     return evaluation, run, out_dir
 
 
@@ -60,63 +75,94 @@ def write_report(
     run: RunInfo | None = None,
     dataset: Dataset | None = None,
     gallery: int = GALLERY_FRAMES,
+    figures: FigurePool | None = None,
 ) -> list[Path]:
     """metrics.json, matches.parquet, report.md, ap_vs_distance.png and pr_curve.png in
     `out_dir`; each benchmark protocol's figure (nuscenes.png, waymo.png); with the run, its
-    loss curve (loss_curve.png, from metrics.jsonl); with the dataset, the gallery."""
+    loss curve (loss_curve.png, from metrics.jsonl); with the dataset, the gallery.
+
+    The figures are handed to `figures` first (default: drawn here), so a helper process draws
+    them while this one writes the tables; report.md waits only for the gallery's entries.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
+    with FigurePool(background=False) if figures is None else nullcontext(figures) as pool:
+        drawn = _submit_figures(evaluation, out_dir, title, run, dataset, gallery, pool)
+        metrics = out_dir / METRICS
+        write_json(metrics, evaluation.to_json())
+        written = [metrics]
+        if evaluation.outcomes is not None:
+            written.append(_write_matches(evaluation.outcomes, out_dir / MATCHES))
+        entries: list[GalleryEntry] = [] if drawn.gallery is None else drawn.gallery.result()
+        text = markdown_report(evaluation, title)
+        if entries:
+            from gsf_eval.gallery import gallery_markdown
+
+            text += "\n" + "\n".join(gallery_markdown(entries))
+        if drawn.loss_curve is not None:
+            text += f"\n## Training\n\n![loss curve]({LOSS_CURVE})\n"
+        report = out_dir / REPORT
+        atomic_write_bytes(report, text.encode())
+        plots = [future.result() for future in drawn.plots]
+        loss_curve = [] if drawn.loss_curve is None else [drawn.loss_curve.result()]
+    return [*written, *loss_curve, report, *plots, *(out_dir / e.path for e in entries)]
+
+
+@dataclass(frozen=True)
+class _Drawing:
+    """The report's figures being drawn: the gallery (its entries), the loss curve, the plots."""
+
+    gallery: Future[list[GalleryEntry]] | None
+    loss_curve: Future[Path] | None
+    plots: list[Future[Path]]
+
+
+def _submit_figures(
+    evaluation: Evaluation,
+    out_dir: Path,
+    title: str,
+    run: RunInfo | None,
+    dataset: Dataset | None,
+    gallery: int,
+    pool: FigurePool,
+) -> _Drawing:
     settings = evaluation.settings
     head = evaluation.headline
-    metrics = out_dir / METRICS
-    write_json(metrics, evaluation.to_json())
-    written = [metrics]
-    if evaluation.outcomes is not None:
-        written.append(_write_matches(evaluation.outcomes, out_dir / MATCHES))
-    entries: list[GalleryEntry] = []
+    drawn_gallery = None
     if evaluation.outcomes is not None and dataset is not None and gallery > 0:
-        from gsf_eval.gallery import write_gallery  # the renderer loads only to draw
-
-        entries = write_gallery(evaluation.outcomes, dataset, out_dir, gallery)
+        drawn_gallery = pool.submit(
+            "gsf_eval.gallery:write_gallery", evaluation.outcomes, dataset, out_dir, gallery
+        )
     loss_curve = None
     log_path = None if run is None else run.path / TRAINING_LOG
     if log_path is not None and log_path.is_file():
         log = read_training_log(log_path)
         if len(log):
-            loss_curve = plot_loss_curve(log, out_dir / LOSS_CURVE, title=f"{title}: training")
-            written.append(loss_curve)
-    report = out_dir / REPORT
-    text = markdown_report(evaluation, title)
-    if entries:
-        from gsf_eval.gallery import gallery_markdown
-
-        text += "\n" + "\n".join(gallery_markdown(entries))
-    if loss_curve is not None:
-        text += f"\n## Training\n\n![loss curve]({LOSS_CURVE})\n"
-    atomic_write_bytes(report, text.encode())
+            loss_curve = pool.submit(
+                "gsf_eval.plots:plot_loss_curve",
+                log,
+                out_dir / LOSS_CURVE,
+                title=f"{title}: training",
+            )
     plots = [
-        plot_ap_vs_distance(
+        pool.submit(
+            "gsf_eval.plots:plot_ap_vs_distance",
             [(f"{title}: {head.category}", head.ap_by_distance)],
             out_dir / AP_VS_DISTANCE,
             title=f"{head.category}: BEV AP by distance ({describe_settings(settings)})",
             iou_threshold=settings.iou_threshold,
         ),
-        plot_precision_recall(
+        pool.submit(
+            "gsf_eval.plots:plot_precision_recall",
             [(m.category, m.curve, m.ap) for m in _with_truth(evaluation)],
             out_dir / PR_CURVE,
             title=f"{title}: precision-recall, BEV IoU >= {settings.iou_threshold:g}",
         ),
-        *_protocol_plots(evaluation, out_dir, title),
+        *(
+            pool.submit("gsf_eval.protocols.sections:plot_protocol", result, out_dir, title)
+            for result in evaluation.protocols.values()
+        ),
     ]
-    return [*written, report, *plots, *(out_dir / e.path for e in entries)]
-
-
-def _protocol_plots(evaluation: Evaluation, out_dir: Path, title: str) -> list[Path]:
-    """Each benchmark protocol's figure (their modules load only when one was scored)."""
-    if not evaluation.protocols:
-        return []
-    from gsf_eval.protocols.sections import plot_protocol
-
-    return [plot_protocol(result, out_dir, title) for result in evaluation.protocols.values()]
+    return _Drawing(gallery=drawn_gallery, loss_curve=loss_curve, plots=plots)
 
 
 def _write_matches(outcomes: BoxOutcomes, path: Path) -> Path:

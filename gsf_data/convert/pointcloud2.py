@@ -202,8 +202,6 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
                 f"{where}: PointCloud2 field {name!r} has count {points.dtype[name].shape[0]}; "
                 "expected 1"
             )
-    _check_indices(points, ring_name, np.int16, where)
-    _check_indices(points, azimuth_name, np.int32, where)
     # (4, N) underneath (x, y, z, intensity), so each is one contiguous array for the scan and
     # the tables, in Arrow's pool (filled once per sweep: no fresh pages to fault in each time)
     n = len(points)
@@ -213,10 +211,15 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
         sources.append(sources[0])  # not read: with_intensity is False
     ring = _native_int(points, ring_name)
     azimuth = _native_int(points, azimuth_name)
+    # the gathered integer fields' ranges come out of the gather; the others are checked here
+    if ring is None:
+        _check_indices(points, ring_name, np.int16, where)
+    if azimuth is None:
+        _check_indices(points, azimuth_name, np.int32, where)
     ring_out = arrays.empty(n if ring is not None else 1, np.int16)
     azimuth_out = arrays.empty(n if azimuth is not None else 1, np.int32)
     x, y, z, intensity = sources
-    kept = _gather_finite(
+    kept, ring_lo, ring_hi, azimuth_lo, azimuth_hi = _gather_finite(
         x,
         y,
         z,
@@ -230,6 +233,10 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
         ring_out,
         azimuth_out,
     )
+    if ring is not None and not _holds(np.int16, ring_lo, ring_hi):
+        _check_indices(points, ring_name, np.int16, where)
+    if azimuth is not None and not _holds(np.int32, azimuth_lo, azimuth_hi):
+        _check_indices(points, azimuth_name, np.int32, where)
     # the fields not gathered (time; ring or azimuth of other types) are selected by this mask
     keep = None if kept == n else _finite(sources, intensity_name is not None)
     gathered: dict[str | None, np.ndarray] = {}
@@ -318,6 +325,12 @@ def _check_indices(points: np.ndarray, name: str | None, dtype: type, where: str
         )
 
 
+def _holds(dtype: type, low: int, high: int) -> bool:
+    """Whether `dtype` holds every integer in [low, high] (True for an empty range)."""
+    info = np.iinfo(dtype)
+    return low > high or (info.min <= low and high <= info.max)
+
+
 def _native_int(points: np.ndarray, name: str | None) -> np.ndarray | None:
     """The field's (N,) strided view if it is a single native-order integer, else None."""
     if name is None:
@@ -349,12 +362,22 @@ def _gather_finite(
     out: npt.NDArray[np.float32],
     ring_out: npt.NDArray[np.int16],
     azimuth_out: npt.NDArray[np.int32],
-) -> int:  # pragma: no cover (numba)
+) -> tuple[int, int, int, int, int]:  # pragma: no cover (numba)
     """Copy the points whose x, y, z (and intensity) are finite, in order, from the payload's
     strided fields into out[0:4, :kept] (float32) and ring_out / azimuth_out[:kept] (cast to
-    int16 / int32 as numpy's astype casts); returns kept."""
+    int16 / int32 as numpy's astype casts); returns kept and the lowest and highest ring and
+    azimuth of all points (empty ranges, low > high, for absent fields), so the casts' range
+    is checked without another pass over the strided fields."""
     kept = 0
+    ring_lo, ring_hi = np.int64(np.iinfo(np.int64).max), np.int64(np.iinfo(np.int64).min)
+    azimuth_lo, azimuth_hi = ring_lo, ring_hi
     for i in range(x.shape[0]):
+        if with_ring:
+            r = np.int64(ring[i])
+            ring_lo, ring_hi = min(ring_lo, r), max(ring_hi, r)
+        if with_azimuth:
+            q = np.int64(azimuth[i])
+            azimuth_lo, azimuth_hi = min(azimuth_lo, q), max(azimuth_hi, q)
         a, b, c = x[i], y[i], z[i]
         d = intensity[i] if with_intensity else np.float32(0.0)
         if np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d):
@@ -367,7 +390,7 @@ def _gather_finite(
             if with_azimuth:
                 azimuth_out[kept] = np.int32(azimuth[i])
             kept += 1
-    return kept
+    return kept, ring_lo, ring_hi, azimuth_lo, azimuth_hi
 
 
 def encode_points(

@@ -1,0 +1,73 @@
+"""Where `gsf-eval report` draws its figures: in this process, or in one helper process that
+starts with the command, so that matplotlib's import (~0.25 s) and the drawing (~0.3 s for the
+plots, ~0.2 s for the gallery at 9,000 frames) run on another core while this one reads the
+data and evaluates.
+
+A figure is named by "module:function" (a function of `gsf_eval.plots`, `gsf_eval.gallery`,
+`gsf_eval.protocols.sections`), so the evaluating process never imports matplotlib when the
+helper draws; the arguments travel by pickle (a few MB at the paper's test-set scale).
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+from types import TracebackType
+from typing import Any
+
+# imported by the helper as it starts, while the evaluation runs
+_PRELOAD = ("gsf_eval.plots", "gsf_eval.gallery")
+
+
+def _call(target: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
+    module, _, name = target.partition(":")
+    return getattr(importlib.import_module(module), name)(*args, **kwargs)
+
+
+def _preload() -> None:
+    for module in _PRELOAD:
+        importlib.import_module(module)
+
+
+class FigurePool:
+    """Draws figures here (`background=False`) or in one helper process started now.
+
+    Use as a context manager; leaving it waits for the figures still being drawn (cancelling
+    those not started when leaving on an exception).
+    """
+
+    def __init__(self, background: bool) -> None:
+        self._executor: ProcessPoolExecutor | None = None
+        if background:
+            # spawn, not fork: the evaluating process holds pyarrow's and numba's threads
+            context = multiprocessing.get_context("spawn")
+            self._executor = ProcessPoolExecutor(1, mp_context=context, initializer=_preload)
+            self._executor.submit(int)  # starts the helper now, not at the first figure
+
+    def submit(self, target: str, /, *args: Any, **kwargs: Any) -> Future[Any]:
+        """`target(*args, **kwargs)` ("module:function"), drawn now or in the helper."""
+        if self._executor is not None:
+            return self._executor.submit(_call, target, args, kwargs)
+        future: Future[Any] = Future()
+        try:
+            future.set_result(_call(target, args, kwargs))
+        except Exception as e:  # raised where the caller asks for the result, as the helper's
+            future.set_exception(e)
+        return future
+
+    def close(self, cancel: bool = False) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=cancel)
+            self._executor = None
+
+    def __enter__(self) -> FigurePool:
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.close(cancel=error is not None)
