@@ -21,8 +21,7 @@ import numba
 import numpy as np
 
 from gsf_eval.average_precision import SAMPLES, APStyle, check_style
-
-CONFIDENCE = 0.95
+from gsf_eval.settings import CONFIDENCE
 
 
 @dataclass(frozen=True, eq=False)

@@ -189,12 +189,14 @@ def report_command(run_dir: Path, out: Path | None, gallery: int, **options: Any
     nuscenes.png, waymo.png with --protocol; prints a short table.
     """
     from gsf_eval.figure_pool import FigurePool
-    from gsf_eval.report import report_run, summary_table
 
     gt, split, visibility = options.pop("gt"), options.pop("split"), options.pop("visibility")
     settings = _settings(options)
-    # the figures' process starts before the evaluation, so matplotlib loads beside it
+    # the figures' process starts first, so matplotlib loads while this one imports the
+    # evaluation and evaluates
     with FigurePool(background=True) as figures:
+        from gsf_eval.report import report_run, summary_table
+
         evaluation, _, out_dir = report_run(
             run_dir,
             settings,

@@ -26,8 +26,24 @@ def _call(target: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
 
 
 def _preload() -> None:
+    """Imports the drawing modules and draws one throwaway figure: a process's first figure
+    pays for loading fonts and the text and PNG machinery (~0.15 s), paid here while the
+    evaluation runs rather than after it."""
     for module in _PRELOAD:
         importlib.import_module(module)
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(2.0, 1.5), dpi=50)
+    FigureCanvasAgg(figure)
+    axis = figure.subplots(1, 1)
+    axis.plot([0, 1], [0, 1], label="warm-up")
+    axis.set_title("warm-up")
+    axis.set_xlabel("x")
+    axis.legend()
+    figure.savefig(io.BytesIO(), format="png")
 
 
 class FigurePool:

@@ -25,7 +25,8 @@ from typing import Any, Literal, get_args
 
 import numpy as np
 
-from gsf_eval.bootstrap import CONFIDENCE, percentile_interval
+from gsf_eval.bootstrap import percentile_interval
+from gsf_eval.settings import CONFIDENCE
 
 Relation = Literal["above", "below", "within"]
 Metric = Literal["ap", "depth_error"]

@@ -10,11 +10,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gsf_eval.average_precision import PrecisionRecall
-from gsf_eval.bootstrap import CONFIDENCE
-from gsf_eval.outcomes import BoxOutcomes
-from gsf_eval.settings import EvalSettings
+from gsf_eval.settings import CONFIDENCE, EvalSettings
 
-if TYPE_CHECKING:  # the protocols' modules load only when a protocol is scored
+if TYPE_CHECKING:  # the protocols' modules load only when a protocol is scored, outcomes
+    # (pyarrow.compute, the dataset reader) where the matching ran
+    from gsf_eval.outcomes import BoxOutcomes
     from gsf_eval.protocols.select import ProtocolMetrics
 
 

@@ -9,15 +9,18 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from gsf_data.store.atomic import atomic_path
-from gsf_eval.average_precision import PrecisionRecall
-from gsf_eval.metrics import BucketMetrics
-from gsf_eval.training_log import TrainingLog
+
+if TYPE_CHECKING:  # types only: a process that just draws loads no evaluation modules
+    from gsf_eval.average_precision import PrecisionRecall
+    from gsf_eval.metrics import BucketMetrics
+    from gsf_eval.training_log import TrainingLog
 
 _DPI = 110
 

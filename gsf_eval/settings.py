@@ -10,6 +10,9 @@ from gsf_eval.average_precision import AP_STYLES, APStyle
 from gsf_eval.errors import EvaluationError
 from gsf_eval.protocols import PROTOCOLS
 
+# the bootstrap intervals' confidence (gsf_eval/bootstrap.py), named in metrics.json
+CONFIDENCE = 0.95
+
 
 @dataclass(frozen=True)
 class EvalSettings:
