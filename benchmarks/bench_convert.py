@@ -15,7 +15,7 @@ data-section CRCs as it always does. Where the time goes: docs/convert.md, "Spee
     .venv/bin/python benchmarks/bench_convert.py [--mb 300 600 1200] [--repeat 3] [--work DIR]
         [--quick] [--json PATH]
 
-Target (docs/results.md): convert at >= 0.5 of the floor's MB/s, with flat memory.
+Target (issue 23): convert at >= 0.8 of the floor's MB/s, with flat memory.
 """
 
 from __future__ import annotations
@@ -211,7 +211,7 @@ def bench_sizes(args: argparse.Namespace, record: Record) -> None:
             "floor: mcap read + CDR decode",
             r["floor_mb_per_s"],
             "ours / floor",
-            ">= 0.5",
+            ">= 0.8",  # issue 23 (0.5 before)
             r["convert_peak_rss_mb"],
         )
     if args.work is None:

@@ -50,8 +50,9 @@ OUTPUT_FLOOR = "floor: points -> V x P x F buffer"
 ROWS = "gsf numba Voxelizer, (N, 4) rows"
 OURS = "gsf numba Voxelizer, (4, N) columns"  # the layout of a LidarScan: the pipeline's path
 SPCONV = "spconv PointToVoxel"
-# spconv time / ours at one thread (docs/results.md, "Voxelization speed")
-TARGETS = {"pillars": ">= 3", "3d": ">= 2"}
+# spconv time / ours at one thread, and ours / the output-buffer floor (issue 23)
+TARGETS = {"pillars": ">= 3.5", "3d": ">= 3"}
+FLOOR_TARGET = "<= 2"
 
 
 def load_scans(data: str | None) -> list[np.ndarray]:
@@ -203,7 +204,14 @@ def add_figures(
         baseline = f"spconv {_spconv_version()} PointToVoxel"
         record.add(what, ms, "ms", baseline, results[SPCONV], "spconv / ours", target, memory[OURS])
     record.add(
-        what, ms, "ms", OUTPUT_FLOOR, results[OUTPUT_FLOOR], "ours / floor", None, memory[OURS]
+        what,
+        ms,
+        "ms",
+        OUTPUT_FLOOR,
+        results[OUTPUT_FLOOR],
+        "ours / floor",
+        FLOOR_TARGET,
+        memory[OURS],
     )
 
 

@@ -105,6 +105,12 @@ BENCHMARKS = (
         ("--sizes", "tiny", "full"),
     ),
     Benchmark(
+        "bench_startup",
+        "bench_startup.py",
+        "info, validate and report as commands vs their budgets",
+        ("--repeats", "7"),
+    ),
+    Benchmark(
         "bench_integrity",
         "bench_integrity.py",
         "the store's integrity checks on vs off",
