@@ -93,16 +93,25 @@ def simulate_scan(
     origin = world_from_sensor[:3, 3].astype(np.float32)
     rays = _sensor_rays(directions, rotation, origin)
     distance, triangle, normals = world.cast_rays(rays)
-    keep, points, intensity = _returns(
-        model, rays, directions, distance, triangle, normals, world.surfaces.reflectivity, key
+    x, y, z, intensity, kept_ring, kept_azimuth = _returns(
+        model,
+        rays,
+        directions,
+        ring,
+        azimuth_idx,
+        distance,
+        triangle,
+        normals,
+        world.surfaces.reflectivity,
+        key,
     )
     return LidarScan(
-        x=points[:, 0].copy(),
-        y=points[:, 1].copy(),
-        z=points[:, 2].copy(),
+        x=x,
+        y=y,
+        z=z,
         intensity=intensity,
-        ring=ring[keep],
-        azimuth_idx=azimuth_idx[keep],
+        ring=kept_ring,
+        azimuth_idx=kept_azimuth,
         timestamp_ns=timestamp_ns,
         num_invalid_dropped=0,
     )
@@ -127,15 +136,19 @@ def _returns(
     model: LidarModel,
     rays: np.ndarray,
     directions: np.ndarray,
+    ring: np.ndarray,
+    azimuth_idx: np.ndarray,
     distance: np.ndarray,
     triangle: np.ndarray,
     normals: np.ndarray,
     reflectivity: np.ndarray,
     key: np.uint64,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, ...]:
     return _returns_kernel(
         rays,
         directions,
+        ring,
+        azimuth_idx,
         distance,
         triangle,
         normals,
@@ -155,6 +168,8 @@ def _returns(
 def _returns_kernel(
     rays: npt.NDArray[np.float32],
     directions: npt.NDArray[np.float32],
+    ring: npt.NDArray[np.int16],
+    azimuth_idx: npt.NDArray[np.int32],
     distance: npt.NDArray[np.float32],
     triangle: npt.NDArray[np.uint32],
     normals: npt.NDArray[np.float32],
@@ -167,8 +182,10 @@ def _returns_kernel(
     min_return: float,
     reference_range: float,
     intensity_noise_std: float,
-) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float32], npt.NDArray[np.float32]]:
-    """Which rays return, and their sensor-frame points (K, 3) and intensities (K,).
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The returns' sensor-frame x, y, z (K,) float32 metres, intensities (K,) and the rays'
+    ring and azimuth_idx (K,), in ray order: each written once into its own contiguous array
+    (a LidarScan's columns), rather than an (K, 3) block and boolean selections after.
 
     A return needs a hit within range, an echo (reflectivity * cos(incidence) scaled by
     (reference_range / range)^2) above min_return, and to survive random dropout. Draws per
@@ -178,6 +195,7 @@ def _returns_kernel(
     n = distance.shape[0]
     keep = np.zeros(n, np.bool_)
     strength = np.empty(n, np.float32)
+    count = 0
     for i in range(n):
         d = distance[i]
         if not (d >= min_range and d <= max_range):
@@ -190,16 +208,23 @@ def _returns_kernel(
             continue
         keep[i] = True
         strength[i] = s
-    slot = np.cumsum(keep) - 1
-    count = slot[-1] + 1 if n else 0
-    points = np.empty((count, 3), np.float32)
+        count += 1
+    x = np.empty(count, np.float32)
+    y = np.empty(count, np.float32)
+    z = np.empty(count, np.float32)
     intensity = np.empty(count, np.float32)
+    kept_ring = np.empty(count, ring.dtype)
+    kept_azimuth = np.empty(count, azimuth_idx.dtype)
+    k = 0
     for i in range(n):
         if keep[i]:
-            k = slot[i]
             r = distance[i] + range_noise_std * normal(key, np.uint64(2 * i))
-            for a in range(3):
-                points[k, a] = directions[i, a] * r
+            x[k] = directions[i, 0] * r
+            y[k] = directions[i, 1] * r
+            z[k] = directions[i, 2] * r
             v = strength[i] + intensity_noise_std * normal(key, np.uint64(2 * i + 1))
             intensity[k] = min(max(v, 0.0), 1.0)
-    return keep, points, intensity
+            kept_ring[k] = ring[i]
+            kept_azimuth[k] = azimuth_idx[i]
+            k += 1
+    return x, y, z, intensity, kept_ring, kept_azimuth
