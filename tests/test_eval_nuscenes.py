@@ -77,4 +77,18 @@ def test_the_committed_reference_is_the_devkits(tmp_path: Path) -> None:
     run_script_in_devkit(script, str(tmp_path / "again.json"))
     again = json.loads((tmp_path / "again.json").read_text())["cases"]
     for mine, theirs in zip(cases(), again, strict=True):
-        assert mine["devkit"] == theirs["devkit"]
+        # equal to the last few bits: numpy's trigonometry (the orientation errors) rounds
+        # differently on other CPU kinds (AVX-512 vs AVX2 kernels), by ~1e-16
+        _assert_close(mine["devkit"], theirs["devkit"], "devkit")
+
+
+def _assert_close(mine: Any, theirs: Any, where: str) -> None:
+    """Equal structure and values, floats to 1e-12 relative."""
+    if isinstance(mine, dict):
+        assert isinstance(theirs, dict) and sorted(mine) == sorted(theirs), where
+        for key in mine:
+            _assert_close(mine[key], theirs[key], f"{where}/{key}")
+    elif isinstance(mine, float) and isinstance(theirs, float):
+        assert mine == pytest.approx(theirs, rel=1e-12, abs=1e-15), where
+    else:
+        assert mine == theirs, where
