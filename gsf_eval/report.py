@@ -54,16 +54,15 @@ def report_run(
     out_dir = Path(out) if out is not None else run.eval_dir
     # the reader the evaluation read the ground truth through (frame keys cached)
     dataset = evaluation.outcomes.dataset if evaluation.outcomes is not None else None
-    with FigurePool(background=False) if figures is None else nullcontext(figures) as pool:
-        write_report(
-            evaluation,
-            out_dir,
-            title=run.name,
-            run=run,
-            dataset=dataset,
-            gallery=gallery,
-            figures=pool,
-        )
+    write_report(
+        evaluation,
+        out_dir,
+        title=run.name,
+        run=run,
+        dataset=dataset,
+        gallery=gallery,
+        figures=figures,
+    )
     return evaluation, run, out_dir
 
 

@@ -93,8 +93,7 @@ def simulate_scan(
     origin = world_from_sensor[:3, 3].astype(np.float32)
     rays = _sensor_rays(directions, rotation, origin)
     distance, triangle, normals = world.cast_rays(rays)
-    x, y, z, intensity, kept_ring, kept_azimuth = _returns(
-        model,
+    x, y, z, intensity, kept_ring, kept_azimuth = _returns_kernel(
         rays,
         directions,
         ring,
@@ -104,6 +103,13 @@ def simulate_scan(
         normals,
         world.surfaces.reflectivity,
         key,
+        model.min_range,
+        model.max_range,
+        model.range_noise_std,
+        model.dropout,
+        model.min_return,
+        model.reference_range,
+        model.intensity_noise_std,
     )
     return LidarScan(
         x=x,
@@ -130,38 +136,6 @@ def _sensor_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarra
                 + rotation[a, 2] * directions[i, 2]
             )
     return rays
-
-
-def _returns(
-    model: LidarModel,
-    rays: np.ndarray,
-    directions: np.ndarray,
-    ring: np.ndarray,
-    azimuth_idx: np.ndarray,
-    distance: np.ndarray,
-    triangle: np.ndarray,
-    normals: np.ndarray,
-    reflectivity: np.ndarray,
-    key: np.uint64,
-) -> tuple[np.ndarray, ...]:
-    return _returns_kernel(
-        rays,
-        directions,
-        ring,
-        azimuth_idx,
-        distance,
-        triangle,
-        normals,
-        reflectivity,
-        key,
-        model.min_range,
-        model.max_range,
-        model.range_noise_std,
-        model.dropout,
-        model.min_return,
-        model.reference_range,
-        model.intensity_noise_std,
-    )
 
 
 @numba.njit(cache=True)

@@ -197,11 +197,19 @@ def to_objects(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
 
 def _bits(buffer: pa.Buffer | None, offset: int, length: int, absent: bool) -> np.ndarray:
     """(length,) bool of an Arrow bitmap (LSB first) from bit `offset`; `absent` where the
-    buffer is None (a validity bitmap is omitted when nothing is null)."""
+    buffer is None (a validity bitmap is omitted when nothing is null). Only the bytes
+    holding those bits are unpacked (a slice of a large array keeps the whole bitmap)."""
     if buffer is None:
         return np.full(length, absent)
-    packed = np.frombuffer(buffer, dtype=np.uint8)
-    return np.unpackbits(packed, bitorder="little")[offset : offset + length].astype(bool)
+    first, last = offset // 8, (offset + length + 7) // 8
+    packed = np.frombuffer(buffer, dtype=np.uint8)[first:last]
+    start = offset - 8 * first
+    return np.unpackbits(packed, bitorder="little")[start : start + length].astype(bool)
+
+
+def _nulls(chunk: pa.Array) -> np.ndarray:
+    """(len(chunk),) bool, True where a row of the chunk is null."""
+    return ~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True)
 
 
 def to_floats(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
@@ -212,7 +220,7 @@ def to_floats(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
         values = _values(chunk)
         if chunk.null_count:
             values = values.astype(np.float64)
-            values[~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True)] = np.nan
+            values[_nulls(chunk)] = np.nan
         parts.append(values)
     if len(parts) == 1:
         return parts[0].astype(np.float64, copy=False)
@@ -239,17 +247,14 @@ def list_lengths(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
         ends = offsets[chunk.offset : chunk.offset + len(chunk) + 1].astype(np.int64)
         lengths = np.diff(ends)
         if chunk.null_count:
-            lengths[~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True)] = 0
+            lengths[_nulls(chunk)] = 0
         parts.append(lengths)
     return np.concatenate(parts)
 
 
 def is_null(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
     """(N,) bool, True where a row is null."""
-    parts = [np.zeros(0, dtype=bool)]
-    for chunk in _chunks(column):
-        parts.append(~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True))
-    return np.concatenate(parts)
+    return np.concatenate([np.zeros(0, dtype=bool), *map(_nulls, _chunks(column))])
 
 
 def empty_table(schema: pa.Schema) -> pa.Table:
