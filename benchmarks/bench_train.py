@@ -5,9 +5,10 @@ A step is forward, losses, backward and an Adam step on a batch of 4 synthetic p
 frames (the configs' own image size), one torch thread (as `train.threads` sets). Variants:
 
 - `baseline`: the model as `gsf-model train` builds it today;
-- `grid_sample_warp`: the code before 2026-12-22, which warped every encoder Grid onto the
-  backbone lattice with grid_sample, where today a lattice of the same extent is a bilinear
-  resize (`primitives/space_warp.py`);
+- `before`: the code before the speed-ups (`train_before.py`): the grid_sample warp of every
+  encoder Grid onto the backbone lattice (today a lattice of the same extent is a bilinear
+  resize) and the PointNet encoder's scatter pooling over every point slot (today segment
+  reductions over the real points);
 - `channels_last`: every 4-D parameter and activation in channels-last memory format;
 - `compile`: `torch.compile` of the backbone and the heads (inductor, CPU; the first step
   pays the compilation, reported apart).
@@ -18,16 +19,16 @@ from the same weights (numerically the same model: the losses must agree to ~1e-
 memory is the max RSS of a child process running one variant's steps alone.
 
     .venv/bin/python benchmarks/bench_train.py [--configs hd_lidar_tiny,hd_lidar_vision_tiny]
-        [--variants baseline,grid_sample_warp,channels_last] [--steps 8] [--quick] [--json PATH]
+        [--variants baseline,before,channels_last] [--steps 8] [--quick] [--json PATH]
 
-Target (docs/results.md): today's step 1.5x faster than the code before (grid_sample_warp).
+Target (docs/results.md): today's step 1.5x faster than the code before (`before`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
-import importlib
 import json
 import resource
 import subprocess
@@ -40,15 +41,14 @@ from typing import Any
 import numpy as np
 import torch
 from record import Record, add_options, quick_defaults
+from train_before import before
 
 from gsf_data.store.dataset import Dataset
 from gsf_model.config import load_config
 from gsf_model.data import Collate, FrameSamples
 from gsf_model.model import GSFModel
 
-warp_module = importlib.import_module("gsf_model.primitives.space_warp")
-
-VARIANTS = ("baseline", "grid_sample_warp", "channels_last", "compile")
+VARIANTS = ("baseline", "before", "channels_last", "compile")
 
 
 def make_batch(model: GSFModel, data: Path, size: int = 4) -> dict[str, Any]:
@@ -69,7 +69,7 @@ def prepare(base: GSFModel, variant: str) -> tuple[torch.nn.Module, torch.optim.
         model.backbone = torch.compile(model.backbone)  # type: ignore[assignment]
         for name in list(model.heads):
             model.heads[name] = torch.compile(model.heads[name])  # type: ignore[assignment]
-    elif variant not in ("baseline", "grid_sample_warp"):
+    elif variant not in ("baseline", "before"):
         raise SystemExit(f"error: --variants: {variant!r}; expected some of {VARIANTS}")
     return model, torch.optim.Adam(model.parameters(), lr=1e-3)
 
@@ -77,18 +77,13 @@ def prepare(base: GSFModel, variant: str) -> tuple[torch.nn.Module, torch.optim.
 def step(
     model: Any, optimizer: torch.optim.Optimizer, batch: dict[str, Any], variant: str = ""
 ) -> float:
-    """One training step; the loss before it. grid_sample_warp steps run with the resize
-    path of space_warp switched off, as the code was before it."""
-    resize = warp_module._resize_axes
-    if variant == "grid_sample_warp":
-        warp_module._resize_axes = lambda *args: None  # type: ignore[assignment]
-    try:
+    """One training step; the loss before it. `before` steps run as the code was before the
+    speed-ups (`train_before.before`)."""
+    with before() if variant == "before" else contextlib.nullcontext():
         loss = model.losses(model(batch["inputs"]), batch["targets"])["total"]
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    finally:
-        warp_module._resize_axes = resize  # type: ignore[assignment]
     return float(loss.detach())
 
 
@@ -136,9 +131,9 @@ def bench(config: str, variants: list[str], data: Path, steps: int, record: Reco
     step_of = f"step of 4 frames, 1 thread, median of {steps}"
     ms = {v: 1e3 * float(np.median(times[v])) for v in variants}
     for variant in variants[1:]:
-        if variant == "grid_sample_warp":
+        if variant == "before":
             what = f"{config}, training {step_of}"
-            before = "the code before: grid_sample warp"
+            before = "the code before (grid_sample warp, scatter pooling)"
             record.add(
                 what,
                 ms["baseline"],
@@ -166,13 +161,11 @@ def bench(config: str, variants: list[str], data: Path, steps: int, record: Reco
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", default="hd_lidar_tiny,hd_lidar_vision_tiny")
-    parser.add_argument("--variants", default="baseline,grid_sample_warp,channels_last")
+    parser.add_argument("--variants", default="baseline,before,channels_last")
     parser.add_argument("--steps", type=int, default=8)
     add_options(parser)
     args = parser.parse_args()
-    quick_defaults(
-        parser, args, configs="hd_lidar_tiny", variants="baseline,grid_sample_warp", steps=1
-    )
+    quick_defaults(parser, args, configs="hd_lidar_tiny", variants="baseline,before", steps=1)
     with Record(__file__, args) as record:
         if record.require("open3d", "the synthetic training frames", "pip install 'gsf[sim]'"):
             run(args, record)

@@ -153,31 +153,44 @@ class PointNetEncoder(Encoder):
 
     def point_features(
         self, voxels: torch.Tensor, coordinates: torch.Tensor, points_per_voxel: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(V, P, 10) decorated point features and the (V, P) mask of real points."""
-        p = voxels.shape[1]
-        mask = torch.arange(p, device=voxels.device)[None, :] < points_per_voxel[:, None]
-        xyz = voxels[..., :3]
-        count = points_per_voxel.clamp(min=1).to(voxels.dtype)[:, None]
-        mean = (xyz * mask[..., None]).sum(1) / count
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The decorated features of the real points only, voxel by voxel.
+
+        voxels: (V, P, 4) x, y, z, intensity, each voxel's points first, then padding;
+        coordinates: (V, 4) (sample, z, x, y) cells; points_per_voxel: (V,) counts (capped
+        at P here). Returns (M, 10) features (x, y, z, intensity, offset to the voxel's point
+        mean, offset to its centre; metres), the (M,) voxel of each point (sorted) and the
+        (V,) int64 points of each voxel.
+        """
+        lengths = points_per_voxel.clamp(max=voxels.shape[1]).to(torch.int64)
+        mask = torch.arange(voxels.shape[1], device=voxels.device)[None, :] < lengths[:, None]
+        points = voxels[mask]  # row-major: voxel by voxel, as the segment reductions need
+        voxel_of_point = torch.repeat_interleave(
+            torch.arange(len(voxels), device=voxels.device), lengths
+        )
+        xyz = points[:, :3]
+        total = torch.segment_reduce(xyz, "sum", lengths=lengths, axis=0, unsafe=True)
+        mean = total / lengths.clamp(min=1).to(voxels.dtype)[:, None]
         # coordinates are (sample, z, x, y); centres in metric (x, y, z)
         cell = coordinates[:, [2, 3, 1]].to(voxels.dtype)
         centre = self._lo + (cell + 0.5) * self._res
         features = torch.cat(
-            [xyz, voxels[..., 3:4], xyz - mean[:, None], xyz - centre[:, None]], dim=-1
+            [xyz, points[:, 3:4], xyz - mean[voxel_of_point], xyz - centre[voxel_of_point]],
+            dim=1,
         )
-        return features * mask[..., None], mask
+        return features, voxel_of_point, lengths
 
     def forward(self, inputs: Mapping[str, torch.Tensor]) -> Grid:
         voxels = inputs["voxels"]
         coordinates = inputs["coordinates"]
-        features, mask = self.point_features(voxels, coordinates, inputs["points_per_voxel"])
         # only real points go through the layers, so padding never enters batch statistics
-        voxel_of_point = torch.nonzero(mask)[:, 0]
-        h = self.layer1(features[mask])
-        pooled = _voxel_max(h, voxel_of_point, len(voxels))
+        features, voxel_of_point, lengths = self.point_features(
+            voxels, coordinates, inputs["points_per_voxel"]
+        )
+        h = self.layer1(features)
+        pooled = _voxel_max(h, lengths)
         h = self.layer2(torch.cat([h, pooled[voxel_of_point]], dim=1))
-        voxel_features = _voxel_max(h, voxel_of_point, len(voxels))
+        voxel_features = _voxel_max(h, lengths)
         n = int(inputs["batch_size"])
         nz, nx, ny = self.space.shape
         canvas = voxels.new_zeros(n, nz * nx * ny, self.out_channels)
@@ -187,9 +200,13 @@ class PointNetEncoder(Encoder):
         return Grid(grid, self.space, Pose(inputs["pose"].to(torch.float64)))
 
 
-def _voxel_max(h: torch.Tensor, voxel_of_point: torch.Tensor, num_voxels: int) -> torch.Tensor:
-    """(V, C) max of (M, C) point features per voxel; features are >= 0 after ReLU, so the
-    zero start never wins against a real point."""
-    out = h.new_zeros(num_voxels, h.shape[1])
-    index = voxel_of_point[:, None].expand_as(h)
-    return out.scatter_reduce(0, index, h, reduce="amax", include_self=True)
+def _voxel_max(h: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """(V, C) max of (M, C) point features over each voxel's run of `lengths[v]` points.
+
+    A segment reduction over the sorted runs, about twice as fast forward and backward as a
+    scatter over a (M, C) index. Features are >= 0 after ReLU, so the zero start never wins
+    against a real point and an empty voxel pools to zeros; where a voxel's points tie (at
+    zero, in practice) the gradient is shared among them differently than a scatter shares
+    it, but ReLU's backward zeroes it there either way.
+    """
+    return torch.segment_reduce(h, "max", lengths=lengths, axis=0, unsafe=True, initial=0.0)

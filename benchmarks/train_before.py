@@ -1,0 +1,70 @@
+"""The training step's code as it was before the speed-ups of issue #19, for bench_train.py.
+
+`before()` switches today's model back, for as long as the context lasts, to:
+
+- the SpaceWarp that warped every encoder Grid onto the backbone lattice with grid_sample
+  (today a lattice of the same extent is a bilinear resize, `primitives/space_warp.py`);
+- the PointNet encoder that decorated all V x P point slots, then pooled each voxel with a
+  scatter over an (M, C) index (today: the real points only, and segment reductions).
+
+The same weights give the same model either way (bench_train.py compares the losses).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+from collections.abc import Iterator, Mapping
+
+import torch
+
+from gsf_model.encoders.pointnet import PointNetEncoder
+from gsf_model.primitives.grid import Grid
+from gsf_model.primitives.pose import Pose
+
+warp_module = importlib.import_module("gsf_model.primitives.space_warp")
+
+
+def _voxel_max(h: torch.Tensor, voxel_of_point: torch.Tensor, num_voxels: int) -> torch.Tensor:
+    out = h.new_zeros(num_voxels, h.shape[1])
+    index = voxel_of_point[:, None].expand_as(h)
+    return out.scatter_reduce(0, index, h, reduce="amax", include_self=True)
+
+
+def _pointnet_forward(self: PointNetEncoder, inputs: Mapping[str, torch.Tensor]) -> Grid:
+    voxels, coordinates = inputs["voxels"], inputs["coordinates"]
+    points_per_voxel = inputs["points_per_voxel"]
+    mask = torch.arange(voxels.shape[1])[None, :] < points_per_voxel[:, None]
+    xyz = voxels[..., :3]
+    count = points_per_voxel.clamp(min=1).to(voxels.dtype)[:, None]
+    mean = (xyz * mask[..., None]).sum(1) / count
+    centre = self._lo + (coordinates[:, [2, 3, 1]].to(voxels.dtype) + 0.5) * self._res
+    features = (
+        torch.cat([xyz, voxels[..., 3:4], xyz - mean[:, None], xyz - centre[:, None]], dim=-1)
+        * mask[..., None]
+    )
+    voxel_of_point = torch.nonzero(mask)[:, 0]
+    h = self.layer1(features[mask])
+    pooled = _voxel_max(h, voxel_of_point, len(voxels))
+    h = self.layer2(torch.cat([h, pooled[voxel_of_point]], dim=1))
+    voxel_features = _voxel_max(h, voxel_of_point, len(voxels))
+    n = int(inputs["batch_size"])
+    nz, nx, ny = self.space.shape
+    canvas = voxels.new_zeros(n, nz * nx * ny, self.out_channels)
+    cell = (coordinates[:, 1] * nx + coordinates[:, 2]) * ny + coordinates[:, 3]
+    canvas = canvas.index_put((coordinates[:, 0], cell), voxel_features)
+    grid = canvas.permute(0, 2, 1).reshape(n, self.out_channels, nz, nx, ny)
+    return Grid(grid, self.space, Pose(inputs["pose"].to(torch.float64)))
+
+
+@contextlib.contextmanager
+def before() -> Iterator[None]:
+    """Today's model runs as the code before the speed-ups while this lasts."""
+    resize, forward = warp_module._resize_axes, PointNetEncoder.forward
+    warp_module._resize_axes = lambda *args: None
+    PointNetEncoder.forward = _pointnet_forward  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        warp_module._resize_axes = resize
+        PointNetEncoder.forward = forward  # type: ignore[method-assign]

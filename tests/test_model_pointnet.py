@@ -1,0 +1,71 @@
+"""The PointNet encoder pools each voxel's real points only, whatever its padding holds."""
+
+from __future__ import annotations
+
+import torch
+
+from gsf_model.encoders.pointnet import PointNetConfig, PointNetEncoder
+from gsf_model.primitives.space import CartesianSpace
+
+
+def _inputs(seed: int, padding: float) -> dict[str, torch.Tensor]:
+    """Two samples' voxels of up to 5 points; padding slots filled with `padding`."""
+    g = torch.Generator().manual_seed(seed)
+    coordinates = torch.tensor([[0, 0, 1, 2], [0, 0, 3, 3], [1, 0, 0, 0], [1, 0, 7, 5]])
+    counts = torch.tensor([5, 1, 3, 2], dtype=torch.int32)
+    voxels = torch.full((4, 5, 4), padding)
+    for v, (cell, n) in enumerate(zip(coordinates, counts, strict=True)):
+        centre = torch.tensor([-4.0 + cell[2] + 0.5, -4.0 + cell[3] + 0.5, 0.0])
+        voxels[v, :n, :3] = centre + torch.rand(int(n), 3, generator=g) - 0.5
+        voxels[v, :n, 3] = torch.rand(int(n), generator=g)
+    return {
+        "voxels": voxels,
+        "coordinates": coordinates,
+        "points_per_voxel": counts,
+        "pose": torch.eye(4, dtype=torch.float64).repeat(2, 1, 1),
+        "batch_size": torch.tensor(2),
+    }
+
+
+def _reference(encoder: PointNetEncoder, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
+    """(V, C) voxel features computed voxel by voxel (eval mode: batch norm is per point)."""
+    out = []
+    for v in range(len(inputs["voxels"])):
+        n = int(inputs["points_per_voxel"][v])
+        points = inputs["voxels"][v, :n]
+        xyz = points[:, :3]
+        cell = inputs["coordinates"][v, [2, 3, 1]].to(torch.float32)
+        centre = encoder._lo + (cell + 0.5) * encoder._res
+        features = torch.cat([xyz, points[:, 3:], xyz - xyz.mean(0), xyz - centre], dim=1)
+        h = encoder.layer1(features)
+        h = encoder.layer2(torch.cat([h, h.max(0).values.expand_as(h)], dim=1))
+        out.append(h.max(0).values)
+    return torch.stack(out)
+
+
+def test_pointnet_pools_real_points_only() -> None:
+    space = CartesianSpace((-4.0, -4.0, -2.0), (4.0, 4.0, 2.0), (1.0, 1.0, 4.0))
+    torch.manual_seed(0)
+    encoder = PointNetEncoder(space, PointNetConfig(channels=(6, 8)))
+    for layer in (encoder.layer1[1], encoder.layer2[1]):  # running statistics not at identity
+        layer.running_mean.uniform_(-0.5, 0.5)
+        layer.running_var.uniform_(0.5, 2.0)
+    encoder.eval()
+    inputs = _inputs(0, padding=0.0)
+    grid = encoder(inputs).features  # (2, 8, 1, 8, 8)
+    want = _reference(encoder, inputs)
+    for v, (sample, z, x, y) in enumerate(inputs["coordinates"].tolist()):
+        assert torch.allclose(grid[sample, :, z, x, y], want[v], atol=1e-5), v
+    assert int((grid.abs().sum(1) > 0).sum()) <= 4  # nothing outside the four voxels
+    # whatever the padding holds (here 1e6 m), the result is the same
+    assert torch.allclose(encoder(_inputs(0, padding=1e6)).features, grid, atol=1e-6)
+
+
+def test_pointnet_gradients_reach_both_layers_through_the_pooling() -> None:
+    space = CartesianSpace((-4.0, -4.0, -2.0), (4.0, 4.0, 2.0), (1.0, 1.0, 4.0))
+    torch.manual_seed(1)
+    encoder = PointNetEncoder(space, PointNetConfig(channels=(6, 8)))
+    encoder(_inputs(1, padding=0.0)).features.sum().backward()
+    for name, parameter in encoder.named_parameters():
+        assert parameter.grad is not None and torch.isfinite(parameter.grad).all(), name
+        assert parameter.grad.abs().sum() > 0, name
