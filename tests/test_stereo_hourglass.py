@@ -120,3 +120,105 @@ def test_bad_aggregation_keys_name_the_file_and_key() -> None:
         _encoder("hourglass", hourglass_stacks=0)
     with pytest.raises(ConfigError, match=r"test\.toml.*loss_scales"):
         _encoder("plain", loss_scales=0)
+
+
+def test_stack_outputs_end_with_the_forward_output() -> None:
+    torch.manual_seed(0)
+    hourglass = HourglassAggregation(5, 4, stacks=3, stem_layers=1)
+    volume = torch.randn(1, 5, 7, 9, 10)  # padded inside, cropped back
+    outputs = hourglass.stack_outputs(volume)
+    assert [o.shape for o in outputs] == [(1, 4, 7, 9, 10)] * 3
+    torch.testing.assert_close(outputs[-1], hourglass(volume))
+
+
+def _supervised_batch() -> dict[str, torch.Tensor]:
+    """A random rectified pair (0.5 m baseline) with a LiDAR depth target at every 3rd pixel."""
+    g = torch.Generator().manual_seed(0)
+    n, height, width = 1, 24, 32
+    poses = torch.eye(4, dtype=torch.float64).repeat(n, 2, 1, 1)
+    poses[:, :, :3, :3] = torch.tensor([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]], dtype=torch.float64)
+    poses[:, 1, 1, 3] = -0.5  # the right camera 0.5 m to the right (ego y negative)
+    intrinsics = torch.tensor([[20.0, 0, 16], [0, 20.0, 12], [0, 0, 1]]).repeat(n, 2, 1, 1)
+    target = torch.zeros(n, height, width)
+    target[:, ::3, ::3] = 5.0 + 20.0 * torch.rand(n, 8, 11, generator=g)
+    return {
+        "images": torch.randint(0, 255, (n, 2, 3, height, width), generator=g).to(torch.uint8),
+        "intrinsics": intrinsics,
+        "ego_from_camera": poses,
+        "depth_target": target,
+    }
+
+
+def test_intermediate_supervision_weights_each_earlier_stack() -> None:
+    torch.manual_seed(0)
+    plain_last = _encoder("hourglass", hourglass_stacks=3, depth_loss="supervised")
+    torch.manual_seed(0)
+    supervised = _encoder(
+        "hourglass", hourglass_stacks=3, depth_loss="supervised", stack_loss_weights=[0.5, 0.7]
+    )
+    assert len(supervised.stack_depth_logits) == 2
+    aggregate = supervised.aggregate
+    assert isinstance(aggregate, HourglassAggregation)
+    # what the forward aggregates and the geometry it scores depth with, kept for checking
+    stacks: list[list[torch.Tensor]] = []
+    geometry: list[tuple[object, ...]] = []
+    stack_outputs, depth_losses = aggregate.stack_outputs, supervised._depth_losses
+    aggregate.stack_outputs = lambda v: stacks.append(stack_outputs(v)) or stacks[-1]  # type: ignore[method-assign]
+    supervised._depth_losses = (  # type: ignore[method-assign]
+        lambda depth, *rest: geometry.append(rest) or depth_losses(depth, *rest)
+    )
+    batch = _supervised_batch()
+    grid = supervised(batch)
+    losses = supervised.auxiliary_losses()
+    assert sorted(losses) == ["depth", "depth_stack1", "depth_stack2"]
+    # the last stack's path (the Grid and its loss) is the same as without the extra terms
+    torch.testing.assert_close(grid.features, plain_last(batch).features)
+    torch.testing.assert_close(losses["depth"], plain_last.auxiliary_losses()["depth"])
+    # each earlier term is its own stack's depth loss, weighted
+    for i, weight in enumerate((0.5, 0.7)):
+        logits = supervised.stack_depth_logits[i](stacks[0][i])[:, 0]
+        depth = (torch.softmax(logits, 1) * supervised._depths[None, :, None, None]).sum(1)
+        want = depth_losses(depth, *geometry[0])["depth"]  # type: ignore[arg-type]
+        torch.testing.assert_close(losses[f"depth_stack{i + 1}"], weight * want)
+    sum(losses.values()).backward()
+    for conv in supervised.stack_depth_logits:
+        assert isinstance(conv, nn.Conv3d) and conv.weight.grad is not None
+        assert bool(conv.weight.grad.abs().sum() > 0)
+    supervised.eval()  # a training signal only
+    with torch.no_grad():
+        supervised(batch)
+    assert sorted(supervised.auxiliary_losses()) == ["depth"]
+
+
+def test_bad_stack_loss_weights_name_the_key() -> None:
+    with pytest.raises(ConfigError, match=r"test\.toml.*stack_loss_weights.*hourglass"):
+        _encoder("plain", stack_loss_weights=[0.5])
+    with pytest.raises(ConfigError, match=r"stack_loss_weights.*2 stacks before the last"):
+        _encoder("hourglass", hourglass_stacks=3, stack_loss_weights=[0.5])
+    with pytest.raises(ConfigError, match=r"stack_loss_weights.*finite weights >= 0"):
+        _encoder("hourglass", hourglass_stacks=2, stack_loss_weights=[float("nan")])
+    with pytest.raises(ConfigError, match=r"stack_loss_weights.*depth_loss"):
+        _encoder("hourglass", hourglass_stacks=2, depth_loss="none", stack_loss_weights=[1.0])
+
+
+def test_intermediate_supervision_of_the_unsupervised_loss() -> None:
+    torch.manual_seed(0)
+    encoder = _encoder(
+        "hourglass",
+        hourglass_stacks=2,
+        depth_loss="unsupervised",
+        unsupervised_loss="monodepth2",
+        loss_scales=2,
+        stack_loss_weights=[0.5],
+    )
+    encoder(_supervised_batch())
+    losses = encoder.auxiliary_losses()
+    assert sorted(losses) == [
+        "photometric",
+        "photometric_stack1",
+        "smoothness",
+        "smoothness_stack1",
+    ]
+    assert all(bool(torch.isfinite(v)) for v in losses.values())
+    sum(losses.values()).backward()
+    assert encoder.stack_depth_logits[0].weight.grad is not None

@@ -84,11 +84,18 @@ class HourglassAggregation(nn.Module):
         self.out_channels = int(width)
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
+        return self.stack_outputs(volume)[-1]
+
+    def stack_outputs(self, volume: torch.Tensor) -> list[torch.Tensor]:
+        """Every stack's (N, width, D, H, W) output, first to last (the last is `forward`'s):
+        what intermediate supervision (PSMNet, DSGN) regresses a depth from."""
         d, h, w = volume.shape[2:]
         pads = [(-size) % HOURGLASS_MULTIPLE for size in (w, h, d)]
         if any(pads):
             volume = F.pad(volume, (0, pads[0], 0, pads[1], 0, pads[2]), mode="replicate")
         x: torch.Tensor = self.stem(volume)
+        outputs = []
         for stack in self.stacks:
             x = stack(x)
-        return x[:, :, :d, :h, :w]
+            outputs.append(x[:, :, :d, :h, :w])
+        return outputs

@@ -10,6 +10,11 @@ logits, whose softmax is the depth distribution (expected depth = soft-argmin). 
 Grid (aggregated features weighted by that distribution, plus the distribution itself) is
 SpaceWarped into the encoder's CartesianSpace.
 
+With the hour-glass, "stack_loss_weights" adds intermediate supervision as PSMNet and DSGN do:
+every stack before the last gets its own depth-logits conv and the same depth loss on its
+depth, weighted (e.g. 0.5, 0.7 before the last stack's 1.0); only the last stack's depth
+feeds the Grid and predictions.
+
 Auxiliary depth ("depth_loss"): "supervised" (smooth L1 against the LiDAR projected into the
 left image), "unsupervised" (photometric reconstruction of the left image from the right one,
 SSIM + L1, with edge-aware smoothness) or "none". "unsupervised_loss" picks the unsupervised
@@ -117,7 +122,9 @@ class StereoCostVolumeConfig:
     unsupervised_loss: "ssim_l1" or "monodepth2", whose min_reprojection (per-pixel minimum
     over the source views, else their mean), automask (mask pixels the unwarped right view
     already matches at least as well) and loss_scales (scales of the multi-scale loss) apply
-    to it alone.
+    to it alone; stack_loss_weights: with the hour-glass, the depth-loss weights of the
+    stacks before the last (one per stack, relative to the last stack's 1; empty: the last
+    stack alone is supervised).
     """
 
     cameras: tuple[str, str] = ("stereo_left", "stereo_right")
@@ -136,6 +143,7 @@ class StereoCostVolumeConfig:
     min_reprojection: bool = True
     automask: bool = True
     loss_scales: int = 1
+    stack_loss_weights: tuple[float, ...] = ()
 
 
 class StereoCostVolumeEncoder(Encoder):
@@ -174,6 +182,14 @@ class StereoCostVolumeEncoder(Encoder):
         self.smoothness_weight = float(config.smoothness_weight)
         self.aggregate, width = _aggregation(config, 2 * self.features.out_channels + 1)
         self.depth_logits = nn.Conv3d(width, 1, 3, 1, 1)
+        try:
+            self.stack_loss_weights = _stack_loss_weights(config)
+        except ValueError as e:
+            raise ValueError(f"StereoCostVolumeEncoder.stack_loss_weights: {e}") from None
+        # one depth-logits conv per supervised stack before the last (PSMNet's classifiers)
+        self.stack_depth_logits = nn.ModuleList(
+            nn.Conv3d(width, 1, 3, 1, 1) for _ in self.stack_loss_weights
+        )
         self.out_channels = int(width) + 1
         self.register_buffer("_depths", torch.tensor(self.depth_bins), False)
         self._aux: dict[str, torch.Tensor] = {}
@@ -189,6 +205,10 @@ class StereoCostVolumeEncoder(Encoder):
             value, low = getattr(config, key), 0 if key == "volume_layers" else 1
             if value < low:
                 raise ConfigError(f"{where}.{key} = {value!r}; expected an int >= {low}")
+        try:
+            _stack_loss_weights(config)
+        except ValueError as e:
+            raise ConfigError(f"{where}.stack_loss_weights: {e}") from None
         return StereoCostVolumeEncoder(
             CartesianSpace.from_config(table["space"], f"{where}.space"), config
         )
@@ -220,11 +240,24 @@ class StereoCostVolumeEncoder(Encoder):
         d = len(self.depth_bins)
         correlation = (left[:, :, None] * warped).mean(1, keepdim=True)
         volume = torch.cat([left[:, :, None].expand(-1, -1, d, -1, -1), warped, correlation], 1)
-        aggregated = self.aggregate(volume)
+        if self.stack_loss_weights and isinstance(self.aggregate, HourglassAggregation):
+            *earlier, aggregated = self.aggregate.stack_outputs(volume)
+        else:
+            earlier, aggregated = [], self.aggregate(volume)
         probability = torch.softmax(self.depth_logits(aggregated)[:, 0], dim=1)  # (N, D, h, w)
         expected = (probability * depths[None, :, None, None]).sum(1)  # (N, h, w) metres
         self.last_depth = expected.detach()
         self._aux = self._depth_losses(expected, inputs, images, intrinsics, baseline, (h, w))
+        if self.training:  # intermediate supervision is a training signal only
+            for i, (stack, logits, weight) in enumerate(
+                zip(earlier, self.stack_depth_logits, self.stack_loss_weights, strict=True)
+            ):
+                stack_probability = torch.softmax(logits(stack)[:, 0], dim=1)
+                stack_depth = (stack_probability * depths[None, :, None, None]).sum(1)
+                terms = self._depth_losses(
+                    stack_depth, inputs, images, intrinsics, baseline, (h, w)
+                )
+                self._aux.update({f"{k}_stack{i + 1}": v * weight for k, v in terms.items()})
         frustum = Grid(
             torch.cat([aggregated * probability[:, None], probability[:, None]], dim=1),
             self._frustum_space(intrinsics, (h, w)),
@@ -286,6 +319,27 @@ class StereoCostVolumeEncoder(Encoder):
             "photometric": photometric * self.depth_loss_weight,
             "smoothness": smooth * self.smoothness_weight,
         }
+
+
+def _stack_loss_weights(config: StereoCostVolumeConfig) -> tuple[float, ...]:
+    """The checked stack_loss_weights: one finite weight >= 0 per stack before the last, with
+    the hour-glass and a depth loss to weight. Raises ValueError saying what is expected."""
+    weights = tuple(float(w) for w in config.stack_loss_weights)
+    if not weights:
+        return weights
+    if config.aggregation != "hourglass" or config.depth_loss == "none":
+        raise ValueError(
+            "intermediate supervision needs aggregation = 'hourglass' and a depth_loss, got "
+            f"{config.aggregation!r} and {config.depth_loss!r}"
+        )
+    if len(weights) != config.hourglass_stacks - 1:
+        raise ValueError(
+            f"expected one weight for each of the {config.hourglass_stacks - 1} stacks before "
+            f"the last (hourglass_stacks = {config.hourglass_stacks}), got {len(weights)}"
+        )
+    if not all(np.isfinite(w) and w >= 0 for w in weights):
+        raise ValueError(f"expected finite weights >= 0, got {list(weights)}")
+    return weights
 
 
 def _aggregation(config: StereoCostVolumeConfig, in_channels: int) -> tuple[nn.Module, int]:
