@@ -7,8 +7,8 @@ frames (the configs' own image size), one torch thread (as `train.threads` sets)
 - `baseline`: the model as `gsf-model train` builds it today;
 - `before`: the code before the speed-ups (`train_before.py`): the grid_sample warp of every
   encoder Grid onto the backbone lattice (today a lattice of the same extent is a bilinear
-  resize) and the PointNet encoder's scatter pooling over every point slot (today segment
-  reductions over the real points);
+  resize), the PointNet encoder's scatter pooling over every point slot (today segment
+  reductions over the real points) and torch's own backward of the Raycast's bilinear gather;
 - `channels_last`: every 4-D parameter and activation in channels-last memory format;
 - `compile`: `torch.compile` of the backbone and the heads (inductor, CPU; the first step
   pays the compilation, reported apart).
@@ -133,7 +133,7 @@ def bench(config: str, variants: list[str], data: Path, steps: int, record: Reco
     for variant in variants[1:]:
         if variant == "before":
             what = f"{config}, training {step_of}"
-            before = "the code before (grid_sample warp, scatter pooling)"
+            before = "the code before (grid_sample warp, scatter pooling, embedding_bag backward)"
             record.add(
                 what,
                 ms["baseline"],

@@ -5,7 +5,9 @@
 - the SpaceWarp that warped every encoder Grid onto the backbone lattice with grid_sample
   (today a lattice of the same extent is a bilinear resize, `primitives/space_warp.py`);
 - the PointNet encoder that decorated all V x P point slots, then pooled each voxel with a
-  scatter over an (M, C) index (today: the real points only, and segment reductions).
+  scatter over an (M, C) index (today: the real points only, and segment reductions);
+- the Raycast's bilinear gather differentiated by torch's own `embedding_bag` backward (today
+  `raycast.WeightedGather`, which reads each feature row as a bag of its entries).
 
 The same weights give the same model either way (bench_train.py compares the losses).
 """
@@ -17,12 +19,20 @@ import importlib
 from collections.abc import Iterator, Mapping
 
 import torch
+import torch.nn.functional as F
 
 from gsf_model.encoders.pointnet import PointNetEncoder
 from gsf_model.primitives.grid import Grid
 from gsf_model.primitives.pose import Pose
 
 warp_module = importlib.import_module("gsf_model.primitives.space_warp")
+raycast_module = importlib.import_module("gsf_model.encoders.raycast")
+
+
+def _embedding_bag_gather(
+    table: torch.Tensor, rows: torch.Tensor, weights: torch.Tensor, offsets: torch.Tensor
+) -> torch.Tensor:
+    return F.embedding_bag(rows, table, offsets, mode="sum", per_sample_weights=weights)
 
 
 def _voxel_max(h: torch.Tensor, voxel_of_point: torch.Tensor, num_voxels: int) -> torch.Tensor:
@@ -61,10 +71,13 @@ def _pointnet_forward(self: PointNetEncoder, inputs: Mapping[str, torch.Tensor])
 def before() -> Iterator[None]:
     """Today's model runs as the code before the speed-ups while this lasts."""
     resize, forward = warp_module._resize_axes, PointNetEncoder.forward
+    gather = raycast_module.weighted_gather
     warp_module._resize_axes = lambda *args: None
     PointNetEncoder.forward = _pointnet_forward  # type: ignore[method-assign]
+    raycast_module.weighted_gather = _embedding_bag_gather
     try:
         yield
     finally:
         warp_module._resize_axes = resize
         PointNetEncoder.forward = forward  # type: ignore[method-assign]
+        raycast_module.weighted_gather = gather

@@ -2,9 +2,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+import torch.nn.functional as F
 from vision_fixtures import CAMERA_FROM_EGO_FORWARD
 
-from gsf_model.encoders.raycast import Raycast, project_voxels, raycast
+from gsf_model.encoders.raycast import Raycast, project_voxels, raycast, weighted_gather
 from gsf_model.primitives.camera import PinholeCamera, scale_intrinsics
 from gsf_model.primitives.pose import Pose
 from gsf_model.primitives.space import CartesianSpace
@@ -144,3 +145,28 @@ def test_bad_shapes_are_reported() -> None:
         raycast(torch.zeros(1, 2, 3, 6, 8), *_cameras(1), ROW)
     with pytest.raises(ValueError, match="reduce"):
         raycast(torch.zeros(1, 1, 3, 6, 8), *_cameras(1), ROW, reduce="median")
+
+
+def test_weighted_gather_backward_is_embedding_bags() -> None:
+    """The hand-written backward gives torch's own gradients (table and weights), with rows
+    read many times, rows never read and empty bags; and it passes gradcheck."""
+    g = torch.Generator().manual_seed(0)
+    table = torch.randn(7, 3, generator=g, dtype=torch.float64)
+    rows = torch.tensor([0, 3, 3, 5, 0, 0, 6, 3, 1, 3])
+    offsets = torch.tensor([0, 3, 3, 7, 7])  # bags 1 and 4 (the last) are empty
+    weights = torch.rand(len(rows), generator=g, dtype=torch.float64)
+    upstream = torch.randn(len(offsets), 3, generator=g, dtype=torch.float64)
+    grads = []
+    for gather in (weighted_gather, None):
+        t, w = table.clone().requires_grad_(), weights.clone().requires_grad_()
+        if gather is None:
+            out = F.embedding_bag(rows, t, offsets, mode="sum", per_sample_weights=w)
+        else:
+            out = gather(t, rows, w, offsets)
+        out.backward(upstream)
+        grads.append((out.detach(), t.grad, w.grad))
+    for ours, torch_own in zip(grads[0], grads[1], strict=True):
+        torch.testing.assert_close(ours, torch_own)
+    assert bool((grads[0][1][[2, 4]] == 0).all())  # rows 2 and 4 are never read
+    t, w = table.clone().requires_grad_(), weights.clone().requires_grad_()
+    assert torch.autograd.gradcheck(lambda t, w: weighted_gather(t, rows, w, offsets), (t, w))

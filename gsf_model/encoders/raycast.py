@@ -11,7 +11,10 @@ Everything is batched torch (no custom kernels, no loop over voxels or cameras),
 CPU and CUDA unchanged, and it is differentiable with respect to the features. Bilinear
 gathering and the mean/sum reduction are one `embedding_bag` call: a voxel's "bag" is the 4
 neighbouring feature pixels of each of its pairs, weighted by bilinear weight / pair count,
-so no (pairs, 4, C) intermediate is built. Voxels are processed in chunks sized so that the
+so no (pairs, 4, C) intermediate is built. Its backward is written here (`WeightedGather`):
+torch's scatters each bag's gradient back entry by entry, 3x slower on CPU than reading the
+feature table's rows as bags of their own entries (one stable sort of the rows, then the same
+`embedding_bag`). Voxels are processed in chunks sized so that the
 per-chunk tensors stay under a memory budget; chunks are independent (a voxel's pairs all
 belong to its chunk), so chunking does not change the result.
 """
@@ -57,6 +60,56 @@ class RayPairs:
     u: torch.Tensor
     v: torch.Tensor
     count: torch.Tensor
+
+
+class WeightedGather(torch.autograd.Function):
+    """`F.embedding_bag(rows, table, offsets, mode="sum", per_sample_weights=weights)` whose
+    backward gathers, for each table row, the weighted gradients of the bags that read it.
+
+    table: (R, C) features; rows: (E,) int64 into table; weights: (E,) float; offsets: (B,)
+    int64 start of each bag in rows. Returns (B, C). The gradient reaches table and (when
+    they require it) weights, never rows or offsets. Row by row the sums run in the order
+    the entries come (the sort is stable), as torch's own backward adds them.
+    """
+
+    @staticmethod
+    def forward(
+        ctx: torch.autograd.function.FunctionCtx,
+        table: torch.Tensor,
+        rows: torch.Tensor,
+        weights: torch.Tensor,
+        offsets: torch.Tensor,
+    ) -> torch.Tensor:
+        ctx.save_for_backward(table, rows, weights, offsets)
+        return F.embedding_bag(rows, table, offsets, mode="sum", per_sample_weights=weights)
+
+    @staticmethod
+    def backward(
+        ctx: torch.autograd.function.FunctionCtx, grad: torch.Tensor
+    ) -> tuple[torch.Tensor | None, None, torch.Tensor | None, None]:
+        table, rows, weights, offsets = ctx.saved_tensors  # type: ignore[attr-defined]
+        sizes = torch.diff(offsets, append=offsets.new_tensor([len(rows)]))
+        bag = torch.repeat_interleave(torch.arange(len(offsets), device=rows.device), sizes)
+        grad_table = grad_weights = None
+        if ctx.needs_input_grad[0]:  # type: ignore[attr-defined]
+            # the entries sorted by table row: each row is then a bag over the bags' gradients
+            order = torch.argsort(rows.to(torch.int32), stable=True)
+            entries = torch.bincount(rows, minlength=len(table))
+            starts = torch.cumsum(entries, 0) - entries
+            grad_table = F.embedding_bag(
+                bag[order], grad, starts, mode="sum", per_sample_weights=weights[order]
+            )
+        if ctx.needs_input_grad[2]:  # type: ignore[attr-defined]
+            grad_weights = (grad[bag] * table[rows]).sum(1)
+        return grad_table, None, grad_weights, None
+
+
+def weighted_gather(
+    table: torch.Tensor, rows: torch.Tensor, weights: torch.Tensor, offsets: torch.Tensor
+) -> torch.Tensor:
+    """(B, C) weighted sums of table rows, bag by bag (`WeightedGather`)."""
+    out: torch.Tensor = WeightedGather.apply(table, rows, weights, offsets)  # type: ignore[no-untyped-call]
+    return out
 
 
 def project_voxels(
@@ -182,12 +235,11 @@ def _reduce(
     rows, weights = bilinear_taps(pairs, num_cameras, feature_size)
     weights = weights.to(table.dtype)
     if reduce == "max":
-        per_pair = F.embedding_bag(
-            rows.reshape(-1),
+        per_pair = weighted_gather(
             table,
+            rows.reshape(-1),
+            weights.reshape(-1),
             torch.arange(0, rows.numel(), 4, device=rows.device),
-            mode="sum",
-            per_sample_weights=weights.reshape(-1),
         )
         bag = (pairs.sample * voxels + pairs.voxel)[:, None].expand(-1, c)
         out = table.new_zeros(batch * voxels, c)
@@ -198,9 +250,7 @@ def _reduce(
         per_pair_count = counts[pairs.sample * voxels + pairs.voxel]
         weights = weights / per_pair_count[:, None].to(weights.dtype)
     offsets = (torch.cumsum(counts, 0) - counts) * 4
-    out = F.embedding_bag(
-        rows.reshape(-1), table, offsets, mode="sum", per_sample_weights=weights.reshape(-1)
-    )
+    out = weighted_gather(table, rows.reshape(-1), weights.reshape(-1), offsets)
     return out.reshape(batch, voxels, c)
 
 
