@@ -29,6 +29,7 @@ import click
 from gsf import __version__
 from gsf_data import progress
 from gsf_data.errors import GsfError
+from gsf_data.jobs.numba_startup import skip_blas_probe
 
 DEBUG_ENV = "GSF_DEBUG"
 # optional dependencies (pyproject's extras) by the module a command fails to import
@@ -200,7 +201,10 @@ def run(group: click.Group) -> None:
     command made is frozen on the way out too, as the interpreter's final collections would
     otherwise spend ~0.15 s walking objects the process is about to drop. Nothing relies on
     collection at exit: commands close and publish their files themselves.
+
+    The first numba kernel of the process skips numba's scipy import (`numba_startup`).
     """
+    skip_blas_probe()
     gc.freeze()
     try:
         group()

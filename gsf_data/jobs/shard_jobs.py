@@ -20,6 +20,7 @@ from multiprocessing import get_context
 from typing import Any, TypeVar
 
 from gsf_data.errors import DatasetError
+from gsf_data.jobs.numba_startup import skip_blas_probe
 from gsf_data.progress import progress_bar
 
 T = TypeVar("T")
@@ -93,6 +94,7 @@ def _job_gc() -> Iterator[None]:
 
 
 def _init_worker(reports: Any = None) -> None:
+    skip_blas_probe()  # a worker runs only gsf's jobs: see numba_startup
     _single_threaded()
     gc.set_threshold(_JOB_GC_THRESHOLD, *gc.get_threshold()[1:])  # a worker only runs jobs
     global _worker_reports
