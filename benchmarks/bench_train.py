@@ -133,12 +133,14 @@ def bench(config: str, variants: list[str], data: Path, steps: int, record: Reco
     for variant in variants[1:]:
         if variant == "before":
             what = f"{config}, training {step_of}"
-            before = "the code before (grid_sample warp, scatter pooling, embedding_bag backward)"
+            reference = (
+                "the code before (grid_sample warp, scatter pooling, embedding_bag backward)"
+            )
             record.add(
                 what,
                 ms["baseline"],
                 "ms",
-                before,
+                reference,
                 ms[variant],
                 "before / ours",
                 ">= 1.5",

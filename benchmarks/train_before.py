@@ -32,19 +32,22 @@ raycast_module = importlib.import_module("gsf_model.encoders.raycast")
 def _embedding_bag_gather(
     table: torch.Tensor, rows: torch.Tensor, weights: torch.Tensor, offsets: torch.Tensor
 ) -> torch.Tensor:
+    """The old gather: `embedding_bag` with torch's own backward."""
     return F.embedding_bag(rows, table, offsets, mode="sum", per_sample_weights=weights)
 
 
 def _voxel_max(h: torch.Tensor, voxel_of_point: torch.Tensor, num_voxels: int) -> torch.Tensor:
+    """The old pooling: (V, C) max of (M, C) features, a scatter over an (M, C) index."""
     out = h.new_zeros(num_voxels, h.shape[1])
     index = voxel_of_point[:, None].expand_as(h)
     return out.scatter_reduce(0, index, h, reduce="amax", include_self=True)
 
 
 def _pointnet_forward(self: PointNetEncoder, inputs: Mapping[str, torch.Tensor]) -> Grid:
+    """The old PointNetEncoder.forward: all V x P slots decorated, then the real ones kept."""
     voxels, coordinates = inputs["voxels"], inputs["coordinates"]
     points_per_voxel = inputs["points_per_voxel"]
-    mask = torch.arange(voxels.shape[1])[None, :] < points_per_voxel[:, None]
+    mask = torch.arange(voxels.shape[1], device=voxels.device)[None, :] < points_per_voxel[:, None]
     xyz = voxels[..., :3]
     count = points_per_voxel.clamp(min=1).to(voxels.dtype)[:, None]
     mean = (xyz * mask[..., None]).sum(1) / count

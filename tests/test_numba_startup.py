@@ -24,7 +24,10 @@ PROBE = textwrap.dedent(
     def dot(a, b):
         return np.dot(a, b)
 
+    import numba.np.linalg as linalg
+
     print(json.dumps({{
+        "restored": arraymath.ensure_blas is linalg.ensure_blas,
         "counts": counts.tolist(),
         "scipy_before_dot": loaded_scipy,
         "have_blas": arraymath._HAVE_BLAS,
@@ -48,6 +51,7 @@ def test_a_program_runs_numba_kernels_without_importing_scipy() -> None:
     assert result["counts"] == [1]
     assert result["scipy_before_dot"] is False
     assert result["have_blas"] is False
+    assert result["restored"] is True  # numba's own ensure_blas is back everywhere
     # np.dot still compiles: numba imports scipy itself when a kernel needs BLAS
     assert result["dot"] == 3.0
 
@@ -61,3 +65,34 @@ def test_the_library_keeps_numbas_default() -> None:
     else:
         assert result["have_blas"] is True
     assert result["counts"] == [1] and result["dot"] == 3.0
+
+
+def test_the_programs_entry_point_skips_the_probe() -> None:
+    """`entry_point.run`, as the console scripts call it, on a command that runs a kernel."""
+    code = textwrap.dedent(
+        """
+        import sys
+        import click
+        import numpy as np
+        from gsf_data.jobs import entry_point
+
+        @click.group(cls=entry_point.Program)
+        def program():
+            pass
+
+        @program.command()
+        def count():
+            from gsf_data.geometry.points_in_boxes import count_points_in_boxes
+
+            counts = count_points_in_boxes(
+                np.zeros((2, 3)), np.zeros((1, 3)), np.ones((1, 3)), np.zeros(1)
+            )
+            print(int(counts[0]), "scipy.linalg" in sys.modules)
+
+        sys.argv = ["prog", "count"]
+        entry_point.run(program)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["2", "False"]

@@ -9,7 +9,11 @@ from torch import nn
 from gsf_model.config import ConfigError
 from gsf_model.encoders.hourglass import HourglassAggregation
 from gsf_model.encoders.image_features import ImageFeatureConfig
-from gsf_model.encoders.stereo_cost_volume import StereoCostVolumeConfig, StereoCostVolumeEncoder
+from gsf_model.encoders.stereo_cost_volume import (
+    StereoCostVolumeConfig,
+    StereoCostVolumeEncoder,
+    _depth_distribution,
+)
 from gsf_model.primitives.space import CartesianSpace
 
 # several intra-op threads on a small shared CPU spin against each other
@@ -122,13 +126,28 @@ def test_bad_aggregation_keys_name_the_file_and_key() -> None:
         _encoder("plain", loss_scales=0)
 
 
+def _open_stacks(aggregate: nn.Module, seed: int) -> None:
+    """Give every stack's zero-initialised last norm random weights, so that the stacks are
+    no longer the identity and their outputs differ."""
+    assert isinstance(aggregate, HourglassAggregation)
+    g = torch.Generator().manual_seed(seed)
+    for stack in aggregate.stacks:
+        norm = stack.up1[1]
+        assert isinstance(norm, nn.BatchNorm3d)
+        with torch.no_grad():
+            norm.weight.copy_(torch.rand(norm.weight.shape, generator=g) + 0.5)
+
+
 def test_stack_outputs_end_with_the_forward_output() -> None:
     torch.manual_seed(0)
     hourglass = HourglassAggregation(5, 4, stacks=3, stem_layers=1)
+    _open_stacks(hourglass, 0)
     volume = torch.randn(1, 5, 7, 9, 10)  # padded inside, cropped back
     outputs = hourglass.stack_outputs(volume)
     assert [o.shape for o in outputs] == [(1, 4, 7, 9, 10)] * 3
     torch.testing.assert_close(outputs[-1], hourglass(volume))
+    for a, b in ((0, 1), (1, 2), (0, 2)):
+        assert not torch.allclose(outputs[a], outputs[b]), (a, b)
 
 
 def _supervised_batch() -> dict[str, torch.Tensor]:
@@ -156,6 +175,8 @@ def test_intermediate_supervision_weights_each_earlier_stack() -> None:
     supervised = _encoder(
         "hourglass", hourglass_stacks=3, depth_loss="supervised", stack_loss_weights=[0.5, 0.7]
     )
+    for encoder in (plain_last, supervised):  # the same weights, stacks that differ
+        _open_stacks(encoder.aggregate, 1)
     assert len(supervised.stack_depth_logits) == 2
     aggregate = supervised.aggregate
     assert isinstance(aggregate, HourglassAggregation)
@@ -175,9 +196,10 @@ def test_intermediate_supervision_weights_each_earlier_stack() -> None:
     torch.testing.assert_close(grid.features, plain_last(batch).features)
     torch.testing.assert_close(losses["depth"], plain_last.auxiliary_losses()["depth"])
     # each earlier term is its own stack's depth loss, weighted
+    assert not torch.allclose(losses["depth_stack1"] / 0.5, losses["depth_stack2"] / 0.7)
     for i, weight in enumerate((0.5, 0.7)):
-        logits = supervised.stack_depth_logits[i](stacks[0][i])[:, 0]
-        depth = (torch.softmax(logits, 1) * supervised._depths[None, :, None, None]).sum(1)
+        logits = supervised.stack_depth_logits[i](stacks[0][i])
+        _, depth = _depth_distribution(logits, supervised._depths)
         want = depth_losses(depth, *geometry[0])["depth"]  # type: ignore[arg-type]
         torch.testing.assert_close(losses[f"depth_stack{i + 1}"], weight * want)
     sum(losses.values()).backward()

@@ -153,7 +153,7 @@ def test_weighted_gather_backward_is_embedding_bags() -> None:
     g = torch.Generator().manual_seed(0)
     table = torch.randn(7, 3, generator=g, dtype=torch.float64)
     rows = torch.tensor([0, 3, 3, 5, 0, 0, 6, 3, 1, 3])
-    offsets = torch.tensor([0, 3, 3, 7, 7])  # bags 1 and 4 (the last) are empty
+    offsets = torch.tensor([0, 3, 3, 7, 7, 10])  # bags 1, 3 and 5 (the last) are empty
     weights = torch.rand(len(rows), generator=g, dtype=torch.float64)
     upstream = torch.randn(len(offsets), 3, generator=g, dtype=torch.float64)
     grads = []

@@ -10,9 +10,13 @@ them compiles, whatever the probe said. gsf's kernels use none of them.
 
 `skip_blas_probe()` answers the probe "no BLAS" without importing scipy, for the rest of the
 process: it wraps the import of `numba.np.arraymath` (the probing module) so that, while that
-module runs, numba's `ensure_blas` raises ImportError as it does without scipy, and restores
-it right after. The programs' entry point (`entry_point.run`) and their worker processes call
-it; importing gsf as a library never does, so a user's own numba code keeps numba's default.
+module runs, numba's `ensure_blas` raises ImportError as it does without scipy, and puts the
+real one back (in numba's linalg and in the probing module) right after. It is called by the
+programs' entry point (`entry_point.run`: the processes of `gsf-data`, `gsf-model` and
+`gsf-eval`) and by gsf's local shard workers (`shard_jobs._init_worker`, which run only gsf's
+jobs, also when a library call asks for workers); importing gsf never calls it, so a user's
+own numba code in a Python session keeps numba's default. Ray workers and the figures' helper
+process (no numba) do not.
 """
 
 from __future__ import annotations
@@ -48,18 +52,24 @@ class _ProbeWithoutScipy(importlib.abc.Loader):
             self.loader.exec_module(module)
         finally:
             linalg.ensure_blas = ensure_blas
+            if getattr(module, "ensure_blas", None) is _no_blas:
+                module.ensure_blas = ensure_blas  # type: ignore[attr-defined]
 
 
 class _ProbeFinder(importlib.abc.MetaPathFinder):
-    """Finds the probing module as the other finders do, with `_ProbeWithoutScipy` as its
-    loader; then steps aside, as the module is imported once per process."""
+    """Finds the probing module as the path finder does, with `_ProbeWithoutScipy` as its
+    loader, the first time it is looked for; then finds nothing (it stays in sys.meta_path,
+    which imports on other threads may be walking)."""
+
+    def __init__(self) -> None:
+        self.used = False
 
     def find_spec(
         self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
     ) -> importlib.machinery.ModuleSpec | None:
-        if fullname != _PROBING_MODULE:
+        if fullname != _PROBING_MODULE or self.used:
             return None
-        sys.meta_path.remove(self)
+        self.used = True
         spec = importlib.machinery.PathFinder.find_spec(fullname, path, target)
         if spec is not None and spec.loader is not None:
             spec.loader = _ProbeWithoutScipy(spec.loader)

@@ -84,18 +84,29 @@ class HourglassAggregation(nn.Module):
         self.out_channels = int(width)
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
-        return self.stack_outputs(volume)[-1]
+        x, (d, h, w) = self._stem(volume)
+        for stack in self.stacks:  # each stack's output freed as the next one runs
+            x = stack(x)
+        return x[:, :, :d, :h, :w]
 
     def stack_outputs(self, volume: torch.Tensor) -> list[torch.Tensor]:
         """Every stack's (N, width, D, H, W) output, first to last (the last is `forward`'s):
-        what intermediate supervision (PSMNet, DSGN) regresses a depth from."""
-        d, h, w = volume.shape[2:]
-        pads = [(-size) % HOURGLASS_MULTIPLE for size in (w, h, d)]
-        if any(pads):
-            volume = F.pad(volume, (0, pads[0], 0, pads[1], 0, pads[2]), mode="replicate")
-        x: torch.Tensor = self.stem(volume)
+        what intermediate supervision (PSMNet, DSGN) regresses a depth from. All of them
+        stay alive until the caller drops the list: for training, where autograd keeps them
+        anyway."""
+        x, (d, h, w) = self._stem(volume)
         outputs = []
         for stack in self.stacks:
             x = stack(x)
             outputs.append(x[:, :, :d, :h, :w])
         return outputs
+
+    def _stem(self, volume: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int, int]]:
+        """The stem's output on `volume` padded to multiples of 4, and the (D, H, W) to crop
+        back to."""
+        d, h, w = volume.shape[2:]
+        pads = [(-size) % HOURGLASS_MULTIPLE for size in (w, h, d)]
+        if any(pads):
+            volume = F.pad(volume, (0, pads[0], 0, pads[1], 0, pads[2]), mode="replicate")
+        x: torch.Tensor = self.stem(volume)
+        return x, (d, h, w)

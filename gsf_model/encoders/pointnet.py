@@ -157,12 +157,13 @@ class PointNetEncoder(Encoder):
         """The decorated features of the real points only, voxel by voxel.
 
         voxels: (V, P, 4) x, y, z, intensity, each voxel's points first, then padding;
-        coordinates: (V, 4) (sample, z, x, y) cells; points_per_voxel: (V,) counts (capped
-        at P here). Returns (M, 10) features (x, y, z, intensity, offset to the voxel's point
-        mean, offset to its centre; metres), the (M,) voxel of each point (sorted) and the
-        (V,) int64 points of each voxel.
+        coordinates: (V, 4) (sample, z, x, y) cells; points_per_voxel: (V,) counts, read
+        within [0, P] (the voxelizer stores at most P points a voxel). Returns (M, 10)
+        features (x, y, z, intensity, offset to the voxel's point mean, offset to its
+        centre; metres), the (M,) voxel of each point (sorted) and the (V,) int64 points of
+        each voxel.
         """
-        lengths = points_per_voxel.clamp(max=voxels.shape[1]).to(torch.int64)
+        lengths = points_per_voxel.clamp(0, voxels.shape[1]).to(torch.int64)
         mask = torch.arange(voxels.shape[1], device=voxels.device)[None, :] < lengths[:, None]
         points = voxels[mask]  # row-major: voxel by voxel, as the segment reductions need
         voxel_of_point = torch.repeat_interleave(

@@ -14,9 +14,9 @@ neighbouring feature pixels of each of its pairs, weighted by bilinear weight / 
 so no (pairs, 4, C) intermediate is built. Its backward is written here (`WeightedGather`):
 torch's scatters each bag's gradient back entry by entry, 3x slower on CPU than reading the
 feature table's rows as bags of their own entries (one stable sort of the rows, then the same
-`embedding_bag`). Voxels are processed in chunks sized so that the
-per-chunk tensors stay under a memory budget; chunks are independent (a voxel's pairs all
-belong to its chunk), so chunking does not change the result.
+`embedding_bag`). Voxels are processed in chunks sized so that the per-chunk tensors stay
+under a memory budget; chunks are independent (a voxel's pairs all belong to its chunk), so
+chunking does not change the result.
 """
 
 from __future__ import annotations
@@ -68,8 +68,9 @@ class WeightedGather(torch.autograd.Function):
 
     table: (R, C) features; rows: (E,) int64 into table; weights: (E,) float; offsets: (B,)
     int64 start of each bag in rows. Returns (B, C). The gradient reaches table and (when
-    they require it) weights, never rows or offsets. Row by row the sums run in the order
-    the entries come (the sort is stable), as torch's own backward adds them.
+    they require it, through an (E, C) product that the shipped models never need) weights,
+    never rows or offsets. It equals torch's own backward to rounding: each row's sum runs
+    over its entries in their order (the sort is stable).
     """
 
     @staticmethod
@@ -93,7 +94,9 @@ class WeightedGather(torch.autograd.Function):
         grad_table = grad_weights = None
         if ctx.needs_input_grad[0]:  # type: ignore[attr-defined]
             # the entries sorted by table row: each row is then a bag over the bags' gradients
-            order = torch.argsort(rows.to(torch.int32), stable=True)
+            # int32 keys sort faster; tables of 2^31 rows or more keep int64
+            keys = rows.to(torch.int32) if len(table) < 2**31 else rows
+            order = torch.argsort(keys, stable=True)
             entries = torch.bincount(rows, minlength=len(table))
             starts = torch.cumsum(entries, 0) - entries
             grad_table = F.embedding_bag(

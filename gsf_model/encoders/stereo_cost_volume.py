@@ -240,24 +240,22 @@ class StereoCostVolumeEncoder(Encoder):
         d = len(self.depth_bins)
         correlation = (left[:, :, None] * warped).mean(1, keepdim=True)
         volume = torch.cat([left[:, :, None].expand(-1, -1, d, -1, -1), warped, correlation], 1)
-        if self.stack_loss_weights and isinstance(self.aggregate, HourglassAggregation):
+        # intermediate supervision is a training signal only
+        supervise_stacks = self.training and bool(self.stack_loss_weights)
+        if supervise_stacks and isinstance(self.aggregate, HourglassAggregation):
             *earlier, aggregated = self.aggregate.stack_outputs(volume)
         else:
             earlier, aggregated = [], self.aggregate(volume)
-        probability = torch.softmax(self.depth_logits(aggregated)[:, 0], dim=1)  # (N, D, h, w)
-        expected = (probability * depths[None, :, None, None]).sum(1)  # (N, h, w) metres
+        probability, expected = _depth_distribution(self.depth_logits(aggregated), depths)
         self.last_depth = expected.detach()
         self._aux = self._depth_losses(expected, inputs, images, intrinsics, baseline, (h, w))
-        if self.training:  # intermediate supervision is a training signal only
-            for i, (stack, logits, weight) in enumerate(
-                zip(earlier, self.stack_depth_logits, self.stack_loss_weights, strict=True)
-            ):
-                stack_probability = torch.softmax(logits(stack)[:, 0], dim=1)
-                stack_depth = (stack_probability * depths[None, :, None, None]).sum(1)
-                terms = self._depth_losses(
-                    stack_depth, inputs, images, intrinsics, baseline, (h, w)
-                )
-                self._aux.update({f"{k}_stack{i + 1}": v * weight for k, v in terms.items()})
+        heads = (
+            zip(self.stack_depth_logits, self.stack_loss_weights, strict=True) if earlier else ()
+        )
+        for i, (stack, (logits, weight)) in enumerate(zip(earlier, heads, strict=True)):
+            _, stack_depth = _depth_distribution(logits(stack), depths)
+            terms = self._depth_losses(stack_depth, inputs, images, intrinsics, baseline, (h, w))
+            self._aux.update({f"{k}_stack{i + 1}": v * weight for k, v in terms.items()})
         frustum = Grid(
             torch.cat([aggregated * probability[:, None], probability[:, None]], dim=1),
             self._frustum_space(intrinsics, (h, w)),
@@ -319,6 +317,15 @@ class StereoCostVolumeEncoder(Encoder):
             "photometric": photometric * self.depth_loss_weight,
             "smoothness": smooth * self.smoothness_weight,
         }
+
+
+def _depth_distribution(
+    logits: torch.Tensor, depths: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, D, h, w) softmax over the D planes of (N, 1, D, h, w) depth logits, and its
+    (N, h, w) expected depth in metres (the soft-argmin over `depths`, (D,) metres)."""
+    probability = torch.softmax(logits[:, 0], dim=1)
+    return probability, (probability * depths[None, :, None, None]).sum(1)
 
 
 def _stack_loss_weights(config: StereoCostVolumeConfig) -> tuple[float, ...]:
