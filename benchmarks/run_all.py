@@ -260,10 +260,18 @@ def machine_line(results: dict[str, Any]) -> str:
         "the documented full sizes"
     )  # fmt: skip
     minutes = sum(b["seconds"] for b in results["benchmarks"]) / 60
+    finished = sorted(b["finished"] for b in results["benchmarks"] if b.get("finished"))
+    # --only runs merge into the previous table: say that its rows come from several runs
+    spread = (
+        f" Merged from runs between {finished[0]} and {finished[-1]} (--only): the Runs table of "
+        "benchmarks/results.md says when each ran; compare ratios within a row, not across runs."
+        if finished and finished[0][:13] != finished[-1][:13]
+        else ""
+    )
     return (
         f"Machine: {m['cpu']}, {m['logical_cores']} logical cores; {versions}; {m['date']}. "
         f"`benchmarks/run_all.py` at {kind}, {len(results['benchmarks'])} benchmarks in "
-        f"{minutes:.1f} min."
+        f"{minutes:.1f} min.{spread}"
     )
 
 
@@ -287,14 +295,14 @@ def figure_rows(entries: list[dict[str, Any]]) -> list[str]:
 
 def run_rows(entries: list[dict[str, Any]]) -> list[str]:
     rows = [
-        "| benchmark | arguments | status | seconds | process peak MiB |",
-        "|---|---|---|---|---|",
+        "| benchmark | arguments | status | seconds | process peak MiB | finished |",
+        "|---|---|---|---|---|---|",
     ]
     for e in entries:
         status = "ok" if e["status"] == "ok" else f"**{e['status']}**: {e['failure']}"
         rows.append(
             f"| `{e['name']}` | `{e['script']} {' '.join(e['args'])}` | {cell(status)} | "
-            f"{number(e['seconds'])} | {number(e['peak_rss_mib'])} |"
+            f"{number(e['seconds'])} | {number(e['peak_rss_mib'])} | {e.get('finished', '')} |"
         )
     return rows
 
