@@ -131,8 +131,9 @@ class ParquetFile:
             use_dictionary=dictionary_columns(schema),
             write_statistics=statistics_columns(schema),
             data_page_size=DATA_PAGE_BYTES,
-            # a CRC-32 per page: ~0.1 % of the write (benchmarks/bench_integrity.py) for
-            # damage caught at the first read instead of served as points
+            # a CRC-32 per page, for damage caught at the first read instead of served as
+            # points: pyarrow's software CRC runs at ~3.7 GB/s of compressed bytes, 6-10 % of
+            # a LiDAR shard's write (benchmarks/bench_integrity.py)
             write_page_checksum=True,
         )
         self.rows = 0
