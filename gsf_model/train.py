@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,7 +47,12 @@ from gsf_model.data import EpochSampler, FrameSamples, make_loader, to_device
 from gsf_model.model import GSFModel
 from gsf_model.predict import run_inference
 from gsf_model.run_dir import atomic_torch_save, check_same_run, write_predictions, write_run_json
-from gsf_model.train_checks import check_finite_loss, check_training_inputs, stopped_record
+from gsf_model.train_checks import (
+    check_finite_loss,
+    check_training_inputs,
+    stopped_record,
+    upsampling_warnings,
+)
 from gsf_model.training_log import TENSORBOARD_DIR, TrainingLog
 
 __all__ = ["TrainResult", "TrainSettings", "train", "validate"]
@@ -165,6 +171,9 @@ def train(
     dataset = Dataset.open(data)
     check_training_inputs(config.train, dataset, world=place.world, predict=predict)
     job = _prepare(config, dataset, Path(out), place)
+    if place.writes:
+        for warning in upsampling_warnings(job.network.encoder_inputs(), dataset):
+            print(warning, file=sys.stderr)
     _resume(job, resume)
     _open_run_dir(job)
     stop = job.total_steps if max_steps is None else min(job.total_steps, max_steps)

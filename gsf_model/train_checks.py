@@ -7,12 +7,15 @@ checkpoint is written and run.json is never left claiming a training that cannot
 run that fails or is interrupted once it has started leaves run.json at status "stopped" with
 the step it reached and the reason in "error" (`stopped_record`), never at "training". A
 step whose loss is NaN or infinite ends the run there (`check_finite_loss`): a diverged run
-would otherwise go on writing NaN weights into its checkpoints and predictions.
+would otherwise go on writing NaN weights into its checkpoints and predictions. An encoder
+that enlarges a dataset's camera images to its image_size trains on detail that is not there
+(and, for stereo, on disparities no finer than the native images'): `upsampling_warnings`
+names each such camera once, before the first step.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +25,8 @@ from gsf_data.errors import GsfError
 from gsf_data.store.dataset import Dataset
 from gsf_eval.run_dir import RunStatus
 from gsf_model.config import TrainSettings
+from gsf_model.encoders.base import EncoderInput
+from gsf_model.encoders.camera_input import CameraImagesInput
 
 
 def _splits(dataset: Dataset) -> str:
@@ -80,6 +85,32 @@ def check_training_inputs(
                 f"which {what} need; expected a dataset with that split (gsf-data synth deals "
                 f"3 or more logs to train, val and test), another train.{field}, or {instead}",
                 field=field,
+            )
+
+
+def upsampling_warnings(inputs: Mapping[str, EncoderInput], dataset: Dataset) -> Iterator[str]:
+    """One `warning:` line per (encoder, camera) whose images, in some log of `dataset` (its
+    calibration's width and height), are smaller than the encoder's image_size in either
+    dimension. inputs: the model's encoder inputs by encoder name."""
+    for name, encoder_input in inputs.items():
+        if not isinstance(encoder_input, CameraImagesInput) or encoder_input.image_size is None:
+            continue
+        width, height = encoder_input.image_size
+        smaller: dict[str, tuple[int, int]] = {}
+        for log_id in dataset.log_ids:
+            calibration = dataset.calibration(log_id)
+            for camera in encoder_input.cameras:
+                known = calibration.get(camera)
+                if known is None or known.width is None or known.height is None:
+                    continue
+                if known.width < width or known.height < height:
+                    smaller.setdefault(camera, (known.width, known.height))
+        for camera, (w, h) in smaller.items():
+            yield (
+                f"warning: {dataset.root}: encoder {name!r} enlarges the {w}x{h} images of "
+                f"camera {camera!r} to {width}x{height}, which adds no detail (nor finer stereo "
+                f"disparity); expected images at least that large (e.g. gsf-data synth "
+                f"--image-size {width}x{height}) or a smaller image_size"
             )
 
 

@@ -103,3 +103,25 @@ def test_cli_trains_a_vision_config(panoramic_dataset: Path, tmp_path: Path) -> 
     assert pq.read_table(run / "predictions.parquet").num_rows >= 0
     steps = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert steps and "loss" in steps[0]
+
+
+def test_training_warns_when_an_encoder_enlarges_the_images(
+    stereo_dataset: Path,  # noqa: F811
+) -> None:
+    """The stereo tiny configs read 576 x 270; the fixture's pair is 96 x 48."""
+    from gsf_data.store.dataset import Dataset
+    from gsf_model.train_checks import upsampling_warnings
+
+    dataset = Dataset.open(stereo_dataset)
+    inputs = GSFModel.from_config(load_config("raycast_stereo_tiny")).encoder_inputs()
+    warnings = list(upsampling_warnings(inputs, dataset))
+    assert len(warnings) == 2, warnings  # each camera once, whatever the number of logs
+    assert all(
+        w.startswith(f"warning: {stereo_dataset}: encoder 'vision' enlarges") for w in warnings
+    )
+    assert "the 96x48 images of camera 'stereo_left' to 576x270" in warnings[0]
+    assert "--image-size 576x270" in warnings[0]
+    native = GSFModel.from_config(load_config("raycast_stereo_tiny")).encoder_inputs()
+    for encoder_input in native.values():
+        encoder_input.image_size = (96, 48)  # type: ignore[attr-defined]
+    assert list(upsampling_warnings(native, dataset)) == []
