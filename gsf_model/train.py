@@ -7,19 +7,21 @@ of (seed, epoch, step), so a resumed run computes the same next-step loss as one
 stopped. Under torchrun (WORLD_SIZE > 1) the network is wrapped in DistributedDataParallel
 (gloo on CPU, nccl on GPU); rank 0 alone writes the run directory.
 
-The steps of `train`, in order: `_start_distributed`, `check_training_inputs` (train_checks.py:
-the splits a run needs, before anything is written), `_prepare` (network, batches, optimizer),
-`_resume`, `_open_run_dir`, `_train_until` (`_run_epoch`, each step `_train_step`, and at
-checkpoints `_validate_and_save`), `_final_predictions`, the final run.json, and
-`_end_distributed`. The settings come from the config's [train] table (`TrainSettings`). A run
-that fails or is interrupted after `_open_run_dir` leaves run.json at status "stopped" with the
-step reached and the reason (`train_checks.stopped_record`).
+The steps of `train`, in order: `start_distributed` (distributed.py), then, holding the run
+directory's writer lock (`output_lock`, as dataset jobs hold theirs: a second writer fails at
+once naming the first), `check_training_inputs` (train_checks.py: the splits a run needs,
+before anything is written), `_prepare` (network, batches, optimizer), `_resume`,
+`_open_run_dir`, `_train_until` (`_run_epoch`, each step `_train_step`, and at checkpoints
+`_validate_and_save`), `_final_predictions`, the final run.json, and `end_distributed`. The
+settings come from the config's [train] table (`TrainSettings`). A run that fails or is
+interrupted after `_open_run_dir` leaves run.json at status "stopped" with the step reached and
+the reason (`train_checks.stopped_record`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -27,11 +29,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import torch.distributed as dist
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
 from gsf_data.errors import GsfError
+from gsf_data.jobs.output_lock import output_lock
 from gsf_data.progress import progress_bar
 from gsf_data.store.dataset import Dataset
 from gsf_eval.run_dir import (
@@ -44,6 +46,7 @@ from gsf_eval.run_dir import (
 )
 from gsf_model.config import ModelConfig, TrainSettings
 from gsf_model.data import EpochSampler, FrameSamples, make_loader, to_device
+from gsf_model.distributed import Distributed, end_distributed, start_distributed
 from gsf_model.model import GSFModel
 from gsf_model.predict import run_inference
 from gsf_model.run_dir import atomic_torch_save, check_same_run, write_predictions, write_run_json
@@ -68,22 +71,6 @@ class TrainResult:
     losses: list[float] = field(default_factory=list)
     parameters: torch.Tensor | None = None
     timings: dict[str, float] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class Distributed:
-    """This process's place in the run: `rank` of `world` processes, training on `device`;
-    started: whether this call started the process group (and so must end it)."""
-
-    rank: int
-    world: int
-    device: torch.device
-    started: bool
-
-    @property
-    def writes(self) -> bool:
-        """Whether this process writes the run directory (rank 0 alone does)."""
-        return self.rank == 0
 
 
 @dataclass
@@ -167,10 +154,21 @@ def train(
     config = config.with_train(epochs=epochs, batch_size=batch_size, num_workers=num_workers)
     if config.train.threads > 0:
         torch.set_num_threads(config.train.threads)
-    place = _start_distributed()
-    dataset = Dataset.open(data)
+    place = start_distributed()
+    # one writer per run directory, as per dataset: a second train into `out` fails at once
+    with output_lock(out) if place.writes else contextlib.nullcontext():
+        return _train(
+            config, Dataset.open(data), Path(out), place, resume, max_steps, progress, predict
+        )
+
+
+def _train(
+    config: ModelConfig, dataset: Dataset, out: Path, place: Distributed, resume: bool,
+    max_steps: int | None, progress: bool, predict: bool,
+) -> TrainResult:  # fmt: skip
+    """`train`'s work, under the run directory's lock."""
     check_training_inputs(config.train, dataset, world=place.world, predict=predict)
-    job = _prepare(config, dataset, Path(out), place)
+    job = _prepare(config, dataset, out, place)
     if place.writes:
         for warning in upsampling_warnings(job.network.encoder_inputs(), dataset):
             print(warning, file=sys.stderr)
@@ -196,30 +194,8 @@ def train(
         content = _run_content(job, status, timings)
         write_run_json(job.run, {**content, "step": job.state.step, "total_steps": job.total_steps})
     parameters = torch.cat([p.detach().reshape(-1).cpu() for p in job.network.parameters()])
-    _end_distributed(place)
+    end_distributed(place)
     return TrainResult(job.run, job.state.step, losses, parameters, timings)
-
-
-def _start_distributed() -> Distributed:
-    """This process's rank and device; under torchrun (WORLD_SIZE > 1) the process group is
-    started here unless the caller already did."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    started = world > 1 and not dist.is_initialized()
-    if started:
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-    rank = dist.get_rank() if world > 1 else 0
-    if torch.cuda.is_available():
-        local = int(os.environ.get("LOCAL_RANK", "0"))
-        torch.cuda.set_device(local)
-        return Distributed(rank, world, torch.device("cuda", local), started)
-    return Distributed(rank, world, torch.device("cpu"), started)
-
-
-def _end_distributed(place: Distributed) -> None:
-    """End the process group this call started."""
-    if place.started:
-        dist.barrier()  # rank 0 may still be writing predictions
-        dist.destroy_process_group()
 
 
 def _prepare(config: ModelConfig, dataset: Dataset, run: Path, place: Distributed) -> _Job:

@@ -256,3 +256,22 @@ def _to_toml(data: dict, prefix: str = "") -> str:
         lines.append(f"[[{name}]]" if array else f"[{name}]")
         lines.append(_to_toml(value, f"{name}."))
     return "\n".join(lines) + "\n"
+
+
+def test_a_second_writer_on_a_run_directory_fails_at_once(
+    tiny_dataset: Path,  # noqa: F811
+    tmp_path: Path,
+) -> None:
+    """`train` holds the run directory's writer lock, as dataset jobs hold theirs: while
+    another writer holds it, training fails naming that writer and writes nothing."""
+    from gsf_data.errors import DatasetError
+    from gsf_data.jobs.output_lock import LOCK_FILE, output_lock
+
+    run = tmp_path / "run"
+    config = tiny_config(epochs=1, batch_size=1)
+    with output_lock(run):
+        with pytest.raises(DatasetError, match=r"is being written by process \d+"):
+            train(config, tiny_dataset, run, progress=False, predict=False)
+        assert sorted(p.name for p in run.iterdir()) == [LOCK_FILE]
+    done = train(config, tiny_dataset, run, progress=False, predict=False)
+    assert done.step > 0 and not (run / LOCK_FILE).exists()  # released with the run
