@@ -49,8 +49,8 @@ def _preload() -> None:
 class FigurePool:
     """Draws figures here (`background=False`) or in one helper process started now.
 
-    Use as a context manager; leaving it waits for the figures still being drawn (cancelling
-    those not started when leaving on an exception).
+    Use as a context manager; leaving it waits for the figures still being drawn, or, when
+    leaving on an exception, cancels them and ends the helper.
     """
 
     def __init__(self, background: bool) -> None:
@@ -73,9 +73,22 @@ class FigurePool:
         return future
 
     def close(self, cancel: bool = False) -> None:
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=cancel)
-            self._executor = None
+        """Wait for the figures being drawn; with `cancel` (leaving on an error), end the
+        helper at once instead: it may still be importing matplotlib, ~1 s a failed command
+        would otherwise spend waiting before its error line."""
+        if self._executor is None:
+            return
+        executor, self._executor = self._executor, None
+        if not cancel:
+            executor.shutdown(wait=True)
+            return
+        # ProcessPoolExecutor has no public way to end its workers before Python 3.14
+        helpers = list(getattr(executor, "_processes", {}).values())
+        executor.shutdown(wait=False, cancel_futures=True)
+        for helper in helpers:
+            helper.terminate()
+        for helper in helpers:
+            helper.join()
 
     def __enter__(self) -> FigurePool:
         return self

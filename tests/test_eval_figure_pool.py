@@ -83,3 +83,14 @@ if __name__ == "__main__":
     for name in ("ap_vs_distance.png", "pr_curve.png", "metrics.json", "report.md"):
         assert (eval_dir / name).stat().st_size > 0, name
     assert "![" in (eval_dir / "report.md").read_text()
+
+
+def test_leaving_on_an_error_ends_the_helper_without_waiting_for_it() -> None:
+    """A command that fails early does not wait for the helper to finish importing
+    matplotlib: the helper is ended and the error goes on."""
+    with pytest.raises(RuntimeError, match="early"), FigurePool(background=True) as pool:
+        executor = pool._executor
+        assert executor is not None
+        helpers = list(executor._processes.values())  # type: ignore[attr-defined]
+        raise RuntimeError("early")
+    assert helpers and not any(h.is_alive() for h in helpers)
