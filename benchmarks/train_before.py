@@ -23,7 +23,6 @@ import torch.nn.functional as F
 
 from gsf_model.encoders.pointnet import PointNetEncoder
 from gsf_model.primitives.grid import Grid
-from gsf_model.primitives.pose import Pose
 
 warp_module = importlib.import_module("gsf_model.primitives.space_warp")
 raycast_module = importlib.import_module("gsf_model.encoders.raycast")
@@ -60,14 +59,7 @@ def _pointnet_forward(self: PointNetEncoder, inputs: Mapping[str, torch.Tensor])
     h = self.layer1(features[mask])
     pooled = _voxel_max(h, voxel_of_point, len(voxels))
     h = self.layer2(torch.cat([h, pooled[voxel_of_point]], dim=1))
-    voxel_features = _voxel_max(h, voxel_of_point, len(voxels))
-    n = int(inputs["batch_size"])
-    nz, nx, ny = self.space.shape
-    canvas = voxels.new_zeros(n, nz * nx * ny, self.out_channels)
-    cell = (coordinates[:, 1] * nx + coordinates[:, 2]) * ny + coordinates[:, 3]
-    canvas = canvas.index_put((coordinates[:, 0], cell), voxel_features)
-    grid = canvas.permute(0, 2, 1).reshape(n, self.out_channels, nz, nx, ny)
-    return Grid(grid, self.space, Pose(inputs["pose"].to(torch.float64)))
+    return self.scatter(_voxel_max(h, voxel_of_point, len(voxels)), inputs)
 
 
 @contextlib.contextmanager

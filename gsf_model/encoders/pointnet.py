@@ -191,10 +191,15 @@ class PointNetEncoder(Encoder):
         h = self.layer1(features)
         pooled = _voxel_max(h, lengths)
         h = self.layer2(torch.cat([h, pooled[voxel_of_point]], dim=1))
-        voxel_features = _voxel_max(h, lengths)
+        return self.scatter(_voxel_max(h, lengths), inputs)
+
+    def scatter(self, voxel_features: torch.Tensor, inputs: Mapping[str, torch.Tensor]) -> Grid:
+        """The (N, C, Z, X, Y) Grid of (V, C) voxel features at the inputs' (sample, z, x, y)
+        coordinates (zeros elsewhere), posed as the inputs say."""
+        coordinates = inputs["coordinates"]
         n = int(inputs["batch_size"])
         nz, nx, ny = self.space.shape
-        canvas = voxels.new_zeros(n, nz * nx * ny, self.out_channels)
+        canvas = voxel_features.new_zeros(n, nz * nx * ny, self.out_channels)
         cell = (coordinates[:, 1] * nx + coordinates[:, 2]) * ny + coordinates[:, 3]
         canvas = canvas.index_put((coordinates[:, 0], cell), voxel_features)
         grid = canvas.permute(0, 2, 1).reshape(n, self.out_channels, nz, nx, ny)
