@@ -7,7 +7,8 @@ import torch
 from torch import nn
 
 from gsf_model.config import ConfigError
-from gsf_model.encoders.hourglass import HourglassAggregation
+from gsf_model.encoders import hourglass as hourglass_module
+from gsf_model.encoders.hourglass import HourglassAggregation, conv3d_layout
 from gsf_model.encoders.image_features import ImageFeatureConfig
 from gsf_model.encoders.stereo_cost_volume import (
     StereoCostVolumeConfig,
@@ -49,6 +50,28 @@ def test_hourglass_keeps_the_plain_aggregations_shapes(size: tuple[int, int, int
     assert out.shape == plain(volume).shape == (2, 6, *size)
     out.square().mean().backward()
     assert all(p.grad is not None for p in hourglass.parameters())
+
+
+def test_the_channels_last_layout_changes_no_value_or_gradient(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The CPU runs the 3D aggregation channels-last (faster oneDNN kernels): the same
+    outputs and parameter gradients as channels-first, to float rounding."""
+    torch.manual_seed(0)
+    volume = torch.randn(2, 9, 7, 11, 13)  # padded inside: the layout must survive padding
+    assert conv3d_layout(volume).is_contiguous(memory_format=torch.channels_last_3d)
+    model = HourglassAggregation(9, 4, stacks=2, stem_layers=2)
+    results = []
+    for layout in (conv3d_layout, lambda v: v):
+        monkeypatch.setattr(hourglass_module, "conv3d_layout", layout)
+        model.zero_grad()
+        out = model(layout(volume))
+        out.sin().sum().backward()
+        results.append((out.detach(), [p.grad.clone() for p in model.parameters()]))
+    (last, last_grads), (first, first_grads) = results
+    torch.testing.assert_close(last, first, rtol=1e-5, atol=1e-5)
+    for a, b in zip(last_grads, first_grads, strict=True):  # summation order differs
+        assert float((a - b).norm()) <= 1e-4 * float(b.norm()) + 1e-6
 
 
 def test_an_untrained_stack_is_the_identity_and_then_learns() -> None:

@@ -21,6 +21,17 @@ from torch import nn
 HOURGLASS_MULTIPLE = 4
 
 
+def conv3d_layout(volume: torch.Tensor) -> torch.Tensor:
+    """(N, C, D, H, W) `volume` in the memory layout 3D convolutions run fastest in here:
+    channels-last on the CPU, where oneDNN's 3x3x3 convolutions with their backward take
+    about half the time they take channels-first (benchmarks/bench_cost_volume.py); as it
+    is elsewhere, since cuDNN's choice has not been measured here. The values, and so the
+    model, are the same."""
+    if volume.device.type != "cpu":
+        return volume
+    return volume.contiguous(memory_format=torch.channels_last_3d)
+
+
 def conv3d_bn_relu(in_channels: int, out_channels: int, stride: int = 1) -> nn.Sequential:
     """3x3x3 conv (padding 1, no bias) + BatchNorm3d + ReLU."""
     return nn.Sequential(
@@ -108,5 +119,5 @@ class HourglassAggregation(nn.Module):
         pads = [(-size) % HOURGLASS_MULTIPLE for size in (w, h, d)]
         if any(pads):
             volume = F.pad(volume, (0, pads[0], 0, pads[1], 0, pads[2]), mode="replicate")
-        x: torch.Tensor = self.stem(volume)
+        x: torch.Tensor = self.stem(conv3d_layout(volume))  # padding returns channels-first
         return x, (d, h, w)

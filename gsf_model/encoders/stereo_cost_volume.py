@@ -38,7 +38,7 @@ from gsf_data.store.frame import Frame
 from gsf_model.config import ConfigError, part_config
 from gsf_model.encoders.base import Encoder
 from gsf_model.encoders.camera_input import CameraImagesInput
-from gsf_model.encoders.hourglass import HourglassAggregation
+from gsf_model.encoders.hourglass import HourglassAggregation, conv3d_layout
 from gsf_model.encoders.image_features import ImageFeatureConfig, ImageFeatureNet
 from gsf_model.encoders.raycast_encoder import check_image_size
 from gsf_model.encoders.stereo_warp import disparity_of_depth, stereo_baseline, warp_right_to_left
@@ -240,6 +240,7 @@ class StereoCostVolumeEncoder(Encoder):
         d = len(self.depth_bins)
         correlation = (left[:, :, None] * warped).mean(1, keepdim=True)
         volume = torch.cat([left[:, :, None].expand(-1, -1, d, -1, -1), warped, correlation], 1)
+        volume = conv3d_layout(volume)
         # intermediate supervision is a training signal only
         supervise_stacks = self.training and bool(self.stack_loss_weights)
         if supervise_stacks and isinstance(self.aggregate, HourglassAggregation):
