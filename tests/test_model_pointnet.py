@@ -69,3 +69,33 @@ def test_pointnet_gradients_reach_both_layers_through_the_pooling() -> None:
     for name, parameter in encoder.named_parameters():
         assert parameter.grad is not None and torch.isfinite(parameter.grad).all(), name
         assert parameter.grad.abs().sum() > 0, name
+
+
+def test_pointnet_trains_as_the_plain_formula() -> None:
+    """In training mode (batch statistics over the real points) the encoder's segment
+    reductions give the outputs, running statistics and gradients of the plain formula:
+    layer2 over [points; their voxel's max], each voxel's max taken over its own points."""
+    space = CartesianSpace((-4.0, -4.0, -2.0), (4.0, 4.0, 2.0), (1.0, 1.0, 4.0))
+    torch.manual_seed(2)
+    encoder = PointNetEncoder(space, PointNetConfig(channels=(6, 8)))
+    plain = PointNetEncoder(space, PointNetConfig(channels=(6, 8)))
+    plain.load_state_dict(encoder.state_dict())
+    inputs = _inputs(2, padding=0.0)
+
+    features, voxel_of_point, _ = plain.point_features(
+        inputs["voxels"], inputs["coordinates"], inputs["points_per_voxel"]
+    )
+    h = plain.layer1(features)
+    pooled = torch.stack([h[voxel_of_point == v].max(0).values for v in range(4)])
+    h = plain.layer2(torch.cat([h, pooled[voxel_of_point]], dim=1))
+    want = torch.stack([h[voxel_of_point == v].max(0).values for v in range(4)])
+    got = encoder(inputs).features
+    b, z, x, y = inputs["coordinates"].T
+    torch.testing.assert_close(got[b, :, z, x, y], want, rtol=1e-5, atol=1e-6)
+    want.sin().sum().backward()
+    got[b, :, z, x, y].sin().sum().backward()
+    for (name, a), b_ in zip(encoder.named_parameters(), plain.parameters(), strict=True):
+        assert a.grad is not None and b_.grad is not None
+        torch.testing.assert_close(a.grad, b_.grad, rtol=1e-4, atol=1e-6, msg=name)
+    for a, b_ in zip(encoder.buffers(), plain.buffers(), strict=True):
+        torch.testing.assert_close(a, b_)
