@@ -12,12 +12,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Sampler
 
 from gsf_data.errors import GsfError
+from gsf_data.jobs.worker_threads import single_threaded
 from gsf_data.store.dataset import Dataset
 from gsf_model.encoders import EncoderInput
 from gsf_model.heads import HeadTargets
@@ -144,7 +144,7 @@ class EpochSampler(Sampler[int]):
 def worker_init(worker_id: int) -> None:
     # two busy cores: a worker using more than one thread only fights the training process
     torch.set_num_threads(1)
-    numba.set_num_threads(1)
+    single_threaded()  # numba's and numpy's BLAS pools
 
 
 class FrameLoader(DataLoader[Any]):

@@ -21,6 +21,7 @@ from typing import Any, TypeVar
 
 from gsf_data.errors import DatasetError
 from gsf_data.jobs.numba_startup import skip_blas_probe
+from gsf_data.jobs.worker_threads import single_threaded
 from gsf_data.progress import progress_bar
 
 T = TypeVar("T")
@@ -74,14 +75,6 @@ class ShardJobError(DatasetError):
 _worker_reports: Any = None  # a worker process's queue of (unit, items) reports
 
 
-def _single_threaded() -> None:
-    # jobs already run side by side; nested numba threads would only contend for cores.
-    # Imported here: every gsf-data command imports this module, and numba costs 0.2 s
-    import numba
-
-    numba.set_num_threads(1)
-
-
 @contextlib.contextmanager
 def _job_gc() -> Iterator[None]:
     """The cyclic collector's young-generation threshold raised for a job, restored after."""
@@ -95,7 +88,7 @@ def _job_gc() -> Iterator[None]:
 
 def _init_worker(reports: Any = None) -> None:
     skip_blas_probe()  # a worker runs only gsf's jobs: see numba_startup
-    _single_threaded()
+    single_threaded()  # jobs already run side by side
     gc.set_threshold(_JOB_GC_THRESHOLD, *gc.get_threshold()[1:])  # a worker only runs jobs
     global _worker_reports
     _worker_reports = reports
@@ -251,6 +244,6 @@ def _run_on_ray(
 
 
 def _ray_task(job: Callable[[int], T], unit: int) -> T:
-    _single_threaded()
+    single_threaded()  # jobs already run side by side
     with _job_gc():
         return job(unit)
