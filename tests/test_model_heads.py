@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from gsf_data.store.boxes import Boxes
+from gsf_model.encoders.voxelize import voxelize
 from gsf_model.heads.afdet import AFDetConfig, AFDetHead, yaw_bins
 from gsf_model.heads.centerpoint import CenterPointConfig, CenterPointHead
 from gsf_model.heads.centre_head import CentreHead
@@ -185,3 +186,19 @@ def test_occupancy_target_and_head() -> None:
     assert outputs["logits"].shape == (2, 8, 8, 8)
     loss = head.loss(outputs, {"occupancy": torch.from_numpy(np.stack([occupied, occupied]))})
     assert torch.isfinite(loss["occupancy"])
+
+
+def test_occupancy_target_cells_are_the_voxelizers() -> None:
+    """A point within rounding of a cell face is occupied in the cell the LiDAR encoder's
+    voxelizer puts it in (both use voxelize's float32 cell rule)."""
+    space = CartesianSpace((-51.2, -51.2, -2.0), (51.2, 51.2, 6.0), (0.32, 0.32, 0.5))
+    rng = np.random.default_rng(1)
+    faces = np.array(space.range_min) + rng.integers(0, 40, (2000, 3)) * np.array(
+        space.resolution
+    )
+    points = (faces + rng.choice([-1e-6, 0.0, 1e-6], (2000, 3))).astype(np.float32)
+    voxels = voxelize(points, space, max_points_per_voxel=1, max_voxels=10_000)
+    want = np.zeros(space.shape, bool)
+    z, x, y = voxels.coordinates.T
+    want[z, x, y] = True
+    np.testing.assert_array_equal(occupancy_grid(points, space), want)

@@ -345,6 +345,21 @@ class Voxelizer:
         return Voxels(*out, point_voxel=point_voxel)
 
 
+def lattice_cells(x: np.ndarray, y: np.ndarray, z: np.ndarray, space: CartesianSpace) -> np.ndarray:
+    """(N,) int32 linear (z * X + x) * Y + y cell of `space` holding each point, by the
+    module's float32 cell rule (the voxelizer's), or Z * X * Y where the point is outside
+    the lattice (NaN included). x, y, z: (N,) metres in the Space's frame."""
+    nz, nx, ny = space.shape
+    if nz * nx * ny >= 2**31 - 1:
+        raise ValueError(f"lattice_cells: lattice {space.shape} too large for int32 cell ids")
+    xs, ys, zs = (np.ascontiguousarray(c, dtype=np.float32) for c in (x, y, z))
+    cell = np.empty(len(xs), np.int32)
+    lo = np.asarray(space.range_min, dtype=np.float32)
+    res = np.asarray(space.resolution, dtype=np.float32)
+    _cells(xs, ys, zs, lo, res, nz, nx, ny, cell)
+    return cell
+
+
 def voxelize(
     points: np.ndarray, space: CartesianSpace, max_points_per_voxel: int, max_voxels: int
 ) -> Voxels:

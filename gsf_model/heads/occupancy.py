@@ -20,6 +20,7 @@ from torch import nn
 from gsf_data.geometry.se3 import transform_points
 from gsf_data.store.frame import Frame
 from gsf_model.config import part_config
+from gsf_model.encoders.voxelize import lattice_cells
 from gsf_model.heads.base import Head, HeadTargets
 from gsf_model.primitives.grid import Grid
 from gsf_model.primitives.space import CartesianSpace
@@ -27,17 +28,14 @@ from gsf_model.primitives.space_warp import SpaceWarp
 
 
 def occupancy_grid(points: np.ndarray, space: CartesianSpace) -> np.ndarray:
-    """(Z, X, Y) bool: cells of `space` holding >= 1 of the (N, 3) points (Space frame, m)."""
+    """(Z, X, Y) bool: cells of `space` holding >= 1 of the (N, 3) points (Space frame, m),
+    by the voxelizer's cell rule, so a target cell is the cell the LiDAR encoder puts it in."""
+    points = np.asarray(points)
+    cell = lattice_cells(points[:, 0], points[:, 1], points[:, 2], space)
     nz, nx, ny = space.shape
-    cell = np.floor(
-        (np.asarray(points, np.float64) - np.asarray(space.range_min))
-        / np.asarray(space.resolution)
-    )
-    inside = np.all((cell >= 0) & (cell < np.array([nx, ny, nz])), axis=1)
-    ix, iy, iz = cell[inside].astype(np.int64).T
-    occupied = np.zeros(nz * nx * ny, bool)
-    occupied[(iz * nx + ix) * ny + iy] = True
-    return occupied.reshape(nz, nx, ny)
+    occupied = np.zeros(nz * nx * ny + 1, bool)  # + the outside points' sentinel cell
+    occupied[cell] = True
+    return occupied[:-1].reshape(nz, nx, ny)
 
 
 @dataclass(frozen=True, kw_only=True)
