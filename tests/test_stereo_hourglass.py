@@ -8,7 +8,7 @@ from torch import nn
 
 from gsf_model.config import ConfigError
 from gsf_model.encoders import hourglass as hourglass_module
-from gsf_model.encoders.hourglass import HourglassAggregation, conv3d_layout
+from gsf_model.encoders.hourglass import HourglassAggregation, conv3d_cat, conv3d_layout
 from gsf_model.encoders.image_features import ImageFeatureConfig
 from gsf_model.encoders.stereo_cost_volume import (
     StereoCostVolumeConfig,
@@ -72,6 +72,15 @@ def test_the_channels_last_layout_changes_no_value_or_gradient(
     torch.testing.assert_close(last, first, rtol=1e-5, atol=1e-5)
     for a, b in zip(last_grads, first_grads, strict=True):  # summation order differs
         assert float((a - b).norm()) <= 1e-4 * float(b.norm()) + 1e-6
+
+
+def test_the_volume_is_concatenated_in_the_aggregations_layout() -> None:
+    torch.manual_seed(0)
+    parts = [torch.randn(2, c, 3, 4, 5) for c in (4, 4, 1)]
+    parts[0] = parts[0][:, :, :1].expand(-1, -1, 3, -1, -1)  # as the left features' planes
+    volume = conv3d_cat(parts)
+    assert volume.is_contiguous(memory_format=torch.channels_last_3d)
+    torch.testing.assert_close(volume, torch.cat(parts, 1), rtol=0, atol=0)
 
 
 def test_an_untrained_stack_is_the_identity_and_then_learns() -> None:

@@ -32,6 +32,15 @@ def conv3d_layout(volume: torch.Tensor) -> torch.Tensor:
     return volume.contiguous(memory_format=torch.channels_last_3d)
 
 
+def conv3d_cat(parts: list[torch.Tensor]) -> torch.Tensor:
+    """(N, sum C_i, D, H, W) concatenation of (N, C_i, D, H, W) `parts` along the channels, in
+    conv3d_layout's layout: built channels-last in one copy on the CPU (a concatenation
+    followed by a layout change would copy the volume twice)."""
+    if parts[0].device.type != "cpu":
+        return torch.cat(parts, 1)
+    return torch.cat([p.permute(0, 2, 3, 4, 1) for p in parts], -1).permute(0, 4, 1, 2, 3)
+
+
 def conv3d_bn_relu(in_channels: int, out_channels: int, stride: int = 1) -> nn.Sequential:
     """3x3x3 conv (padding 1, no bias) + BatchNorm3d + ReLU."""
     return nn.Sequential(

@@ -38,7 +38,7 @@ from gsf_data.store.frame import Frame
 from gsf_model.config import ConfigError, part_config
 from gsf_model.encoders.base import Encoder
 from gsf_model.encoders.camera_input import CameraImagesInput
-from gsf_model.encoders.hourglass import HourglassAggregation, conv3d_layout
+from gsf_model.encoders.hourglass import HourglassAggregation, conv3d_cat
 from gsf_model.encoders.image_features import ImageFeatureConfig, ImageFeatureNet
 from gsf_model.encoders.raycast_encoder import check_image_size
 from gsf_model.encoders.stereo_warp import disparity_of_depth, stereo_baseline, warp_right_to_left
@@ -238,9 +238,11 @@ class StereoCostVolumeEncoder(Encoder):
         )
         warped, _ = warp_right_to_left(right, disparity)
         d = len(self.depth_bins)
-        correlation = (left[:, :, None] * warped).mean(1, keepdim=True)
-        volume = torch.cat([left[:, :, None].expand(-1, -1, d, -1, -1), warped, correlation], 1)
-        volume = conv3d_layout(volume)
+        left_planes = left[:, :, None].expand(-1, -1, d, -1, -1)
+        # a sum, then the (N, 1, D, h, w) division: the mean's backward would divide the whole
+        # (N, C, D, h, w) gradient
+        correlation = (left_planes * warped).sum(1, keepdim=True) / left.shape[1]
+        volume = conv3d_cat([left_planes, warped, correlation])
         # intermediate supervision is a training signal only
         supervise_stacks = self.training and bool(self.stack_loss_weights)
         if supervise_stacks and isinstance(self.aggregate, HourglassAggregation):
