@@ -10,10 +10,15 @@ In one process, per input: (a) the floor, every file read as bytes and decoded t
 (pyarrow's feather reader for AV2; one numpy view over the PCD's binary records, LZF
 included for binary_compressed), (b) convert's read stage alone (every frame assembled in
 gsf's frames: units split, points moved into their sensor's frame, rings, boxes counted;
-nothing written) and (c) `convert` of the same input into a dataset, one worker, no progress
-bar. Each is run --repeat times after a warm-up, alternating, and the medians are printed as
-MB/s of input with the ratio convert / floor (the issue's target is >= 0.5) and the peak
-memory each allocated (tracemalloc for numpy and Python, plus Arrow's pool).
+nothing written), (c) the write floor: pyarrow alone writing those frames' points (x, y, z,
+intensity, ring) as zstd Parquet, nothing else, and (d) `convert` of the same input into a
+dataset, one worker, no progress bar. Each is run --repeat times after a warm-up,
+alternating, and the medians are printed as MB/s of input with the ratio convert / floor (the
+issue's target is >= 0.5), the bounds that a converter doing nothing but the floor's read and
+pyarrow's write would reach: floor / (floor + write floor) in one thread, floor / write floor
+with the write overlapped on a second thread (convert's writer threads), and the peak memory
+each allocated (tracemalloc for numpy and Python, plus Arrow's pool). Where a bound is below
+0.5, that many threads writing zstd Parquet cannot meet the target on this machine.
 
     .venv/bin/python benchmarks/bench_convert_scans.py [--sweeps 50] [--repeat 3] [--quick]
         [--json PATH]
@@ -36,6 +41,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.feather as feather
+import pyarrow.parquet as pq
 from record import Record, add_options, quick_defaults
 
 from gsf_data.convert.convert_job import convert
@@ -119,6 +125,37 @@ def frames_only(source: Path, kind: str) -> None:
             pass
 
 
+def point_table(source: Path, kind: str) -> pa.Table:
+    """Every scan's points of the input as convert's read stage gives them, one table of flat
+    columns (x, y, z, intensity float32; ring int16): what any converter must write."""
+    from gsf_data.convert.frame_sources import frames_of
+
+    columns: dict[str, list[np.ndarray]] = {c: [] for c in ("x", "y", "z", "intensity", "ring")}
+    for plan in plan_inputs([source], kind, None):
+        for frame, _ in frames_of(plan, {}):
+            for scan in frame.lidar.values():
+                for name, values in columns.items():
+                    values.append(np.asarray(getattr(scan, name)))
+    return pa.table({name: np.concatenate(values) for name, values in columns.items()})
+
+
+def writing(table: pa.Table, out: Path) -> Callable[[], None]:
+    """The write floor: pyarrow alone writing `table` as the store compresses (zstd at its
+    default level), no checksums, statistics or dictionaries, row groups of ~4 sweeps."""
+
+    def run() -> None:
+        pq.write_table(
+            table,
+            out,
+            compression="zstd",
+            use_dictionary=False,
+            write_statistics=False,
+            row_group_size=max(1, table.num_rows // 12),
+        )
+
+    return run
+
+
 def converting(source: Path, kind: str, out: Path) -> Callable[[], None]:
     def run() -> None:
         shutil.rmtree(out, ignore_errors=True)
@@ -179,24 +216,43 @@ def bench(sweeps: int, repeat: int, record: Record) -> None:
         print(f"{sweeps} sweeps per input, medians of {repeat} runs after a warm-up")
         print(
             f"{'input':22} {'MB':>6} {'floor MB/s':>11} {'read stage MB/s':>16} "
-            f"{'convert MB/s':>13} {'ratio':>6} {'floor peak MB':>14} {'convert peak MB':>16}"
+            f"{'write floor MB/s':>17} {'convert MB/s':>13} {'ratio':>6} "
+            f"{'bound, 1 / 2 threads':>21} "
+            f"{'floor peak MB':>14} {'convert peak MB':>16}"
         )
         for name, (source, kind, floor) in inputs.items():
             run = converting(source, kind, work / "out")
             floor_fn = functools.partial(floor, source)
             read_fn = functools.partial(frames_only, source, kind)
-            floor_fn(), read_fn(), run()  # warm-up: numba caches, page cache
-            floors, reads, ours = [], [], []
+            write_fn = writing(point_table(source, kind), work / "points.parquet")
+            floor_fn(), read_fn(), write_fn(), run()  # warm-up: numba caches, page cache
+            floors, reads, writes, ours = [], [], [], []
             for _ in range(repeat):
                 floors.append(seconds(floor_fn))
                 reads.append(seconds(read_fn))
+                writes.append(seconds(write_fn))
                 ours.append(seconds(run))
             mb = input_mb(source)
-            floor_s, read_s, ours_s = (statistics.median(t) for t in (floors, reads, ours))
+            floor_s, read_s, write_s, ours_s = (
+                statistics.median(t) for t in (floors, reads, writes, ours)
+            )
             floor_peak, convert_peak = peak_mb(floor_fn), peak_mb(run)
+            # the best any converter could do here: the floor's read, then pyarrow's write of
+            # the points (a converter overlapping them on two threads: the slower of the two)
+            bound, overlapped = floor_s / (floor_s + write_s), min(1.0, floor_s / write_s)
             print(
-                f"{name:22} {mb:6.1f} {mb / floor_s:11.1f} {mb / read_s:16.1f} {mb / ours_s:13.1f} "
-                f"{floor_s / ours_s:6.2f} {floor_peak:14.1f} {convert_peak:16.1f}"
+                f"{name:22} {mb:6.1f} {mb / floor_s:11.1f} {mb / read_s:16.1f} "
+                f"{mb / write_s:17.1f} {mb / ours_s:13.1f} {floor_s / ours_s:6.2f} "
+                f"{bound:14.2f} / {overlapped:4.2f} {floor_peak:14.1f} {convert_peak:16.1f}"
+            )
+            record.add(
+                f"{name}, {sweeps} sweeps, the bound (not gsf): the floor's read, then pyarrow's "
+                "zstd write of the points",
+                mb / (floor_s + write_s),
+                "MB/s",
+                "floor: read the files into arrays",
+                mb / floor_s,
+                "ours / floor",
             )
             record.add(
                 f"{name}, {sweeps} sweeps, {mb:.1f} MB, 1 worker",
