@@ -12,9 +12,11 @@ and 1 stack; N 4, their training batch), `full` (the full configs: 768 x 360, C 
 paper's 1536 x 720 images, otherwise as full; slow and several GB: one timed run); full and
 paper at N 1, for memory (at N 1 torch runs some small 3D convolutions on its native kernels,
 not oneDNN's, and the layout matters less there). Layouts: `first` (the volume as torch.cat
-builds it, channels-first, as before) and `last` (as the encoder runs it today:
-`hourglass.conv3d_layout`, channels-last on the CPU). Each (setting, aggregation, layout) runs
-in its own process, so its peak RSS is its own; torch uses --threads threads.
+builds it, channels-first, as before) and `last` (channels-last on the CPU, as the encoder
+runs it today; the encoder builds its volume channels-last in one copy, `conv3d_cat`, where
+this converts one inside the timed step, so it slightly understates the saving). Each
+(setting, aggregation, layout) runs in its own process, so its peak RSS is its own; torch uses
+--threads threads.
 
     .venv/bin/python benchmarks/bench_cost_volume.py [--sizes tiny full] [--repeat 3] [--threads 1]
         [--quick] [--json PATH]

@@ -181,6 +181,23 @@ def test_shipped_sweeps_load_with_their_configs_at_both_scales() -> None:
             run_config(sweep, run, {})  # raises on a config that does not load
 
 
+@pytest.mark.parametrize(
+    ("part", "whole"),
+    [("panoramic_lidar.toml", "panoramic"), ("stereo_raycast.toml", "stereo")],
+)
+def test_a_documented_part_of_a_sweep_is_the_sweeps_own(part: str, whole: str) -> None:
+    """docs/sweeps/ files that train some of a shipped sweep's runs first, into its folder:
+    the same name, runs (name, dataset, config), scoring region and settings as the shipped
+    sweep's, so that the whole sweep later skips them as finished; findings on its runs."""
+    piece = load_sweep(Path(__file__).parents[1] / "docs" / "sweeps" / part)
+    sweep = load_sweep(whole)
+    assert piece.name == sweep.name
+    assert set(piece.runs) < set(sweep.runs)
+    assert (piece.evaluation, piece.train) == (sweep.evaluation, sweep.train)
+    names = {run.name for run in piece.runs}
+    assert all({claim.a, claim.b} <= names for claim in piece.claims)
+
+
 def test_sweep_eval_region_and_its_overrides(tmp_path: Path) -> None:
     multiview = load_sweep("multiview")
     settings = multiview.eval_settings()

@@ -193,9 +193,7 @@ def test_occupancy_target_cells_are_the_voxelizers() -> None:
     voxelizer puts it in (both use voxelize's float32 cell rule)."""
     space = CartesianSpace((-51.2, -51.2, -2.0), (51.2, 51.2, 6.0), (0.32, 0.32, 0.5))
     rng = np.random.default_rng(1)
-    faces = np.array(space.range_min) + rng.integers(0, 40, (2000, 3)) * np.array(
-        space.resolution
-    )
+    faces = np.array(space.range_min) + rng.integers(0, 40, (2000, 3)) * np.array(space.resolution)
     points = (faces + rng.choice([-1e-6, 0.0, 1e-6], (2000, 3))).astype(np.float32)
     voxels = voxelize(points, space, max_points_per_voxel=1, max_voxels=10_000)
     want = np.zeros(space.shape, bool)

@@ -61,13 +61,18 @@ def test_the_channels_last_layout_changes_no_value_or_gradient(
     volume = torch.randn(2, 9, 7, 11, 13)  # padded inside: the layout must survive padding
     assert conv3d_layout(volume).is_contiguous(memory_format=torch.channels_last_3d)
     model = HourglassAggregation(9, 4, stacks=2, stem_layers=2)
+    seen: list[bool] = []  # whether the stem's first convolution got a channels-last input
+    model.stem[0][0].register_forward_pre_hook(
+        lambda _, args: seen.append(args[0].is_contiguous(memory_format=torch.channels_last_3d))
+    )
     results = []
     for layout in (conv3d_layout, lambda v: v):
         monkeypatch.setattr(hourglass_module, "conv3d_layout", layout)
         model.zero_grad()
-        out = model(layout(volume))
+        out = model(volume)  # channels-first in: the aggregation lays it out itself
         out.sin().sum().backward()
         results.append((out.detach(), [p.grad.clone() for p in model.parameters()]))
+    assert seen == [True, False]
     (last, last_grads), (first, first_grads) = results
     torch.testing.assert_close(last, first, rtol=1e-5, atol=1e-5)
     for a, b in zip(last_grads, first_grads, strict=True):  # summation order differs
@@ -276,3 +281,14 @@ def test_intermediate_supervision_of_the_unsupervised_loss() -> None:
     assert all(bool(torch.isfinite(v)) for v in losses.values())
     sum(losses.values()).backward()
     assert encoder.stack_depth_logits[0].weight.grad is not None
+
+
+@pytest.mark.parametrize("aggregation", ["plain", "hourglass"])
+def test_the_encoder_aggregates_a_channels_last_volume(aggregation: str) -> None:
+    encoder = _encoder(aggregation, depth_loss="none")
+    seen: list[bool] = []
+    encoder.aggregate.register_forward_pre_hook(
+        lambda _, args: seen.append(args[0].is_contiguous(memory_format=torch.channels_last_3d))
+    )
+    encoder(_supervised_batch())
+    assert seen == [True]

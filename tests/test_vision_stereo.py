@@ -16,7 +16,11 @@ from gsf_model.encoders.stereo_cost_volume import (
     StereoCostVolumeEncoder,
     lidar_depth_image,
 )
-from gsf_model.encoders.stereo_warp import stereo_baseline, warp_right_to_left
+from gsf_model.encoders.stereo_warp import (
+    stereo_baseline,
+    sweep_right_to_left,
+    warp_right_to_left,
+)
 from gsf_model.losses.depth import photometric_loss, ssim, supervised_depth_loss
 from gsf_model.primitives.space import CartesianSpace
 from gsf_model.sweep_parity import SweepEntry, image_featurizers, parity_problems
@@ -41,6 +45,25 @@ def test_the_true_disparity_plane_wins_the_sweep() -> None:
     # normalised correlation peaks at the true plane at every pixel
     similarity = torch.nn.functional.cosine_similarity(warped, left[:, :, None], dim=1)
     assert bool((similarity[..., 6:].argmax(1) == 3).all())
+
+
+@pytest.mark.parametrize("per_sample", [False, True], ids=["one_calibration", "two"])
+def test_the_plane_sweep_shifts_as_the_bilinear_warp(per_sample: bool) -> None:
+    """Per-plane shifts give warp_right_to_left's values and gradients for maps constant over
+    each plane: integer, fractional, zero and beyond-the-image disparities; samples of one
+    calibration or of two (other shifts per sample)."""
+    torch.manual_seed(0)
+    right = torch.randn(2, 3, 5, 17, dtype=torch.float64, requires_grad=True)
+    disparity = torch.tensor([0.0, 0.25, 1.0, 3.7, 16.5, 20.0], dtype=torch.float64)
+    disparity = disparity.expand(2, -1) * torch.tensor([[1.0], [1.3 if per_sample else 1.0]])
+    swept = sweep_right_to_left(right, disparity)
+    warped, _ = warp_right_to_left(right, disparity[:, :, None, None].expand(-1, -1, 5, 17))
+    torch.testing.assert_close(swept, warped, rtol=0, atol=1e-12)
+    (a,) = torch.autograd.grad(swept.sin().sum(), right)
+    (b,) = torch.autograd.grad(warped.sin().sum(), right)
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match=">= 0"):
+        sweep_right_to_left(right, -disparity - 1)
 
 
 def test_photometric_loss_is_zero_for_a_perfect_warp() -> None:

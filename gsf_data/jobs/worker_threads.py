@@ -7,7 +7,9 @@ every other process: numpy's OpenBLAS turns the (N, 3) @ (3, 3) product of a poi
 from 0.7 ms into 24 ms on this project's 2-core machine when two other processes are busy
 (120,000 points; 0.6 ms with its two threads on an idle machine). `single_threaded()` sets
 numba's and the BLAS's pools to one thread, through threadpoolctl for the BLAS, whichever
-library numpy was built against; torch's pool is the model package's to set.
+library numpy was built against; torch's pool is the model package's to set. threadpoolctl
+limits the BLAS libraries loaded when it is called: numpy's (loaded with numba, imported
+first); one a later import brings in (scipy's own) keeps its default.
 """
 
 from __future__ import annotations

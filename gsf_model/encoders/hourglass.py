@@ -128,5 +128,6 @@ class HourglassAggregation(nn.Module):
         pads = [(-size) % HOURGLASS_MULTIPLE for size in (w, h, d)]
         if any(pads):
             volume = F.pad(volume, (0, pads[0], 0, pads[1], 0, pads[2]), mode="replicate")
-        x: torch.Tensor = self.stem(conv3d_layout(volume))  # padding returns channels-first
+        # again after the padding: a guard, as padding need not keep the layout
+        x: torch.Tensor = self.stem(conv3d_layout(volume))
         return x, (d, h, w)

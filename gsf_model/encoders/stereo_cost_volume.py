@@ -1,8 +1,9 @@
 """Stereo cost-volume encoder (DSGN-like plane sweep) with an auxiliary depth task.
 
 Left and right images go through the shared featurizer. For each depth plane the right
-features are warped to the left view by that plane's disparity (fx * baseline / depth, the
-baseline read from calibration); left features, warped right features and their correlation
+features are shifted to the left view by that plane's disparity (fx * baseline / depth, the
+baseline read from calibration; one sub-pixel shift a plane, stereo_warp.sweep_right_to_left);
+left features, warped right features and their correlation
 form a (N, 2C + 1, D, h, w) volume over a FrustumSpace of the left camera. 3D convolutions
 aggregate it ("aggregation": "plain", volume_layers conv layers, or "hourglass", a DSGN-style
 stacked 3D hour-glass, see encoders/hourglass.py); a 1-channel 3D conv gives per-plane depth
@@ -41,7 +42,12 @@ from gsf_model.encoders.camera_input import CameraImagesInput
 from gsf_model.encoders.hourglass import HourglassAggregation, conv3d_cat
 from gsf_model.encoders.image_features import ImageFeatureConfig, ImageFeatureNet
 from gsf_model.encoders.raycast_encoder import check_image_size
-from gsf_model.encoders.stereo_warp import disparity_of_depth, stereo_baseline, warp_right_to_left
+from gsf_model.encoders.stereo_warp import (
+    disparity_of_depth,
+    stereo_baseline,
+    sweep_right_to_left,
+    warp_right_to_left,
+)
 from gsf_model.losses.depth import photometric_loss, smoothness_loss, supervised_depth_loss
 from gsf_model.losses.photometric import stereo_multiscale_losses
 from gsf_model.primitives.camera import PinholeCamera, scale_intrinsics
@@ -233,10 +239,9 @@ class StereoCostVolumeEncoder(Encoder):
         poses = inputs["ego_from_camera"].to(torch.float64)
         baseline = stereo_baseline(poses[:, 0], poses[:, 1])
         depths = self._depths.to(left.dtype)
-        disparity = disparity_of_depth(
-            depths[None, :, None, None].expand(n, -1, h, w), intrinsics[:, 0, 0], baseline
-        )
-        warped, _ = warp_right_to_left(right, disparity)
+        # (N, D): one disparity a plane, the whole image over
+        disparity = disparity_of_depth(depths[None].expand(n, -1), intrinsics[:, 0, 0], baseline)
+        warped = sweep_right_to_left(right, disparity)
         d = len(self.depth_bins)
         left_planes = left[:, :, None].expand(-1, -1, d, -1, -1)
         # a sum, then the (N, 1, D, h, w) division: the mean's backward would divide the whole

@@ -71,3 +71,45 @@ def warp_right_to_left(
     if disparity.ndim == 3:
         return warped[:, :, 0], inside[:, 0]
     return warped, inside
+
+
+def sweep_right_to_left(right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """The right view at every plane of a plane sweep: warp_right_to_left's values for maps
+    that are constant over each plane, as horizontal shifts instead of a sampled grid.
+
+    right: (N, C, H, W); disparity: (N, D) pixels >= 0, one per sample and plane. Returns
+    (N, C, D, H, W): at left pixel u, (1 - a) * right[u - k] + a * right[u - k - 1] for the
+    plane's k = floor(disparity), a = disparity - k, zero where a tap falls outside. A
+    fronto-parallel plane has one disparity over the whole image, so the bilinear grid_sample
+    reduces to this: about a third of its time forward and backward.
+    """
+    n, _, _, w = right.shape
+    whole = torch.floor(disparity)
+    frac = (disparity - whole).to(right.dtype)
+    shifts = whole.to(torch.int64)
+    if bool((shifts < 0).any()):
+        raise ValueError("sweep_right_to_left: expected disparities >= 0")
+    planes = []
+    for p in range(disparity.shape[1]):
+        if bool((shifts[:, p] == shifts[0, p]).all()):
+            planes.append(_shifted(right, int(shifts[0, p]), frac[:, p], w))
+        else:  # samples of other calibrations: one at a time
+            planes.append(
+                torch.cat(
+                    [
+                        _shifted(right[i : i + 1], int(shifts[i, p]), frac[i : i + 1, p], w)
+                        for i in range(n)
+                    ]
+                )
+            )
+    return torch.stack(planes, dim=2)
+
+
+def _shifted(right: torch.Tensor, k: int, a: torch.Tensor, w: int) -> torch.Tensor:
+    """(N, C, H, W): (1 - a) * right[u - k] + a * right[u - k - 1], zeros outside; a: (N,)."""
+    if k >= w:
+        return right.new_zeros(right.shape)
+    a = a[:, None, None, None]
+    previous = F.pad(right[..., :-1], (1, 0))  # right[u - 1]
+    blend = right + a * (previous - right)
+    return F.pad(blend[..., : w - k], (k, 0))

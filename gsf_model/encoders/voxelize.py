@@ -353,6 +353,11 @@ def lattice_cells(x: np.ndarray, y: np.ndarray, z: np.ndarray, space: CartesianS
     if nz * nx * ny >= 2**31 - 1:
         raise ValueError(f"lattice_cells: lattice {space.shape} too large for int32 cell ids")
     xs, ys, zs = (np.ascontiguousarray(c, dtype=np.float32) for c in (x, y, z))
+    if not (xs.ndim == ys.ndim == zs.ndim == 1 and len(xs) == len(ys) == len(zs)):
+        raise ValueError(
+            f"lattice_cells: expected three (N,) coordinates, got {xs.shape}, {ys.shape}, "
+            f"{zs.shape}"
+        )
     cell = np.empty(len(xs), np.int32)
     lo = np.asarray(space.range_min, dtype=np.float32)
     res = np.asarray(space.resolution, dtype=np.float32)

@@ -29,7 +29,8 @@ from gsf_model.primitives.space_warp import SpaceWarp
 
 def occupancy_grid(points: np.ndarray, space: CartesianSpace) -> np.ndarray:
     """(Z, X, Y) bool: cells of `space` holding >= 1 of the (N, 3) points (Space frame, m),
-    by the voxelizer's cell rule, so a target cell is the cell the LiDAR encoder puts it in."""
+    by the voxelizer's float32 cell rule (voxelize.lattice_cells): on the lattice of a LiDAR
+    encoder in the same frame, a point's target cell is its voxel's."""
     points = np.asarray(points)
     cell = lattice_cells(points[:, 0], points[:, 1], points[:, 2], space)
     nz, nx, ny = space.shape
