@@ -1,14 +1,16 @@
 """Training-step speed of the tiny LiDAR and fusion configs: today's code vs candidate
 speed-ups, side by side in one process on the same batch.
 
-A step is forward, losses, backward and an Adam step on a batch of 4 synthetic panoramic
-frames (the configs' own image size), one torch thread (as `train.threads` sets). Variants:
+A step is forward, losses, backward and an Adam step on a batch of 4 synthetic frames, one
+torch thread (as `train.threads` sets): panoramic frames, or stereo ones at 576 x 270 for the
+`stereo_*` configs (e.g. `--configs stereo_cv_supervised_tiny`). Variants:
 
 - `baseline`: the model as `gsf-model train` builds it today;
 - `before`: the code before the speed-ups (`train_before.py`): the grid_sample warp of every
   encoder Grid onto the backbone lattice (today a lattice of the same extent is a bilinear
   resize), the PointNet encoder's scatter pooling over every point slot (today segment
-  reductions over the real points) and torch's own backward of the Raycast's bilinear gather;
+  reductions over the real points), torch's own backward of the Raycast's bilinear gather
+  and the stereo cost volume channels-first with a grid_sample plane sweep;
 - `channels_last`: every 4-D parameter and activation in channels-last memory format;
 - `compile`: `torch.compile` of the backbone and the heads (inductor, CPU; the first step
   pays the compilation, reported apart).
@@ -134,7 +136,9 @@ def bench(config: str, variants: list[str], data: Path, steps: int, record: Reco
         if variant == "before":
             what = f"{config}, training {step_of}"
             reference = (
-                "the code before (grid_sample warp, scatter pooling, embedding_bag backward)"
+                "the code before (channels-first cost volume, grid_sample plane sweep)"
+                if config.startswith("stereo_")
+                else "the code before (grid_sample warp, scatter pooling, embedding_bag backward)"
             )
             record.add(
                 what,
@@ -181,15 +185,27 @@ def run(args: argparse.Namespace, record: Record) -> None:
     if variants[0] != "baseline":
         variants.insert(0, "baseline")
     with tempfile.TemporaryDirectory() as tmp:
-        data = Path(tmp) / "synth"
-        spec = SynthSpec(logs=1, frames=4, rig="panoramic", splits=(("train", 1.0),))
-        synthesize(data, spec, progress=False)
-        print(
-            f"peak RSS of this process so far: "
-            f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB"
-        )
+        datasets: dict[str, Path] = {}
         for config in args.configs.split(","):
-            bench(config, variants, data, args.steps, record)
+            rig = "stereo" if config.startswith("stereo_") else "panoramic"
+            if rig not in datasets:
+                datasets[rig] = Path(tmp) / rig
+                # the stereo configs' own image size (no upsampling inside the step)
+                width, height = (576, 270) if rig == "stereo" else (None, None)
+                spec = SynthSpec(
+                    logs=1,
+                    frames=4,
+                    rig=rig,
+                    splits=(("train", 1.0),),
+                    image_width=width,
+                    image_height=height,
+                )
+                synthesize(datasets[rig], spec, progress=False)
+            print(
+                f"peak RSS of this process so far: "
+                f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB"
+            )
+            bench(config, variants, datasets[rig], args.steps, record)
 
 
 if __name__ == "__main__":

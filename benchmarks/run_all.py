@@ -97,7 +97,12 @@ BENCHMARKS = (
         ("--backward",),
         ("--quick", "--backward"),
     ),
-    Benchmark("bench_train", "bench_train.py", "a training step vs the code before"),
+    Benchmark(
+        "bench_train",
+        "bench_train.py",
+        "a training step vs the code before",
+        ("--configs", "hd_lidar_tiny,hd_lidar_vision_tiny,stereo_cv_supervised_tiny"),
+    ),
     Benchmark(
         "bench_cost_volume",
         "bench_cost_volume.py",

@@ -7,7 +7,10 @@
 - the PointNet encoder that decorated all V x P point slots, then pooled each voxel with a
   scatter over an (M, C) index (today: the real points only, and segment reductions);
 - the Raycast's bilinear gather differentiated by torch's own `embedding_bag` backward (today
-  `raycast.WeightedGather`, which reads each feature row as a bag of its entries).
+  `raycast.WeightedGather`, which reads each feature row as a bag of its entries);
+- the stereo cost volume built channels-first and aggregated so (today channels-last on the
+  CPU, `hourglass.conv3d_layout` / `conv3d_cat`), its right view warped to every plane by
+  grid_sample (today one sub-pixel shift a plane, `stereo_warp.sweep_right_to_left`).
 
 The same weights give the same model either way (bench_train.py compares the losses).
 """
@@ -22,10 +25,20 @@ import torch
 import torch.nn.functional as F
 
 from gsf_model.encoders.pointnet import PointNetEncoder
+from gsf_model.encoders.stereo_warp import warp_right_to_left
 from gsf_model.primitives.grid import Grid
 
 warp_module = importlib.import_module("gsf_model.primitives.space_warp")
 raycast_module = importlib.import_module("gsf_model.encoders.raycast")
+hourglass_module = importlib.import_module("gsf_model.encoders.hourglass")
+cost_volume_module = importlib.import_module("gsf_model.encoders.stereo_cost_volume")
+
+
+def _grid_sample_sweep(right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """The old plane sweep: warp_right_to_left's grid_sample over (N, D, H, W) maps."""
+    h, w = right.shape[-2:]
+    warped, _ = warp_right_to_left(right, disparity[:, :, None, None].expand(-1, -1, h, w))
+    return warped
 
 
 def _embedding_bag_gather(
@@ -67,12 +80,19 @@ def before() -> Iterator[None]:
     """Today's model runs as the code before the speed-ups while this lasts."""
     resize, forward = warp_module._resize_axes, PointNetEncoder.forward
     gather = raycast_module.weighted_gather
+    layout, cat = hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat
+    sweep = cost_volume_module.sweep_right_to_left
     warp_module._resize_axes = lambda *args: None
     PointNetEncoder.forward = _pointnet_forward  # type: ignore[method-assign]
     raycast_module.weighted_gather = _embedding_bag_gather
+    hourglass_module.conv3d_layout = lambda volume: volume
+    cost_volume_module.conv3d_cat = lambda parts: torch.cat(parts, 1)
+    cost_volume_module.sweep_right_to_left = _grid_sample_sweep
     try:
         yield
     finally:
         warp_module._resize_axes = resize
         PointNetEncoder.forward = forward  # type: ignore[method-assign]
         raycast_module.weighted_gather = gather
+        hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat = layout, cat
+        cost_volume_module.sweep_right_to_left = sweep
