@@ -70,6 +70,32 @@ class ResidualBlock(nn.Module):
         out: torch.Tensor = self.relu(self.body(x) + self.shortcut(x))
         return out
 
+    def forward_parts(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+        """`forward` of the channel concatenation of (N, C_i, H, W) `parts`, without building
+        it: the first convolutions of the body and of a projecting shortcut split their
+        weights by part and add the parts' outputs (the same sums). Fusing a wide Raycast
+        map beside a LiDAR one, this saves the concatenation and a third of those
+        convolutions' time, forward and backward, on a CPU."""
+        if not isinstance(self.shortcut, nn.Sequential):  # the identity needs the whole input
+            return self.forward(torch.cat(list(parts), dim=1))
+        body = self.body[1:](_conv_of_parts(self.body[0], parts))
+        shortcut = self.shortcut[1](_conv_of_parts(self.shortcut[0], parts))
+        out: torch.Tensor = self.relu(body + shortcut)
+        return out
+
+
+def _conv_of_parts(conv: nn.Module, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+    """`conv` (a bias-free nn.Conv2d) of the channel concatenation of `parts`, as the sum of
+    each part's convolution with its slice of the weights."""
+    assert isinstance(conv, nn.Conv2d) and conv.bias is None
+    weights = torch.split(conv.weight, [int(p.shape[1]) for p in parts], dim=1)
+    total: torch.Tensor | None = None
+    for part, weight in zip(parts, weights, strict=True):
+        out = nn.functional.conv2d(part, weight, None, conv.stride, conv.padding)
+        total = out if total is None else total + out
+    assert total is not None
+    return total
+
 
 def _stage(in_channels: int, out_channels: int, blocks: int, stride: int) -> nn.Sequential:
     layers = [ResidualBlock(in_channels, out_channels, stride)]
@@ -189,8 +215,15 @@ class HourglassBackbone(nn.Module):
                 f"HourglassBackbone: built for {len(self.warps)} encoder Grids, got {len(grids)}"
             )
         warped = [warp(g, target_pose).bev() for warp, g in zip(self.warps, grids, strict=True)]
-        fused = torch.cat(warped, dim=1) if self.fusion == "concat" else torch.stack(warped).sum(0)
-        h1 = self.stage1(fused)
+        if self.fusion == "concat" and len(warped) > 1:
+            first, *rest = self.stage1.children()
+            assert isinstance(first, ResidualBlock)
+            h1 = first.forward_parts(warped)
+            for block in rest:
+                h1 = block(h1)
+        else:
+            fused = warped[0] if len(warped) == 1 else torch.stack(warped).sum(0)
+            h1 = self.stage1(fused)
         h2 = self.stage2(h1)
         h3 = self.stage3(h2)
         h = self.up2(self.up3(h3) + h2) + h1
