@@ -66,7 +66,10 @@ def prepare(base: GSFModel, variant: str) -> tuple[torch.nn.Module, torch.optim.
     """A copy of `base` (same weights) set up as `variant`, and its optimizer."""
     model = copy.deepcopy(base)
     if variant == "channels_last":
-        model = model.to(memory_format=torch.channels_last)
+        with torch.no_grad():  # the 4-D ones: the stereo configs' 3D convolutions have 5-D
+            for parameter in model.parameters():
+                if parameter.dim() == 4:
+                    parameter.data = parameter.data.contiguous(memory_format=torch.channels_last)
     elif variant == "compile":
         model.backbone = torch.compile(model.backbone)  # type: ignore[assignment]
         for name in list(model.heads):
