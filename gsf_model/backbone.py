@@ -216,11 +216,9 @@ class HourglassBackbone(nn.Module):
             )
         warped = [warp(g, target_pose).bev() for warp, g in zip(self.warps, grids, strict=True)]
         if self.fusion == "concat" and len(warped) > 1:
-            first, *rest = self.stage1.children()
+            first = self.stage1[0]
             assert isinstance(first, ResidualBlock)
-            h1 = first.forward_parts(warped)
-            for block in rest:
-                h1 = block(h1)
+            h1 = self.stage1[1:](first.forward_parts(warped))
         else:
             fused = warped[0] if len(warped) == 1 else torch.stack(warped).sum(0)
             h1 = self.stage1(fused)

@@ -89,15 +89,23 @@ def sweep_right_to_left(right: torch.Tensor, disparity: torch.Tensor) -> torch.T
     shifts = whole.to(torch.int64)
     if bool((shifts < 0).any()):
         raise ValueError("sweep_right_to_left: expected disparities >= 0")
+    # right[u - 1] - right[u], the same for every plane
+    step = F.pad(right[..., :-1], (1, 0)) - right
     planes = []
     for p in range(disparity.shape[1]):
         if bool((shifts[:, p] == shifts[0, p]).all()):
-            planes.append(_shifted(right, int(shifts[0, p]), frac[:, p], w))
+            planes.append(_shifted(right, step, int(shifts[0, p]), frac[:, p], w))
         else:  # samples of other calibrations: one at a time
             planes.append(
                 torch.cat(
                     [
-                        _shifted(right[i : i + 1], int(shifts[i, p]), frac[i : i + 1, p], w)
+                        _shifted(
+                            right[i : i + 1],
+                            step[i : i + 1],
+                            int(shifts[i, p]),
+                            frac[i : i + 1, p],
+                            w,
+                        )
                         for i in range(n)
                     ]
                 )
@@ -105,11 +113,12 @@ def sweep_right_to_left(right: torch.Tensor, disparity: torch.Tensor) -> torch.T
     return torch.stack(planes, dim=2)
 
 
-def _shifted(right: torch.Tensor, k: int, a: torch.Tensor, w: int) -> torch.Tensor:
-    """(N, C, H, W): (1 - a) * right[u - k] + a * right[u - k - 1], zeros outside; a: (N,)."""
+def _shifted(
+    right: torch.Tensor, step: torch.Tensor, k: int, a: torch.Tensor, w: int
+) -> torch.Tensor:
+    """(N, C, H, W): (1 - a) * right[u - k] + a * right[u - k - 1], zeros outside; a: (N,);
+    step: right[u - 1] - right[u] (zero-padded at u = 0)."""
     if k >= w:
         return right.new_zeros(right.shape)
-    a = a[:, None, None, None]
-    previous = F.pad(right[..., :-1], (1, 0))  # right[u - 1]
-    blend = right + a * (previous - right)
+    blend = right + a[:, None, None, None] * step
     return F.pad(blend[..., : w - k], (k, 0))
