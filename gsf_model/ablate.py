@@ -226,6 +226,7 @@ def run_sweep(
     seeds: Sequence[int] | None = None,
     max_steps: int | None = None,
     settings: EvalSettings | None = None,
+    finished_only: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> dict[int, list[ComparedRun]]:
@@ -237,8 +238,10 @@ def run_sweep(
     seed's runs; OUT/compare/sweep.md and sweep.json hold the table over seeds and the
     verdicts of the sweep's [[findings]]. data: dataset paths replacing the sweep's, by name.
     seeds: training seeds (default: the configs' train.seed). settings: gsf_eval EvalSettings
-    for every report and the comparison (default: the sweep's `eval_settings()`). Returns
-    each seed's comparison rows.
+    for every report and the comparison (default: the sweep's `eval_settings()`).
+    finished_only: train nothing; compare the runs that are finished (a long sweep's partial
+    table), each unfinished one left out of its seed and named under the table. Returns each
+    seed's comparison rows.
     """
     settings = settings or sweep.eval_settings()
     out = Path(out)
@@ -255,13 +258,17 @@ def run_sweep(
         log(f"warning: {sweep.source}: {problem}; its gaps are not the sensors' alone")
     chosen = tuple(seeds) if seeds else (configs[sweep.runs[0].name].train.seed,)
     compared: dict[int, list[ComparedRun]] = {}
+    left_out: dict[str, list[int]] = {}
     for seed in chosen:
         run_dirs = []
         for run in sweep.runs:
             run_dir = out / run.name / seed_dir(seed)
-            run_dirs.append(run_dir)
             if is_finished(run_dir, max_steps):
                 log(f"{run.name} (seed {seed}): finished, skipped")
+            elif finished_only:
+                log(f"{run.name} (seed {seed}): not finished, left out")
+                left_out.setdefault(run.name, []).append(seed)
+                continue
             else:
                 log(f"{run.name} (seed {seed}): training {run.config} on {paths[run.dataset]}")
                 train(
@@ -274,11 +281,19 @@ def run_sweep(
                     progress=progress,
                     predict=True,
                 )
+            run_dirs.append(run_dir)
             _label(run_dir, run.name)
             report_run(run_dir, settings)
-        compared[seed] = compare_runs(run_dirs, settings)
-        write_comparison(compared[seed], out / COMPARE_DIR / seed_dir(seed))
-    write_sweep_report(sweep, compared, configs, out / COMPARE_DIR, unequal)
+        if run_dirs:
+            compared[seed] = compare_runs(run_dirs, settings)
+            write_comparison(compared[seed], out / COMPARE_DIR / seed_dir(seed))
+    if not compared:
+        raise ConfigError(
+            f"no run of {sweep.source} is finished under {out} with seeds "
+            f"{', '.join(map(str, chosen))}; expected at least one to compare",
+            field="finished_only",
+        )
+    write_sweep_report(sweep, compared, configs, out / COMPARE_DIR, unequal, left_out)
     return compared
 
 

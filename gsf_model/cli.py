@@ -236,6 +236,12 @@ def configs_command(show: str | None) -> None:
     help="Score only objects visible in every named camera, e.g. both frustums (default: the "
     "sweep's [eval] visible_in; '' for none).",
 )
+@click.option(
+    "--finished-only",
+    is_flag=True,
+    help="Train nothing: compare the runs already finished under OUT (a long sweep's "
+    "partial table); each unfinished run is left out and named under the table.",
+)
 def ablate_command(
     sweep_file: str,
     out: Path,
@@ -248,6 +254,7 @@ def ablate_command(
     seeds: tuple[int, ...] | None,
     max_range: float | None,
     visible_in: tuple[str, ...] | None,
+    finished_only: bool,
 ) -> None:
     """Train, predict and evaluate every run of SWEEP_FILE (a file or shipped sweep name)
     with each seed, skipping finished runs; the comparison, the table over seeds and the
@@ -277,6 +284,7 @@ def ablate_command(
             seeds=seeds,
             max_steps=max_steps,
             settings=settings,
+            finished_only=finished_only,
             log=click.echo,
         )
     click.echo(f"comparison: {out / COMPARE_DIR} ({SWEEP_TABLE}, seed-S/comparison.md, plots)")

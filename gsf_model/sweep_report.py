@@ -54,9 +54,12 @@ def write_sweep_report(
     configs: Mapping[str, ModelConfig],
     out_dir: Path,
     parity: Sequence[str] = (),
+    left_out: Mapping[str, Sequence[int]] | None = None,
 ) -> list[Path]:
     """sweep.md, sweep.json and ap_vs_distance.png in `out_dir`; parity: the ways the runs
-    differ beyond their encoders (`sweep_parity`), stated under the table."""
+    differ beyond their encoders (`sweep_parity`), stated under the table; left_out: the
+    seeds of each run that were not finished and are missing from `compared`, named under
+    the table and in sweep.json."""
     out_dir.mkdir(parents=True, exist_ok=True)
     results = run_results(compared)
     findings = [judge(claim, results) for claim in sweep.claims]
@@ -72,6 +75,12 @@ def write_sweep_report(
         sweep_table(sweep, compared, configs),
         ring_table(compared),
     ]
+    if left_out:
+        missing = "; ".join(
+            f"{name} (seed{'s' if len(ss) > 1 else ''} {', '.join(map(str, ss))})"
+            for name, ss in left_out.items()
+        )
+        text.append(f"Not finished, left out: {missing}.\n")
     if parity:
         text.append("Not a sensor comparison alone: " + "; ".join(parity) + ".\n")
     if findings:
@@ -83,7 +92,7 @@ def write_sweep_report(
     markdown = out_dir / SWEEP_TABLE
     atomic_write_bytes(markdown, "\n".join(text).encode())
     numbers = out_dir / SWEEP_JSON
-    write_json(numbers, _as_json(sweep, results, findings, seeds))
+    write_json(numbers, _as_json(sweep, results, findings, seeds, left_out or {}))
     plot = plot_ap_vs_distance(
         [(name, rings) for name, rings in mean_rings(compared).items()],
         out_dir / SWEEP_PLOT,
@@ -112,7 +121,8 @@ def sweep_table(
         "|---|---|---|---:|" + "---:|" * len(seeds) + "---:|---:|---|",
     ]
     for run in sweep.runs:
-        rows = [by_seed[s][run.name] for s in seeds if run.name in by_seed[s]]
+        cells = [by_seed[s].get(run.name) for s in seeds]
+        rows = [r for r in cells if r is not None]
         heads = [r.evaluation.headline for r in rows]
         aps = [100 * h.ap for h in heads if h.ap is not None]
         depth = [100 * h.mean_depth_error_m for h in heads if h.mean_depth_error_m is not None]
@@ -121,15 +131,21 @@ def sweep_table(
         lidar = run.dataset if any("sensor" in e for e in encoders) else "-"
         cameras = sorted({c for e in encoders for c in e.get("cameras", [])})
         vision = f"{len(cameras)} camera{'s' if len(cameras) != 1 else ''}" if cameras else "-"
-        per_seed = " | ".join(
-            "-" if h.ap is None else f"{100 * h.ap:.1f} {interval(h.ap_interval)}" for h in heads
-        )
+        per_seed = " | ".join(_seed_cell(r) for r in cells)
         devices = sorted({r.run.device for r in rows if r.run.device})
         lines.append(
             f"| {run.name} | {lidar} | {vision} | {_mean_std(aps)} | {per_seed} | "
             f"{_mean(depth)} | {_mean(latency)} | {', '.join(devices) or '-'} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _seed_cell(row: ComparedRun | None) -> str:
+    """One seed's AP and interval in the table; a run that seed has not finished says so."""
+    if row is None:
+        return "not finished"
+    head = row.evaluation.headline
+    return "-" if head.ap is None else f"{100 * head.ap:.1f} {interval(head.ap_interval)}"
 
 
 def mean_rings(compared: Mapping[int, Sequence[ComparedRun]]) -> dict[str, list[BucketMetrics]]:
@@ -185,10 +201,12 @@ def _as_json(
     results: Mapping[str, Mapping[int, RunSeed]],
     findings: Sequence[Finding],
     seeds: Sequence[int],
+    left_out: Mapping[str, Sequence[int]],
 ) -> dict[str, Any]:
     return {
         "sweep": sweep.name,
         "seeds": list(seeds),
+        "not_finished": {name: list(ss) for name, ss in left_out.items()},
         "runs": {
             name: {
                 str(seed): {"ap": r.ap, "depth_error_cm": r.depth_error}

@@ -138,6 +138,44 @@ def test_sweep_trains_evaluates_compares_and_skips(
         assert steps == [1, 2]
 
 
+def test_finished_only_compares_what_is_finished_and_trains_nothing(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    out = tmp_path / "runs"
+    # nothing finished yet: one error line naming the option, and nothing trained
+    result = CliRunner().invoke(main, ["ablate", str(sweep), "--out", str(out), "--finished-only"])
+    assert result.exit_code == 1
+    assert (
+        "--finished-only: no run of" in result.output and "expected at least one" in result.output
+    )
+    assert not (out / "hd").exists()
+    _ablate(sweep, out, datasets)  # seed 0 of both runs
+    # seed 1 of the first run alone, from a part of the sweep (same name, config, data)
+    part = tmp_path / "part.toml"
+    part.write_text(SWEEP.split("[[runs]]\ndataset")[0])
+    _ablate(part, out, datasets, extra=("--seeds", "1"))
+
+    log = _ablate(sweep, out, datasets, extra=("--seeds", "0,1", "--finished-only"))
+    assert "ld_lidar_tiny-ld (seed 1): not finished, left out" in log
+    assert "training" not in log and not (out / "ld_lidar_tiny-ld" / "seed-1").exists()
+    table = (out / COMPARE_DIR / SWEEP_TABLE).read_text()
+    # the sweep table's row (the ring table below has one too)
+    ld_row = next(line for line in table.splitlines() if line.startswith("| ld_lidar_tiny-ld |"))
+    assert ld_row.split(" | ")[5] == "not finished"  # seed 1's column, aligned with its header
+    assert "Not finished, left out: ld_lidar_tiny-ld (seed 1)." in table
+    numbers = json.loads((out / COMPARE_DIR / "sweep.json").read_text())
+    assert numbers["not_finished"] == {"ld_lidar_tiny-ld": [1]}
+    assert set(numbers["runs"]["hd"]) == {"0", "1"} and set(
+        numbers["runs"]["ld_lidar_tiny-ld"]
+    ) == {"0"}
+    (finding,) = numbers["findings"]
+    assert len(finding["per_seed"]) == 1  # the only seed that measured both runs
+    assert "over 1 seed " in table
+    assert (out / COMPARE_DIR / "seed-1" / "comparison.csv").is_file()
+
+
 def _sweep_results() -> Any:
     """scripts/sweep_results.py as a module."""
     path = Path(__file__).parents[1] / "scripts" / "sweep_results.py"
