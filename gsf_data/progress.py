@@ -36,6 +36,17 @@ def is_quiet() -> bool:
     return _quiet or os.environ.get(QUIET_ENV, "") not in ("", "0")
 
 
+_label: str | None = None
+
+
+def set_label(label: str | None) -> None:
+    """Begin every bar this process makes with `label` (None: no label) and write it as plain
+    lines even on a terminal: for a process that is one of several jobs sharing a terminal
+    (`gsf-model ablate --jobs`), where tqdm's bars would overwrite each other's line."""
+    global _label
+    _label = label
+
+
 class _LogLines(tqdm):  # type: ignore[misc]  # tqdm has no type information
     """A tqdm that writes whole lines (for a file or a pipe, not a terminal): at most one every
     LOG_INTERVAL_S seconds, however often the work updates or sets its postfix, and the last."""
@@ -85,7 +96,9 @@ def progress_bar(
     """
     stream = sys.stderr if file is None else file
     disable = not enabled or is_quiet()
-    if disable or stream.isatty():
+    if _label is not None:
+        desc = f"{_label}: {desc}"
+    if disable or (stream.isatty() and _label is None):
         return tqdm(
             iterable,
             desc=desc,

@@ -38,15 +38,16 @@ else:  # the same parser, before it joined the standard library
     import tomli as tomllib
 
 from gsf_data.store.atomic import write_json
+from gsf_data.store.dataset import Dataset
 from gsf_eval.compare import ComparedRun, compare_runs, write_comparison
 from gsf_eval.findings import Claim
 from gsf_eval.report import report_run
-from gsf_eval.run_dir import CHECKPOINTS_DIR, PREDICTIONS, RUN_JSON, RunStatus, read_run_json
+from gsf_eval.run_dir import PREDICTIONS, RUN_JSON, RunStatus, read_run_json
 from gsf_eval.settings import EvalSettings
 from gsf_model.config import ConfigError, ModelConfig, load_config, shipped_configs
 from gsf_model.sweep_parity import SweepEntry, parity_problems
 from gsf_model.sweep_report import write_sweep_report
-from gsf_model.train import train
+from gsf_model.sweep_training import TrainTask, train_tasks
 
 COMPARE_DIR = "compare"
 TINY_SUFFIX = "_tiny"
@@ -227,6 +228,7 @@ def run_sweep(
     max_steps: int | None = None,
     settings: EvalSettings | None = None,
     finished_only: bool = False,
+    jobs: int = 1,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> dict[int, list[ComparedRun]]:
@@ -240,8 +242,9 @@ def run_sweep(
     seeds: training seeds (default: the configs' train.seed). settings: gsf_eval EvalSettings
     for every report and the comparison (default: the sweep's `eval_settings()`).
     finished_only: train nothing; compare the runs that are finished (a long sweep's partial
-    table), each unfinished one left out of its seed and named under the table. Returns each
-    seed's comparison rows.
+    table), each unfinished one left out of its seed and named under the table. jobs: runs
+    trained at once, each in a process of its own (`sweep_training`; 1: one after another,
+    a seed's runs compared as soon as they are all done). Returns each seed's comparison rows.
     """
     settings = settings or sweep.eval_settings()
     out = Path(out)
@@ -257,6 +260,27 @@ def run_sweep(
     for problem in unequal:
         log(f"warning: {sweep.source}: {problem}; its gaps are not the sensors' alone")
     chosen = tuple(seeds) if seeds else (configs[sweep.runs[0].name].train.seed,)
+    if not finished_only:
+        # and every dataset opens, so a wrong path fails before hours of the other runs
+        for name in sorted({r.dataset for r in sweep.runs}):
+            Dataset.open(paths[name])
+
+    def task(run: SweepRun, seed: int) -> TrainTask:
+        config = configs[run.name].with_train(seed=seed)
+        where = Path(paths[run.dataset])
+        return TrainTask(
+            run.name, seed, run.config, config, where, out / run.name / seed_dir(seed), max_steps
+        )
+
+    if jobs > 1 and not finished_only:
+        # every unfinished run of every seed first, the earlier seeds' first
+        todo = [
+            task(r, s)
+            for s in chosen
+            for r in sweep.runs
+            if not is_finished(task(r, s).run_dir, max_steps)
+        ]
+        train_tasks(todo, jobs, progress=progress, log=log)
     compared: dict[int, list[ComparedRun]] = {}
     left_out: dict[str, list[int]] = {}
     for seed in chosen:
@@ -270,17 +294,7 @@ def run_sweep(
                 left_out.setdefault(run.name, []).append(seed)
                 continue
             else:
-                log(f"{run.name} (seed {seed}): training {run.config} on {paths[run.dataset]}")
-                train(
-                    configs[run.name].with_train(seed=seed),
-                    paths[run.dataset],
-                    run_dir,
-                    # resume only what an earlier sweep started; train refuses stray ones
-                    resume=any((run_dir / CHECKPOINTS_DIR).glob("*.pt")),
-                    max_steps=max_steps,
-                    progress=progress,
-                    predict=True,
-                )
+                train_tasks([task(run, seed)], 1, progress=progress, log=log)
             run_dirs.append(run_dir)
             _label(run_dir, run.name)
             report_run(run_dir, settings)

@@ -242,6 +242,14 @@ def configs_command(show: str | None) -> None:
     help="Train nothing: compare the runs already finished under OUT (a long sweep's "
     "partial table); each unfinished run is left out and named under the table.",
 )
+@click.option(
+    "--jobs",
+    type=POSITIVE_INT,
+    default=1,
+    show_default=True,
+    help="Train this many runs at once, each in a process of its own with the configs' "
+    "threads (e.g. 2 on a 2-core machine); progress then comes as lines labelled by run.",
+)
 def ablate_command(
     sweep_file: str,
     out: Path,
@@ -255,6 +263,7 @@ def ablate_command(
     max_range: float | None,
     visible_in: tuple[str, ...] | None,
     finished_only: bool,
+    jobs: int,
 ) -> None:
     """Train, predict and evaluate every run of SWEEP_FILE (a file or shipped sweep name)
     with each seed, skipping finished runs; the comparison, the table over seeds and the
@@ -285,6 +294,7 @@ def ablate_command(
             max_steps=max_steps,
             settings=settings,
             finished_only=finished_only,
+            jobs=jobs,
             log=click.echo,
         )
     click.echo(f"comparison: {out / COMPARE_DIR} ({SWEEP_TABLE}, seed-S/comparison.md, plots)")

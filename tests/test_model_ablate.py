@@ -176,6 +176,56 @@ def test_finished_only_compares_what_is_finished_and_trains_nothing(
     assert (out / COMPARE_DIR / "seed-1" / "comparison.csv").is_file()
 
 
+def test_jobs_train_runs_at_once_with_the_serial_results(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    import pyarrow.parquet as pq
+
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+    _ablate(sweep, serial, datasets)
+    log = _ablate(sweep, parallel, datasets, extra=("--seeds", "0,1", "--jobs", "2"))
+    # all four runs trained, two at a time, in processes of their own
+    assert log.count(": trained") == 4 and "2 of 2 at once" in log, log
+    for seed in (0, 1):
+        for name in ("hd", "ld_lidar_tiny-ld"):
+            info = json.loads((parallel / name / f"seed-{seed}" / "run.json").read_text())
+            assert info["step"] == 1 and info["seed"] == seed
+        assert (parallel / COMPARE_DIR / f"seed-{seed}" / "comparison.csv").is_file()
+    # what trains beside a run does not change it: seed 0 as trained alone
+    for name in ("hd", "ld_lidar_tiny-ld"):
+        alone = pq.read_table(serial / name / "seed-0" / "predictions.parquet")
+        beside = pq.read_table(parallel / name / "seed-0" / "predictions.parquet")
+        assert alone.equals(beside), name
+    again = _ablate(sweep, parallel, datasets, extra=("--seeds", "0,1", "--jobs", "2"))
+    assert again.count("finished, skipped") == 4 and "training" not in again
+
+
+def test_a_run_failing_in_its_process_is_one_error_line(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    out = tmp_path / "runs"
+
+    def ablate(*extra: str) -> tuple[list[str], str]:
+        args = ["ablate", str(sweep), "--out", str(out), "--max-steps", "1", "--jobs", "2"]
+        result = CliRunner().invoke(main, [*args, "--data", f"hd={datasets['hd']}", *extra])
+        assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+        return [x for x in result.output.splitlines() if x.startswith("error:")], result.output
+
+    # a dataset that is not there fails before any run trains
+    missing = tmp_path / "no_such_dataset"
+    (line,), _ = ablate("--data", f"ld={missing}", "--eval-split", "train")
+    assert str(missing) in line and not out.exists()
+    # the one-log dataset has no test split: each run's process fails, and the first error
+    # reaches the user as the serial run would show it, named by its option
+    (line,), output = ablate("--data", f"ld={datasets['ld']}")
+    assert "2 of 2 at once" in output
+    assert line.startswith("error: --eval-split: ") and "no frames in split 'test'" in line
+
+
 def _sweep_results() -> Any:
     """scripts/sweep_results.py as a module."""
     path = Path(__file__).parents[1] / "scripts" / "sweep_results.py"

@@ -209,6 +209,27 @@ def test_progress_writes_lines_to_a_log_and_nothing_when_quiet() -> None:
         progress.set_quiet(False)
 
 
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_labelled_process_writes_labelled_lines_even_on_a_terminal() -> None:
+    # one of several jobs sharing a terminal (ablate --jobs): lines that say whose they are
+    progress.set_label("hd (seed 1)")
+    try:
+        terminal = _Terminal()
+        for _ in progress.progress_bar(range(3), desc="train", unit="step", file=terminal):
+            pass
+        assert terminal.getvalue() == "hd (seed 1): train: 3/3 step [00:00 elapsed]\n"
+    finally:
+        progress.set_label(None)
+    unlabelled = _Terminal()
+    for _ in progress.progress_bar(range(3), desc="train", unit="step", file=unlabelled):
+        pass
+    assert "\r" in unlabelled.getvalue()  # tqdm's own bar again
+
+
 def test_quiet_anywhere_on_the_command_line_silences_progress(dataset_path: Path) -> None:
     loud = invoke("gsf-data", "validate", dataset_path)
     assert loud.exit_code == 0 and "validate" in loud.stderr and "\r" not in loud.stderr
