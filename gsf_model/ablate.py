@@ -274,12 +274,8 @@ def run_sweep(
 
     if jobs > 1 and not finished_only:
         # every unfinished run of every seed first, the earlier seeds' first
-        todo = [
-            task(r, s)
-            for s in chosen
-            for r in sweep.runs
-            if not is_finished(task(r, s).run_dir, max_steps)
-        ]
+        every = [task(r, s) for s in chosen for r in sweep.runs]
+        todo = [t for t in every if not is_finished(t.run_dir, max_steps)]
         train_tasks(todo, jobs, progress=progress, log=log)
     compared: dict[int, list[ComparedRun]] = {}
     left_out: dict[str, list[int]] = {}
