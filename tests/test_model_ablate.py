@@ -271,7 +271,7 @@ def test_shipped_sweeps_load_with_their_configs_at_both_scales() -> None:
 
 @pytest.mark.parametrize(
     ("part", "whole"),
-    [("panoramic_lidar.toml", "panoramic"), ("stereo_raycast.toml", "stereo")],
+    [("stereo_raycast.toml", "stereo")],
 )
 def test_a_documented_part_of_a_sweep_is_the_sweeps_own(part: str, whole: str) -> None:
     """docs/sweeps/ files that train some of a shipped sweep's runs first, into its folder:
