@@ -276,14 +276,18 @@ def run_sweep(
         # every unfinished run of every seed first, the earlier seeds' first
         every = [task(r, s) for s in chosen for r in sweep.runs]
         todo = [t for t in every if not is_finished(t.run_dir, max_steps)]
-        train_tasks(todo, jobs, progress=progress, log=log)
+        trained = {t.run_dir for t in train_tasks(todo, jobs, progress=progress, log=log)}
+    else:
+        trained = set()
     compared: dict[int, list[ComparedRun]] = {}
     left_out: dict[str, list[int]] = {}
     for seed in chosen:
         run_dirs = []
         for run in sweep.runs:
             run_dir = out / run.name / seed_dir(seed)
-            if is_finished(run_dir, max_steps):
+            if run_dir in trained:
+                pass  # trained above, at once with others, and said so
+            elif is_finished(run_dir, max_steps):
                 log(f"{run.name} (seed {seed}): finished, skipped")
             elif finished_only:
                 log(f"{run.name} (seed {seed}): not finished, left out")

@@ -5,6 +5,11 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -188,6 +193,7 @@ def test_jobs_train_runs_at_once_with_the_serial_results(
     log = _ablate(sweep, parallel, datasets, extra=("--seeds", "0,1", "--jobs", "2"))
     # all four runs trained, two at a time, in processes of their own
     assert log.count(": trained") == 4 and "2 of 2 at once" in log, log
+    assert "finished, skipped" not in log
     for seed in (0, 1):
         for name in ("hd", "ld_lidar_tiny-ld"):
             info = json.loads((parallel / name / f"seed-{seed}" / "run.json").read_text())
@@ -224,6 +230,86 @@ def test_a_run_failing_in_its_process_is_one_error_line(
     (line,), output = ablate("--data", f"ld={datasets['ld']}")
     assert "2 of 2 at once" in output
     assert line.startswith("error: --eval-split: ") and "no frames in split 'test'" in line
+
+
+def _training_at_once(
+    datasets: dict[str, Path], tmp_path: Path
+) -> tuple[subprocess.Popen[str], list[int], list[Path]]:
+    """`gsf-model ablate --jobs 2` as a process, returned once both of its runs are training
+    (far from done): the sweep, its two training processes' pids and their run folders."""
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    out = tmp_path / "runs"
+    program = Path(sys.executable).parent / "gsf-model"
+    args = [str(program), "ablate", str(sweep), "--out", str(out), "--eval-split", "train"]
+    # 3,000 steps of the one-log dataset's 3 frames: far more than the test waits for
+    args += ["--epochs", "1000", "--jobs", "2"]
+    args += ["--data", f"hd={datasets['hd']}", "--data", f"ld={datasets['ld']}"]
+    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert process.stdout is not None
+        pids: list[int] = []
+        while len(pids) < 2:
+            line = process.stdout.readline()
+            assert line, "the sweep ended before starting its two runs"
+            if "(process " in line:
+                pids.append(int(line.split("(process ")[1].split(",")[0]))
+        runs = [out / "hd" / "seed-0", out / "ld_lidar_tiny-ld" / "seed-0"]
+        deadline = time.monotonic() + 120
+        # training: a line of metrics.jsonl per step
+        while not all(
+            (r / "metrics.jsonl").is_file() and (r / "metrics.jsonl").stat().st_size for r in runs
+        ):
+            assert time.monotonic() < deadline, "the runs did not start training"
+            time.sleep(0.2)
+    except BaseException:
+        process.kill()  # a failed check must not leave the sweep training
+        process.wait()
+        raise
+    return process, pids, runs
+
+
+def _ended(pid: int, within_s: float) -> bool:
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_a_killed_run_process_is_named_and_stops_the_others(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    sweep, pids, runs = _training_at_once(datasets, tmp_path)
+    os.kill(pids[0], signal.SIGKILL)  # as the out-of-memory killer would
+    try:
+        rest, _ = sweep.communicate(timeout=120)
+    finally:
+        sweep.kill()
+    assert sweep.returncode == 1, rest
+    (line,) = [x for x in rest.splitlines() if x.startswith("error:")]
+    assert line.startswith("error: hd (seed 0): its training process ended by signal SIGKILL")
+    assert "unexpected" not in line and "Traceback" not in rest
+    # the other run was stopped as an interrupt stops it, well short of its steps
+    other = json.loads((runs[1] / "run.json").read_text())
+    assert other["status"] == "stopped" and other["step"] < 3000
+    assert _ended(pids[1], 5)
+
+
+def test_runs_stop_themselves_when_their_sweep_is_killed(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    sweep, pids, runs = _training_at_once(datasets, tmp_path)
+    sweep.kill()  # SIGKILL: the sweep's own cleanup never runs
+    sweep.wait()
+    # each run sees its parent gone, stops as an interrupt would and leaves no process behind
+    assert all(_ended(pid, 60) for pid in pids)
+    for run in runs:
+        info = json.loads((run / "run.json").read_text())
+        assert info["status"] == "stopped" and info["step"] < 3000
 
 
 def _sweep_results() -> Any:
