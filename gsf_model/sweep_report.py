@@ -94,7 +94,10 @@ def write_sweep_report(
     numbers = out_dir / SWEEP_JSON
     write_json(numbers, _as_json(sweep, results, findings, seeds, left_out or {}))
     plot = plot_ap_vs_distance(
-        [(name, rings) for name, rings in mean_rings(compared).items()],
+        [
+            (plot_label(name, sorted(results[name]), seeds), rings)
+            for name, rings in mean_rings(compared).items()
+        ],
         out_dir / SWEEP_PLOT,
         title=f"{settings.category}: BEV AP by distance, mean of seeds "
         f"{', '.join(map(str, seeds))} "
@@ -138,6 +141,15 @@ def sweep_table(
             f"{_mean(depth)} | {_mean(latency)} | {', '.join(devices) or '-'} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def plot_label(name: str, run_seeds: Sequence[int], seeds: Sequence[int]) -> str:
+    """A run's name in the plot's legend, with the seeds it has when it lacks some of the
+    table's (a partial sweep), e.g. "cv_supervised (seed 0 of 0, 1, 2)"."""
+    if list(run_seeds) == list(seeds):
+        return name
+    plural = "s" if len(run_seeds) > 1 else ""
+    return f"{name} (seed{plural} {', '.join(map(str, run_seeds))} of {', '.join(map(str, seeds))})"
 
 
 def _seed_cell(row: ComparedRun | None) -> str:

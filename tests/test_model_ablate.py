@@ -22,7 +22,7 @@ from gsf_model.ablate import COMPARE_DIR, load_sweep, run_config, shipped_sweeps
 from gsf_model.cli import main
 from gsf_model.config import ConfigError, from_dict, load_config
 from gsf_model.sweep_parity import SweepEntry, parity_problems
-from gsf_model.sweep_report import SWEEP_TABLE
+from gsf_model.sweep_report import SWEEP_TABLE, plot_label
 
 # several intra-op threads on a small shared CPU spin against each other
 torch.set_num_threads(1)
@@ -179,6 +179,9 @@ def test_finished_only_compares_what_is_finished_and_trains_nothing(
     assert len(finding["per_seed"]) == 1  # the only seed that measured both runs
     assert "over 1 seed " in table
     assert (out / COMPARE_DIR / "seed-1" / "comparison.csv").is_file()
+    # the plot's legend says which runs have fewer seeds than its title's mean
+    assert plot_label("ld", [0], [0, 1]) == "ld (seed 0 of 0, 1)"
+    assert plot_label("hd", [0, 1], [0, 1]) == "hd"
 
 
 def test_jobs_train_runs_at_once_with_the_serial_results(
