@@ -106,13 +106,19 @@ class Finding:
     per_seed: tuple[float, ...]
 
     def describe(self) -> str:
-        """e.g. "-3.1 ± 4.2 AP points over 3 seeds"."""
+        """e.g. "-3.1 ± 4.2 AP points over 3 seeds"; one seed says that h is the frames'
+        spread alone (the seeds' is unknown, and often the larger)."""
         if self.difference is None or self.uncertainty is None:
             return "no seed measured both runs"
         seeds = len(self.per_seed)
+        if seeds == 1:
+            return (
+                f"{self.difference:+.1f} ± {self.uncertainty:.1f} {UNITS[self.claim.metric]} "
+                "over 1 seed (its spread over seeds unknown)"
+            )
         return (
             f"{self.difference:+.1f} ± {self.uncertainty:.1f} {UNITS[self.claim.metric]} over "
-            f"{seeds} seed{'s' if seeds != 1 else ''}"
+            f"{seeds} seeds"
         )
 
 

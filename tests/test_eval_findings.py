@@ -55,7 +55,9 @@ def test_the_frames_spread_alone_can_make_a_gap_inconclusive() -> None:
     close = {
         0: RunSeed(ap=75.0, depth_error=None, ap_samples=0.75 + noisy / 100, frames_digest="x")
     }
-    assert judge(Claim("t", "above", "a", "b"), {"a": close, "b": b}).verdict == "reproduced"
+    standing = judge(Claim("t", "above", "a", "b"), {"a": close, "b": b})
+    assert standing.verdict == "reproduced"
+    assert standing.describe().endswith("over 1 seed (its spread over seeds unknown)")
     # resamples of other frames do not pair: no frames spread from them
     other = {
         0: RunSeed(ap=70.0, depth_error=None, ap_samples=np.full(1000, 0.7), frames_digest="y")
