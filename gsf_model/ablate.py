@@ -48,6 +48,7 @@ from gsf_model.config import ConfigError, ModelConfig, load_config, shipped_conf
 from gsf_model.sweep_parity import SweepEntry, parity_problems
 from gsf_model.sweep_report import write_sweep_report
 from gsf_model.sweep_training import TrainTask, train_tasks
+from gsf_model.train_checks import check_training_inputs
 
 COMPARE_DIR = "compare"
 TINY_SUFFIX = "_tiny"
@@ -261,9 +262,15 @@ def run_sweep(
         log(f"warning: {sweep.source}: {problem}; its gaps are not the sensors' alone")
     chosen = tuple(seeds) if seeds else (configs[sweep.runs[0].name].train.seed,)
     if not finished_only:
-        # and every dataset opens, so a wrong path fails before hours of the other runs
-        for name in sorted({r.dataset for r in sweep.runs}):
-            Dataset.open(paths[name])
+        # and every run's dataset opens and holds the splits it needs, so a wrong path or a
+        # missing split fails before hours of the other runs
+        opened = {
+            name: Dataset.open(paths[name]) for name in sorted({r.dataset for r in sweep.runs})
+        }
+        for run in sweep.runs:
+            check_training_inputs(
+                configs[run.name].train, opened[run.dataset], world=1, predict=True
+            )
 
     def task(run: SweepRun, seed: int) -> TrainTask:
         config = configs[run.name].with_train(seed=seed)

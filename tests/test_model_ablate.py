@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from typing import Any
 import pytest
 import torch
 from click.testing import CliRunner
+from test_faults_store import LIDAR_COMPONENT, _file, _flip, _page_byte
 from test_notebooks import NOTEBOOKS, run_notebook
 
 from gsf_model.ablate import COMPARE_DIR, load_sweep, run_config, shipped_sweeps
@@ -228,11 +230,19 @@ def test_a_run_failing_in_its_process_is_one_error_line(
     missing = tmp_path / "no_such_dataset"
     (line,), _ = ablate("--data", f"ld={missing}", "--eval-split", "train")
     assert str(missing) in line and not out.exists()
-    # the one-log dataset has no test split: each run's process fails, and the first error
-    # reaches the user as the serial run would show it, named by its option
+    # so does a split a run needs (the one-log dataset has no test split to predict on)
     (line,), output = ablate("--data", f"ld={datasets['ld']}")
-    assert "2 of 2 at once" in output
     assert line.startswith("error: --eval-split: ") and "no frames in split 'test'" in line
+    assert "training" not in output and not out.exists()
+    # a damaged shard is found by the run that reads it, in its own process: its error
+    # reaches the user as the serial run would show it
+    shutil.copytree(datasets["ld"].parent, tmp_path / "data")  # ld reads hd as its parent
+    damaged = tmp_path / "data" / datasets["ld"].name
+    shard = _file(damaged, LIDAR_COMPONENT)
+    _flip(shard, _page_byte(shard, "x"))
+    (line,), output = ablate("--data", f"ld={damaged}", "--eval-split", "train")
+    assert "2 of 2 at once" in output
+    assert line.startswith(f"error: {shard}") or str(shard) in line, line
 
 
 def _training_at_once(
