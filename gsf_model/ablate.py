@@ -262,15 +262,7 @@ def run_sweep(
         log(f"warning: {sweep.source}: {problem}; its gaps are not the sensors' alone")
     chosen = tuple(seeds) if seeds else (configs[sweep.runs[0].name].train.seed,)
     if not finished_only:
-        # and every run's dataset opens and holds the splits it needs, so a wrong path or a
-        # missing split fails before hours of the other runs
-        opened = {
-            name: Dataset.open(paths[name]) for name in sorted({r.dataset for r in sweep.runs})
-        }
-        for run in sweep.runs:
-            check_training_inputs(
-                configs[run.name].train, opened[run.dataset], world=1, predict=True
-            )
+        _check_inputs(sweep, configs, paths)
 
     def task(run: SweepRun, seed: int) -> TrainTask:
         config = configs[run.name].with_train(seed=seed)
@@ -283,7 +275,8 @@ def run_sweep(
         # every unfinished run of every seed first, the earlier seeds' first
         every = [task(r, s) for s in chosen for r in sweep.runs]
         todo = [t for t in every if not is_finished(t.run_dir, max_steps)]
-        trained = {t.run_dir for t in train_tasks(todo, jobs, progress=progress, log=log)}
+        train_tasks(todo, jobs, progress=progress, log=log)
+        trained = {t.run_dir for t in todo}
     else:
         trained = set()
     compared: dict[int, list[ComparedRun]] = {}
@@ -316,6 +309,16 @@ def run_sweep(
         )
     write_sweep_report(sweep, compared, configs, out / COMPARE_DIR, unequal, left_out)
     return compared
+
+
+def _check_inputs(
+    sweep: Sweep, configs: Mapping[str, ModelConfig], paths: Mapping[str, str]
+) -> None:
+    """Open every run's dataset and check it holds the splits the run needs, so a wrong path
+    or a missing split fails before hours of the other runs (GsfError naming it)."""
+    opened = {name: Dataset.open(paths[name]) for name in sorted({r.dataset for r in sweep.runs})}
+    for run in sweep.runs:
+        check_training_inputs(configs[run.name].train, opened[run.dataset], world=1, predict=True)
 
 
 def _label(run_dir: Path, name: str) -> None:

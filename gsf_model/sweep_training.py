@@ -70,9 +70,8 @@ def train_tasks(
     *,
     progress: bool = True,
     log: Callable[[str], None] = print,
-) -> list[TrainTask]:
-    """Train every task, `jobs` at a time in the order given (1: here, one after another);
-    returns the tasks trained.
+) -> None:
+    """Train every task, `jobs` at a time in the order given (1: here, one after another).
 
     With jobs > 1 each task trains in a spawned process of its own, its progress bars as
     plain lines labelled with the run and seed; the first failure stops the running ones (as
@@ -84,7 +83,7 @@ def train_tasks(
         for task in tasks:
             log(f"{task.label()}: training {task.config_name} on {task.data}")
             train_task(task, progress)
-        return list(tasks)
+        return
     context = multiprocessing.get_context("spawn")
     waiting = list(tasks)
     running: dict[int, _Running] = {}
@@ -117,12 +116,13 @@ def train_tasks(
                 log(f"{ended.task.label()}: trained")
     finally:
         _stop(list(running.values()))
-    return list(tasks)
 
 
 _PENDING, _NOTHING = "pending", "nothing"
 # how long a stopped run may take to write its run.json before it is killed
 _STOP_GRACE_S = 30.0
+# how often a run's process checks that its sweep is still there
+_PARENT_POLL_S = 2.0
 
 
 @dataclass
@@ -237,9 +237,6 @@ def _watch_parent(parent: int) -> None:
     while os.getppid() == parent:
         time.sleep(_PARENT_POLL_S)
     os.kill(os.getpid(), signal.SIGTERM)
-
-
-_PARENT_POLL_S = 2.0
 
 
 def _picklable(error: BaseException) -> BaseException:

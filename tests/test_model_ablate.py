@@ -68,6 +68,13 @@ def datasets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"hd": root / "hd", "ld": root / "ld"}
 
 
+def _sweep_file(tmp_path: Path) -> Path:
+    """SWEEP written to a file in `tmp_path`."""
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP)
+    return sweep
+
+
 def _ablate(
     sweep: Path, out: Path, data: dict[str, Path], steps: int = 1, extra: tuple[str, ...] = ()
 ) -> str:
@@ -83,8 +90,7 @@ def _ablate(
 def test_sweep_trains_evaluates_compares_and_skips(
     datasets: dict[str, Path], tmp_path: Path
 ) -> None:
-    sweep = tmp_path / "sweep.toml"
-    sweep.write_text(SWEEP)
+    sweep = _sweep_file(tmp_path)
     out = tmp_path / "runs"
     _ablate(sweep, out, datasets, extra=("--seeds", "0,1"))
     names = ["hd", "ld_lidar_tiny-ld"]
@@ -148,8 +154,7 @@ def test_sweep_trains_evaluates_compares_and_skips(
 def test_finished_only_compares_what_is_finished_and_trains_nothing(
     datasets: dict[str, Path], tmp_path: Path
 ) -> None:
-    sweep = tmp_path / "sweep.toml"
-    sweep.write_text(SWEEP)
+    sweep = _sweep_file(tmp_path)
     out = tmp_path / "runs"
     # nothing finished yet: one error line naming the option, and nothing trained
     result = CliRunner().invoke(main, ["ablate", str(sweep), "--out", str(out), "--finished-only"])
@@ -191,8 +196,7 @@ def test_jobs_train_runs_at_once_with_the_serial_results(
 ) -> None:
     import pyarrow.parquet as pq
 
-    sweep = tmp_path / "sweep.toml"
-    sweep.write_text(SWEEP)
+    sweep = _sweep_file(tmp_path)
     serial, parallel = tmp_path / "serial", tmp_path / "parallel"
     _ablate(sweep, serial, datasets)
     log = _ablate(sweep, parallel, datasets, extra=("--seeds", "0,1", "--jobs", "2"))
@@ -216,8 +220,7 @@ def test_jobs_train_runs_at_once_with_the_serial_results(
 def test_a_run_failing_in_its_process_is_one_error_line(
     datasets: dict[str, Path], tmp_path: Path
 ) -> None:
-    sweep = tmp_path / "sweep.toml"
-    sweep.write_text(SWEEP)
+    sweep = _sweep_file(tmp_path)
     out = tmp_path / "runs"
 
     def ablate(*extra: str) -> tuple[list[str], str]:
@@ -250,8 +253,7 @@ def _training_at_once(
 ) -> tuple[subprocess.Popen[str], list[int], list[Path]]:
     """`gsf-model ablate --jobs 2` as a process, returned once both of its runs are training
     (far from done): the sweep, its two training processes' pids and their run folders."""
-    sweep = tmp_path / "sweep.toml"
-    sweep.write_text(SWEEP)
+    sweep = _sweep_file(tmp_path)
     out = tmp_path / "runs"
     program = Path(sys.executable).parent / "gsf-model"
     args = [str(program), "ablate", str(sweep), "--out", str(out), "--eval-split", "train"]
