@@ -10,7 +10,8 @@ torch thread (as `train.threads` sets): panoramic frames, or stereo ones at 576 
   encoder Grid onto the backbone lattice (today a lattice of the same extent is a bilinear
   resize), the PointNet encoder's scatter pooling over every point slot (today segment
   reductions over the real points), torch's own backward of the Raycast's bilinear gather
-  and the stereo cost volume channels-first with a grid_sample plane sweep;
+  the stereo cost volume channels-first with a grid_sample plane sweep and SSIM's window
+  means by avg_pool2d;
 - `channels_last`: every 4-D parameter and activation in channels-last memory format;
 - `compile`: `torch.compile` of the backbone and the heads (inductor, CPU; the first step
   pays the compilation, reported apart).
@@ -139,7 +140,8 @@ def bench(config: str, variants: list[str], data: Path, steps: int, record: Reco
         if variant == "before":
             what = f"{config}, training {step_of}"
             reference = (
-                "the code before (channels-first cost volume, grid_sample plane sweep)"
+                "the code before (channels-first cost volume, grid_sample plane sweep, "
+                "avg_pool2d SSIM)"
                 if config.startswith("stereo_")
                 else "the code before (grid_sample warp, scatter pooling, embedding_bag backward)"
             )

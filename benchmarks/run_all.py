@@ -101,7 +101,10 @@ BENCHMARKS = (
         "bench_train",
         "bench_train.py",
         "a training step vs the code before",
-        ("--configs", "hd_lidar_tiny,hd_lidar_vision_tiny,stereo_cv_supervised_tiny"),
+        (
+            "--configs",
+            "hd_lidar_tiny,hd_lidar_vision_tiny,stereo_cv_supervised_tiny,stereo_cv_unsupervised_tiny",
+        ),
     ),
     Benchmark(
         "bench_cost_volume",

@@ -10,7 +10,9 @@
   `raycast.WeightedGather`, which reads each feature row as a bag of its entries);
 - the stereo cost volume built channels-first and aggregated so (today channels-last on the
   CPU, `hourglass.conv3d_layout` / `conv3d_cat`), its right view warped to every plane by
-  grid_sample (today one sub-pixel shift a plane, `stereo_warp.sweep_right_to_left`).
+  grid_sample (today one sub-pixel shift a plane, `stereo_warp.sweep_right_to_left`);
+- SSIM's 3x3 window means by avg_pool2d (today three shifted views a dimension,
+  `losses.depth.window_mean_3x3`), in the unsupervised stereo loss.
 
 The same weights give the same model either way (bench_train.py compares the losses).
 """
@@ -32,6 +34,7 @@ warp_module = importlib.import_module("gsf_model.primitives.space_warp")
 raycast_module = importlib.import_module("gsf_model.encoders.raycast")
 hourglass_module = importlib.import_module("gsf_model.encoders.hourglass")
 cost_volume_module = importlib.import_module("gsf_model.encoders.stereo_cost_volume")
+depth_loss_module = importlib.import_module("gsf_model.losses.depth")
 
 
 def _grid_sample_sweep(right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
@@ -82,12 +85,14 @@ def before() -> Iterator[None]:
     gather = raycast_module.weighted_gather
     layout, cat = hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat
     sweep = cost_volume_module.sweep_right_to_left
+    window_mean = depth_loss_module.window_mean_3x3
     warp_module._resize_axes = lambda *args: None
     PointNetEncoder.forward = _pointnet_forward  # type: ignore[method-assign]
     raycast_module.weighted_gather = _embedding_bag_gather
     hourglass_module.conv3d_layout = lambda volume: volume
     cost_volume_module.conv3d_cat = lambda parts: torch.cat(parts, 1)
     cost_volume_module.sweep_right_to_left = _grid_sample_sweep
+    depth_loss_module.window_mean_3x3 = lambda x: F.avg_pool2d(x, 3, 1)
     try:
         yield
     finally:
@@ -96,3 +101,4 @@ def before() -> Iterator[None]:
         raycast_module.weighted_gather = gather
         hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat = layout, cat
         cost_volume_module.sweep_right_to_left = sweep
+        depth_loss_module.window_mean_3x3 = window_mean

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from vision_fixtures import stereo_dataset  # noqa: F401 (fixture)
 
 from gsf_data.store.dataset import Dataset
@@ -21,7 +22,12 @@ from gsf_model.encoders.stereo_warp import (
     sweep_right_to_left,
     warp_right_to_left,
 )
-from gsf_model.losses.depth import photometric_loss, ssim, supervised_depth_loss
+from gsf_model.losses.depth import (
+    photometric_loss,
+    ssim,
+    supervised_depth_loss,
+    window_mean_3x3,
+)
 from gsf_model.primitives.space import CartesianSpace
 from gsf_model.sweep_parity import SweepEntry, image_featurizers, parity_problems
 
@@ -74,6 +80,18 @@ def test_photometric_loss_is_zero_for_a_perfect_warp() -> None:
     assert photometric_loss(left, reconstruction, mask).item() == pytest.approx(0.0, abs=1e-6)
     assert photometric_loss(left, torch.rand_like(left), mask).item() > 0.05
     torch.testing.assert_close(ssim(left, left), torch.ones_like(left))
+
+
+def test_window_mean_is_avg_pool_forward_and_backward() -> None:
+    torch.manual_seed(0)
+    image = torch.rand(2, 3, 9, 14, dtype=torch.float64, requires_grad=True)
+    weights = torch.rand(2, 3, 7, 12, dtype=torch.float64)
+    ours = window_mean_3x3(image)
+    (grad_ours,) = torch.autograd.grad((ours * weights).sum(), image)
+    pooled = F.avg_pool2d(image, 3, 1)
+    (grad_pooled,) = torch.autograd.grad((pooled * weights).sum(), image)
+    torch.testing.assert_close(ours, pooled)
+    torch.testing.assert_close(grad_ours, grad_pooled)
 
 
 def test_supervised_depth_loss() -> None:
