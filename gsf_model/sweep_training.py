@@ -12,6 +12,7 @@ their last checkpoint on a rerun) and its error is raised here, as it would be i
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import pickle
@@ -215,12 +216,19 @@ def _train_in_process(task: TrainTask, progress: bool, send: Connection, parent:
     try:
         train_task(task, progress)
     except BaseException as e:  # the parent raises it, whatever it was
-        send.send((_picklable(e), traceback.format_exc()))
+        _report(send, (_picklable(e), traceback.format_exc()))
         raise SystemExit(1) from None
     else:
-        send.send(None)
+        _report(send, None)
     finally:
         send.close()
+
+
+def _report(send: Connection, result: tuple[BaseException, str] | None) -> None:
+    """Send the result to the sweep; none is left to read it when the sweep has gone (killed
+    with its process group), and the run directory already says how the run ended."""
+    with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+        send.send(result)
 
 
 def _interrupt(signum: int, frame: object) -> None:

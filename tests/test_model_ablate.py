@@ -320,8 +320,12 @@ def test_runs_stop_themselves_when_their_sweep_is_killed(
     sweep, pids, runs = _training_at_once(datasets, tmp_path)
     sweep.kill()  # SIGKILL: the sweep's own cleanup never runs
     sweep.wait()
-    # each run sees its parent gone, stops as an interrupt would and leaves no process behind
+    # each run sees its parent gone, stops as an interrupt would and leaves no process behind,
+    # and says nothing of the result it could not send (no traceback of a broken pipe)
     assert all(_ended(pid, 60) for pid in pids)
+    assert sweep.stdout is not None
+    rest = sweep.stdout.read()
+    assert "Traceback" not in rest and "BrokenPipe" not in rest, rest
     for run in runs:
         info = json.loads((run / "run.json").read_text())
         assert info["status"] == "stopped" and info["step"] < 3000
