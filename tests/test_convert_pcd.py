@@ -241,3 +241,56 @@ def test_a_sensor_file_for_other_inputs_is_refused(tmp_path: Path) -> None:
         tmp_path / "o",
     )
     assert code != 0 and "--sensor-file:" in out
+
+
+def test_nuscenes_pcd_bin_by_its_name_and_a_wrong_record_refused(tmp_path: Path) -> None:
+    """A `*.pcd.bin` reads as nuScenes' 5-float records by default: the shared keyframe's
+    points and rings as stored. The same bytes named `.bin` (KITTI's 4 floats by default)
+    divide into 16-byte records too, but would be every point's fields shifted into the
+    next: refused in one line naming the record that reads as a scan."""
+    source = next(real_file("nuscenes").glob("*LIDAR_TOP*.pcd.bin"))
+    records = np.fromfile(source, "<f4").reshape(-1, 5)
+    folder = tmp_path / "nuscenes"
+    folder.mkdir()
+    (folder / source.name).symlink_to(source)
+    ds, output = convert(folder, "--out", tmp_path / "ds")
+    assert "32 rings from the laser numbers" in output
+    scan = ds.frame(0).lidar["lidar"]
+    assert len(scan) == len(records) == 34_688
+    np.testing.assert_array_equal(np.column_stack([scan.x, scan.y, scan.z]), records[:, :3])
+    np.testing.assert_array_equal(scan.intensity, records[:, 3])
+    np.testing.assert_array_equal(scan.ring, records[:, 4].astype(np.int16))
+
+    renamed = tmp_path / "renamed"
+    renamed.mkdir()
+    (renamed / "000000.bin").symlink_to(source)
+    code, out = cli("convert", renamed, "--out", tmp_path / "wrong")
+    assert code != 0 and out.startswith("error:") and "Traceback" not in out
+    assert "000000.bin" in out and "16-byte records" in out and "records of 5 float32" in out
+    assert "bin_fields" in out and not (tmp_path / "wrong").exists()
+
+
+def test_a_bin_record_that_does_not_fit_names_the_one_that_does(tmp_path: Path) -> None:
+    """KITTI's 4-float scan given 5 fields (its size does not divide), and 3-float x, y, z
+    records given KITTI's 4 (it divides): each refused, naming the record length that reads
+    as a scan; an x, y, z cloud in no order has no such length, and its record is trusted."""
+    kitti = tmp_path / "kitti"
+    kitti.mkdir()
+    (kitti / "000000.bin").symlink_to(real_file("kitti/training/velodyne/000000.bin"))
+    (kitti / "sensor.toml").write_text('bin_fields = ["x", "y", "z", "intensity", "ring"]\n')
+    code, out = cli("convert", kitti, "--out", tmp_path / "k")
+    assert code != 0 and "records of 4 float32 (KITTI's .bin" in out, out
+
+    xyz = tmp_path / "xyz"
+    xyz.mkdir()
+    points = spinning_scan(np.linspace(-15, 15, 16)).astype(np.float32)
+    points.tofile(xyz / "scan.bin")  # 14,400 points: 43,200 floats, also 10,800 records of 4
+    code, out = cli("convert", xyz, "--out", tmp_path / "x")
+    assert code != 0 and "records of 3 float32;" in out, out
+
+    shuffled = tmp_path / "shuffled"
+    shuffled.mkdir()
+    np.random.default_rng(0).permutation(points).tofile(shuffled / "scan.bin")
+    (shuffled / "sensor.toml").write_text('bin_fields = ["x", "y", "z"]\n')
+    ds, _ = convert(shuffled, "--out", tmp_path / "s")
+    assert len(ds.frame(0).lidar["lidar"]) == len(points)

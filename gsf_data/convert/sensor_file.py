@@ -12,7 +12,9 @@ A TOML file (`sensor.toml` beside the scans, or `convert --sensor-file`), every 
                                      # degrees, and optionally the laser id of each row
     timestamps = "name_ns"           # name_ns | name_us | name_ms | name_s | interval | auto
     frame_interval_ms = 100          # for timestamps = "interval" (frame i at i * interval)
-    bin_fields = ["x", "y", "z", "intensity"]  # float32 fields of a .bin record (KITTI's)
+    bin_fields = ["x", "y", "z", "intensity"]  # float32 fields of a .bin record (default:
+                                     # nuScenes' x, y, z, intensity, ring for *.pcd.bin,
+                                     # KITTI's x, y, z, intensity for other .bin)
     split = "train"
 
 Without a file the sensor is "lidar" at the ego origin, its units read off the intensity
@@ -44,6 +46,7 @@ else:  # pragma: no cover - Python 3.10
 SENSOR_FILE = "sensor.toml"
 TIMESTAMP_RULES = ("auto", "name_ns", "name_us", "name_ms", "name_s", "interval")
 KITTI_BIN_FIELDS = ("x", "y", "z", "intensity")
+NUSCENES_BIN_FIELDS = ("x", "y", "z", "intensity", "ring")  # nuScenes' and Lyft's *.pcd.bin
 _KEYS = {
     "name",
     "model",
@@ -92,13 +95,20 @@ class SensorFile:
     beam_table: BeamTable | None = None
     timestamps: str = "auto"
     frame_interval_ms: float = 100.0
-    bin_fields: tuple[str, ...] = KITTI_BIN_FIELDS
+    bin_fields: tuple[str, ...] | None = None
     split: str | None = None
     source: str | None = field(default=None, compare=False)
 
     def pose(self) -> np.ndarray:
         """(4, 4) ego_from_sensor."""
         return np.array(self.ego_from_sensor, dtype=np.float64)
+
+    def fields_of_bin(self, path: Path) -> tuple[str, ...]:
+        """The float32 fields of a `.bin` record at `path`: the file's bin_fields, else by
+        the name's convention (`*.pcd.bin` nuScenes', other `.bin` KITTI's)."""
+        if self.bin_fields is not None:
+            return self.bin_fields
+        return NUSCENES_BIN_FIELDS if path.name.lower().endswith(".pcd.bin") else KITTI_BIN_FIELDS
 
     def fingerprint(self) -> str:
         """Canonical JSON of everything that shapes the output (the beam table's values, not
@@ -242,8 +252,10 @@ def _pose(data: dict[str, Any], where: str) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in row) for row in matrix)
 
 
-def _bin_fields(data: dict[str, Any], where: str) -> tuple[str, ...]:
-    value = data.get("bin_fields", list(KITTI_BIN_FIELDS))
+def _bin_fields(data: dict[str, Any], where: str) -> tuple[str, ...] | None:
+    if "bin_fields" not in data:
+        return None
+    value = data["bin_fields"]
     if (
         not isinstance(value, list)
         or not all(isinstance(v, str) and v for v in value)

@@ -140,8 +140,9 @@ def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str
 def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
     """The finite points of one .pcd or .bin file, in the sensor frame."""
     if path.suffix.lower() == ".bin":
-        records = read_bin(path, sensor.bin_fields)
-        fields = {name: records[:, i].copy() for i, name in enumerate(sensor.bin_fields)}
+        names = sensor.fields_of_bin(path)
+        records = read_bin(path, names)
+        fields = {name: records[:, i].copy() for i, name in enumerate(names)}
         viewpoint, width, height = None, 0, 1
     else:
         cloud = read_pcd(path)
