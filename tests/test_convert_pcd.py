@@ -150,12 +150,14 @@ def test_bin_records_with_a_sensor_file(tmp_path: Path) -> None:
 
 
 def test_organised_cloud_rows_are_rings(tmp_path: Path) -> None:
-    """An organised PCD (HEIGHT 8 rows, top row first as Ouster writes), NaN for no return:
-    rows become rings from the lowest, columns azimuth_idx, NaN points dropped and counted;
-    a uint32 per-point time in ns is kept as time_offset_ns."""
+    """An organised PCD (HEIGHT 8 rows, top row first as Ouster writes), NaN or x = y = z = 0
+    (Ouster's driver) for no return: rows become rings from the lowest, columns azimuth_idx,
+    the points without a return dropped and counted; a uint32 per-point time in ns is kept as
+    time_offset_ns."""
     beams = np.linspace(10, -10, 8)  # row 0 is the top beam
     points = spinning_scan(beams, columns=256).astype(np.float32)
     points[5] = np.nan
+    points[700:900] = 0.0
     t = np.tile(np.arange(256, dtype=np.uint32) * 390_625, 8)  # 100 ms over a turn
     header = (
         "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z t\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\n"
@@ -164,14 +166,41 @@ def test_organised_cloud_rows_are_rings(tmp_path: Path) -> None:
     record = np.zeros(2048, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("t", "<u4")])
     record["x"], record["y"], record["z"], record["t"] = *points.T, t
     (tmp_path / "os.pcd").write_bytes(header.encode() + record.tobytes())
-    ds, _ = convert(tmp_path / "os.pcd", "--out", tmp_path / "ds")
+    ds, output = convert(tmp_path / "os.pcd", "--out", tmp_path / "ds")
+    assert "201 points dropped (NaN/inf, or x = y = z = 0: no return)" in output
     scan = ds.frame(0).lidar["lidar"]
-    assert len(scan) == 2047 and scan.num_invalid_dropped == 1
+    assert len(scan) == 1847 and scan.num_invalid_dropped == 201
     keep = np.ones(2048, bool)
     keep[5] = False
+    keep[700:900] = False
     np.testing.assert_array_equal(scan.ring, (7 - np.repeat(np.arange(8), 256))[keep])
     np.testing.assert_array_equal(scan.azimuth_idx, np.tile(np.arange(256), 8)[keep])
     np.testing.assert_array_equal(scan.time_offset_ns, t[keep].astype(np.int32))
+
+
+def test_organised_cloud_with_a_ring_field_keeps_its_columns(tmp_path: Path) -> None:
+    """Ouster's organised PCD with its ring field (uint16, 0 at the top beam) and x = y = z = 0
+    for no return: rings from the field, ring 0 lowest; columns are azimuth_idx all the same."""
+    beams = np.linspace(10, -10, 8)  # row 0 is the top beam, ring 0 in the driver's numbering
+    points = spinning_scan(beams, columns=256).astype(np.float32)
+    points[300:340] = 0.0
+    header = (
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity ring\nSIZE 4 4 4 4 2\n"
+        "TYPE F F F F U\nCOUNT 1 1 1 1 1\nWIDTH 256\nHEIGHT 8\nVIEWPOINT 0 0 0 1 0 0 0\n"
+        "POINTS 2048\nDATA binary\n"
+    )
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("ring", "<u2")]
+    record = np.zeros(2048, dtype=fields)
+    record["x"], record["y"], record["z"] = points.T
+    record["intensity"], record["ring"] = 20.0, np.repeat(np.arange(8), 256)
+    (tmp_path / "os.pcd").write_bytes(header.encode() + record.tobytes())
+    ds, _ = convert(tmp_path / "os.pcd", "--out", tmp_path / "ds")
+    scan = ds.frame(0).lidar["lidar"]
+    keep = np.ones(2048, bool)
+    keep[300:340] = False
+    assert len(scan) == 2008 and scan.num_invalid_dropped == 40
+    np.testing.assert_array_equal(scan.ring, (7 - np.repeat(np.arange(8), 256))[keep])
+    np.testing.assert_array_equal(scan.azimuth_idx, np.tile(np.arange(256), 8)[keep])
 
 
 def test_a_cloud_not_from_a_spinning_lidar_keeps_no_rings(tmp_path: Path) -> None:

@@ -72,6 +72,10 @@ def clouds(draw):
         axis: np.array(draw(st.lists(coordinates, min_size=n, max_size=n)), dtype=np.float32)
         for axis in "xyz"
     }
+    # no-return marks: points at exactly x = y = z = 0, dropped and counted too
+    for i in draw(st.lists(st.integers(0, n - 1), max_size=n)) if n else []:
+        for axis in "xyz":
+            values[axis][i] = 0.0
     intensity = coordinates if dict(layout)["intensity"] == 7 else st.integers(0, 255)
     values["intensity"] = np.array(draw(st.lists(intensity, min_size=n, max_size=n)))
     values["ring"] = np.array(draw(st.lists(st.integers(0, 127), min_size=n, max_size=n)))
@@ -92,6 +96,7 @@ def test_decode_any_layout(case):
     n = message.height * message.width
     intensity = values["intensity"].astype(np.float32)
     keep = np.isfinite(intensity) & np.logical_and.reduce([np.isfinite(values[a]) for a in "xyz"])
+    keep &= np.logical_or.reduce([values[a] != 0 for a in "xyz"])
     assert cloud.dropped == n - keep.sum()
     assert cloud.xyz.dtype == np.float32 and cloud.xyz.shape == (keep.sum(), 3)
     for i, axis in enumerate("xyz"):
@@ -122,9 +127,9 @@ def test_pcl_padded_velodyne_layout():
         {a: np.arange(3, dtype=np.float32) + k for k, a in enumerate("xyz")},
     )
     assert msg.point_step == 12
-    big = _message(layout, 1, 3, True, 4, 0, {a: np.arange(3, dtype=np.float32) for a in "xyz"})
+    big = _message(layout, 1, 3, True, 4, 0, {a: np.arange(1, 4, dtype=np.float32) for a in "xyz"})
     assert big.point_step == 16
-    np.testing.assert_array_equal(decode_cloud(big, "t").xyz[:, 0], [0, 1, 2])
+    np.testing.assert_array_equal(decode_cloud(big, "t").xyz[:, 0], [1, 2, 3])
     assert decode_cloud(msg, "t").intensity is None
 
 

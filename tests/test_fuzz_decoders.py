@@ -161,7 +161,8 @@ def _check_cloud(m, cloud) -> None:
             values = [np.float32(p[a]) for a in "xyz"]
             if intensity:
                 values.append(np.float32(p[intensity]))
-        if all(np.isfinite(v) for v in values):
+        no_return = all(v == 0 for v in values[:3])  # the organised clouds' mark
+        if all(np.isfinite(v) for v in values) and not no_return:
             expected.append((values, p.get(ring)))
     assert len(cloud) == len(expected) and cloud.dropped == m.height * m.width - len(expected)
     for i, (values, ring_value) in enumerate(expected):

@@ -114,7 +114,7 @@ def convert_command(
                 f"{k} {v}" for k, v in sorted(r.misses.items())
             )
         if r.invalid_points:
-            line += f"; {r.invalid_points} NaN/inf points dropped"
+            line += f"; {r.invalid_points} points dropped (NaN/inf, or x = y = z = 0: no return)"
         if r.labels_without_frame:
             line += f"; {r.labels_without_frame} labelled frames beyond the log's frames"
         if r.identity_poses:

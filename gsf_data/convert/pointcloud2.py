@@ -342,9 +342,11 @@ def _native_int(points: np.ndarray, name: str | None) -> np.ndarray | None:
 
 
 def _finite(columns: Sequence[np.ndarray], with_intensity: bool) -> np.ndarray:
-    """(N,) bool: x, y, z (and intensity) all finite."""
+    """(N,) bool: x, y, z (and intensity) all finite, and x, y, z not all 0 (no return): the
+    points `_gather_finite` keeps."""
     used = columns if with_intensity else columns[:3]
     finite: np.ndarray = np.logical_and.reduce([np.isfinite(v) for v in used])
+    finite &= (columns[0] != 0) | (columns[1] != 0) | (columns[2] != 0)
     return finite
 
 
@@ -363,7 +365,8 @@ def _gather_finite(
     ring_out: npt.NDArray[np.int16],
     azimuth_out: npt.NDArray[np.int32],
 ) -> tuple[int, int, int, int, int]:  # pragma: no cover (numba)
-    """Copy the points whose x, y, z (and intensity) are finite, in order, from the payload's
+    """Copy the points whose x, y, z (and intensity) are finite and that are not the
+    no-return marker (x = y = z = 0, `lidar_scan.no_return`), in order, from the payload's
     strided fields into out[0:4, :kept] (float32) and ring_out / azimuth_out[:kept] (cast to
     int16 / int32 as numpy's astype casts); returns kept and the lowest and highest ring and
     azimuth of all points (empty ranges, low > high, for absent fields), so the casts' range
@@ -380,7 +383,8 @@ def _gather_finite(
             azimuth_lo, azimuth_hi = min(azimuth_lo, q), max(azimuth_hi, q)
         a, b, c = x[i], y[i], z[i]
         d = intensity[i] if with_intensity else np.float32(0.0)
-        if np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d):
+        finite = np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d)
+        if finite and not (a == 0 and b == 0 and c == 0):
             out[0, kept] = a
             out[1, kept] = b
             out[2, kept] = c

@@ -9,6 +9,14 @@ import numpy as np
 from gsf_data.store.array_fields import checked_array, same_length
 
 
+def no_return(xyz: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points of (N, 3) sensor-frame xyz at exactly the origin, which is no
+    measurement (a LiDAR has a minimum range) but the drivers' mark of a beam without a return
+    in organised clouds (Ouster's, Velodyne's with organize_cloud, many PCD exporters)."""
+    marked: np.ndarray = (xyz[:, 0] == 0) & (xyz[:, 1] == 0) & (xyz[:, 2] == 0)
+    return marked
+
+
 @dataclass(frozen=True, eq=False)
 class LidarScan:
     """One LiDAR sweep in the sensor frame.
@@ -16,7 +24,8 @@ class LidarScan:
     x, y, z: (N,) float32 metres, sensor frame; intensity: (N,) float32 (sensor units).
     ring: (N,) int16 beam index, 0 = lowest elevation, or None where unknown.
     azimuth_idx: (N,) int32 azimuth column index, or None where unknown.
-    timestamp_ns: int64 ns; num_invalid_dropped: points dropped for NaN/inf coordinates.
+    timestamp_ns: int64 ns; num_invalid_dropped: points dropped by the source as invalid (a NaN
+    or inf coordinate or intensity, or the no-return mark x = y = z = 0).
     time_offset_ns: (N,) int32 ns at which each point was measured after timestamp_ns (a
     spinning LiDAR's sweep takes ~100 ms), or None where the source does not say.
     """
@@ -66,17 +75,18 @@ class LidarScan:
         azimuth_idx: np.ndarray | None = None,
         time_offset_ns: np.ndarray | None = None,
     ) -> LidarScan:
-        """Build a scan from (N, 3) sensor-frame points, dropping and counting non-finite ones.
+        """Build a scan from (N, 3) sensor-frame points, dropping and counting invalid ones.
 
         xyz: (N, 3) metres in the sensor frame; intensity: (N,); ring, azimuth_idx,
         time_offset_ns: (N,) or None.
-        A point is dropped when any of x, y, z or intensity is NaN or inf.
+        A point is dropped when any of x, y, z or intensity is NaN or inf, or when x, y and z
+        are all 0 (`no_return`).
         """
         xyz = np.asarray(xyz)
         if xyz.ndim != 2 or xyz.shape[1] != 3:
             raise ValueError(f"LidarScan.from_points: xyz must be (N, 3), got {xyz.shape}")
         intensity = checked_array(intensity, np.float32, "LidarScan.from_points intensity")
-        finite = np.isfinite(xyz).all(axis=1) & np.isfinite(intensity)
+        finite = np.isfinite(xyz).all(axis=1) & np.isfinite(intensity) & ~no_return(xyz)
         dropped = int(len(finite) - np.count_nonzero(finite))
         # a slice keeps views on the caller's arrays where nothing is dropped
         keep: np.ndarray | slice = finite if dropped else slice(None)

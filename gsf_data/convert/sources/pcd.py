@@ -9,8 +9,8 @@ sensor frame by its inverse. Rings, 0 at the lowest beam:
 
 - a laser field: renumbered by elevation (a factory table's laser ids where the sensor file
   gives one, else the lasers' measured elevations, learnt on the log's first scan);
-- an organised cloud (HEIGHT > 1) without one: its rows, ordered the same way, and its
-  columns as azimuth_idx;
+- an organised cloud (HEIGHT > 1) without one: its rows, ordered the same way (an
+  organised cloud's columns are its azimuth_idx, with a laser field or without);
 - neither: recovered from the points (`lidar.ring_recovery`), through the beam table where
   one is given, else from the first scan's elevations; the beams found in the first scan
   (`lidar.ring_model`) then give the log's later scans their rings. A cloud that is not a
@@ -51,7 +51,7 @@ from gsf_data.lidar.point_times import sweep_time_offsets
 from gsf_data.lidar.ring_model import RingModel
 from gsf_data.lidar.ring_recovery import NotSpinningLidarError, RingRecovery, recover_rings
 from gsf_data.store.frame import Frame
-from gsf_data.store.lidar_scan import LidarScan
+from gsf_data.store.lidar_scan import LidarScan, no_return
 from gsf_data.store.sensor_calibration import SensorCalibration
 
 SCAN_SUFFIXES = (".pcd", ".bin")
@@ -61,10 +61,11 @@ _NAME_UNITS_NS = {"name_ns": 1, "name_us": 1_000, "name_ms": 1_000_000, "name_s"
 
 @dataclass(frozen=True, eq=False)
 class ScanPoints:
-    """One file's finite points in the sensor frame: xyz (N, 3) float64 metres; intensity
+    """One file's valid points in the sensor frame: xyz (N, 3) float64 metres; intensity
     (N,) float32 (zeros without a field); laser (N,) int64 or None; row, column (N,) int64
     of an organised cloud or None; times (N,) the time field or None; dropped: points left
-    out as NaN/inf; intensity_units by the field's type; intensity_field: its name or None."""
+    out as NaN/inf or no return (x = y = z = 0); intensity_units by the field's type;
+    intensity_field: its name or None."""
 
     xyz: np.ndarray
     intensity: np.ndarray
@@ -138,7 +139,8 @@ def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str
 
 
 def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
-    """The finite points of one .pcd or .bin file, in the sensor frame."""
+    """The valid points of one .pcd or .bin file (finite, not the no-return mark), in the
+    sensor frame."""
     if path.suffix.lower() == ".bin":
         names = sensor.fields_of_bin(path)
         records = read_bin(path, names)
@@ -164,8 +166,9 @@ def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
         if intensity_name
         else np.zeros(len(xyz), np.float32)
     )
-    finite = np.isfinite(xyz).all(axis=1) & np.isfinite(intensity)
-    organised = height > 1 and laser_name is None
+    # as read, before VIEWPOINT: a driver marks a beam without a return x = y = z = 0
+    finite = np.isfinite(xyz).all(axis=1) & np.isfinite(intensity) & ~no_return(xyz)
+    organised = height > 1
     index = np.flatnonzero(finite)
     if viewpoint is not None and not np.allclose(viewpoint, [0, 0, 0, 1, 0, 0, 0]):
         sensor_in_cloud = np.eye(4)
@@ -189,7 +192,7 @@ def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
         xyz=xyz[index],
         intensity=intensity[index],
         laser=laser,
-        row=index // width if organised else None,
+        row=index // width if organised and laser_name is None else None,
         column=index % width if organised else None,
         times=None if time_name is None else fields[time_name][index],
         dropped=int(len(xyz) - len(index)),
@@ -274,6 +277,7 @@ def pcd_frames(
     rings = _LogRings(sensor)
     units: str | None = sensor.intensity_units
     times_dropped = 0
+    points_dropped = 0
     no_intensity = False
     calibration: list[SensorCalibration] = []
     for frame_id, (file, stamp) in enumerate(zip(files, stamps, strict=True)):
@@ -287,6 +291,7 @@ def pcd_frames(
         no_intensity |= points.intensity_field is None
         offsets = sweep_time_offsets(points.times, stamp, points.xyz[:, 0], points.xyz[:, 1])
         times_dropped += offsets is None and points.times is not None
+        points_dropped += points.dropped
         scan = LidarScan(
             x=points.xyz[:, 0].astype(np.float32),
             y=points.xyz[:, 1].astype(np.float32),
@@ -326,6 +331,10 @@ def pcd_frames(
         )
     notes = stats.setdefault("notes", [])
     notes.append(f"{sensor.name}: {rings.note()}")
+    if points_dropped:
+        notes.append(
+            f"{sensor.name}: {points_dropped} points dropped (NaN/inf, or x = y = z = 0: no return)"
+        )
     notes.append(f"times {how}; no poses (identity world_from_ego)")
     if no_intensity:
         notes.append(f"{sensor.name}: no intensity field: intensities are 0")
