@@ -230,7 +230,7 @@ def test_sensor_file_faults_are_one_error_line(tmp_path: Path) -> None:
         'intensity_units = "percent"\n': "intensity_units = 'percent'",
         'beam_table = "missing.csv"\n': "missing.csv",
         "translation = [1, 2]\n": "translation: expected 3 numbers",
-        'timestamps = "name_ns"\n': "is not a number",
+        'timestamps = "name_ns"\n': "does not end with a number",
     }
     for i, (text, expected) in enumerate(cases.items()):
         (folder / "sensor.toml").write_text(text + 'bin_fields = ["x", "y", "z"]\n')
@@ -290,6 +290,9 @@ def test_nuscenes_pcd_bin_by_its_name_and_a_wrong_record_refused(tmp_path: Path)
     np.testing.assert_array_equal(scan.intensity, records[:, 3])
     np.testing.assert_array_equal(scan.ring, records[:, 4].astype(np.int16))
 
+    assert "times from the numbers ending the file names (us)" in output
+    assert ds.frame(0).timestamp_ns == 1532402927647951 * 1000
+
     renamed = tmp_path / "renamed"
     renamed.mkdir()
     (renamed / "000000.bin").symlink_to(source)
@@ -323,3 +326,37 @@ def test_a_bin_record_that_does_not_fit_names_the_one_that_does(tmp_path: Path) 
     (shuffled / "sensor.toml").write_text('bin_fields = ["x", "y", "z"]\n')
     ds, _ = convert(shuffled, "--out", tmp_path / "s")
     assert len(ds.frame(0).lidar["lidar"]) == len(points)
+
+
+def test_times_from_the_numbers_ending_the_file_names(tmp_path: Path) -> None:
+    """With timestamps = "auto", names ending in times since the epoch give the frames' times
+    (nuScenes' sweeps); names ending in small numbers, or in times out of order, are spaced by
+    the interval in the files' order; an explicit unit reads the numbers the names end with."""
+    scan = spinning_scan(np.linspace(-15, 15, 16)).astype(np.float32)
+
+    def folder(name: str, stems: list[str], sensor: str = "") -> Path:
+        path = tmp_path / name
+        path.mkdir()
+        for stem in stems:
+            scan.tofile(path / f"{stem}.bin")
+        (path / "sensor.toml").write_text('bin_fields = ["x", "y", "z"]\n' + sensor)
+        return path
+
+    log = "n008-2018-08-01-15-16-36-0400__LIDAR_TOP__"
+    sweeps = folder("sweeps", [f"{log}1533151603547590", f"{log}1533151603597638"])
+    ds, output = convert(sweeps, "--out", tmp_path / "a")
+    assert "from the numbers ending the file names (us)" in output
+    assert [ds.frame(i).timestamp_ns for i in range(2)] == [
+        1533151603547590_000,
+        1533151603597638_000,
+    ]
+    # scan_2 before scan_10 (natural order): small numbers are no times
+    ds, output = convert(folder("small", ["scan_10", "scan_2"]), "--out", tmp_path / "b")
+    assert "(file names are not times)" in output
+    assert [ds.frame(i).timestamp_ns for i in range(2)] == [0, 100_000_000]
+    stamped = folder("stamped", ["a_1600000000000000100", "b_1600000000000000000"])
+    ds, output = convert(stamped, "--out", tmp_path / "c")  # out of order in the files' order
+    assert "(file names are not times)" in output
+    explicit = folder("explicit", ["cam_1000", "cam_2000"], 'timestamps = "name_ms"\n')
+    ds, output = convert(explicit, "--out", tmp_path / "d")
+    assert [ds.frame(i).timestamp_ns for i in range(2)] == [1_000_000_000, 2_000_000_000]

@@ -18,8 +18,8 @@ A TOML file (`sensor.toml` beside the scans, or `convert --sensor-file`), every 
     split = "train"
 
 Without a file the sensor is "lidar" at the ego origin, its units read off the intensity
-field's type, timestamps "auto" (file names that are numbers, their unit by magnitude; else
-the interval).
+field's type, timestamps "auto" (the numbers file names end with, their unit by magnitude,
+where they are times; else the interval: `sources.pcd.timestamps_of`).
 """
 
 from __future__ import annotations

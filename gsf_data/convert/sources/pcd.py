@@ -24,6 +24,7 @@ reflectance).
 
 from __future__ import annotations
 
+import itertools
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -100,42 +101,70 @@ def natural_key(path: Path) -> tuple[Any, ...]:
 
 
 def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str]:
-    """Each file's time in ns and how it was found (for the conversion's notes)."""
+    """Each file's time in ns and how it was found (for the conversion's notes).
+
+    The time in a name is the number it ends with (`1600000000123456789.pcd`, nuScenes'
+    `n015-...__LIDAR_TOP__1532402927647951.pcd.bin`, `scan_000042.pcd`). With "auto", names
+    that are wholly numbers give times since the epoch or frame indices by their magnitude;
+    other names give times only when their numbers do (since 1973 in some unit, increasing in
+    the files' order), else the files are spaced by the interval in order."""
     rule = sensor.timestamps
     interval = round(sensor.frame_interval_ms * 1e6)
+    by_position = [i * interval for i in range(len(files))]
     if rule == "interval":
-        return [i * interval for i in range(len(files))], f"every {sensor.frame_interval_ms} ms"
-    stems = [f.stem for f in files]
-    numeric = all(re.fullmatch(r"\d+(\.\d+)?", s) for s in stems)
+        return by_position, f"every {sensor.frame_interval_ms} ms"
+    numbers = [_name_number(f) for f in files]
+    whole = all(n == _name_stem(f) for n, f in zip(numbers, files, strict=True))
     if rule == "auto":
-        if not numeric:
-            return [i * interval for i in range(len(files))], (
-                f"every {sensor.frame_interval_ms} ms (file names are not times)"
-            )
-        top = max(float(s) for s in stems)
-        # the unit that puts the largest name after 1973: ns, us, ms or s since the epoch;
-        # small numbers (000001.pcd) are frame indices
-        rule = next(
-            (
-                name
-                for name, scale in _NAME_UNITS_NS.items()
-                if _EPOCH_NS[0] <= top * scale < _EPOCH_NS[1]
-            ),
-            "index",
-        )
-        if rule == "index":
-            return [round(float(s)) * interval for s in stems], (
+        rule = _epoch_unit(numbers) or "index"
+        if rule == "index" and whole:
+            return [round(float(s)) * interval for s in numbers if s is not None], (
                 f"file names as frame indices, every {sensor.frame_interval_ms} ms"
             )
-    if not numeric:
-        bad = next(s for s in stems if not re.fullmatch(r"\d+(\.\d+)?", s))
+        if rule == "index" or (not whole and not _increasing(numbers, _NAME_UNITS_NS[rule])):
+            return by_position, f"every {sensor.frame_interval_ms} ms (file names are not times)"
+    if None in numbers:
+        bad = next(f.name for f, n in zip(files, numbers, strict=True) if n is None)
         raise ConversionError(
             f"{sensor.source or 'sensor file'}: timestamps = {sensor.timestamps!r} but file name "
-            f"{bad!r} is not a number"
+            f"{bad!r} does not end with a number"
         )
     scale = _NAME_UNITS_NS[rule]
-    stamps = [round(float(s) * scale) if "." in s else int(s) * scale for s in stems]
-    return stamps, f"from file names ({rule.removeprefix('name_')})"
+    stamps = [_ns(s, scale) for s in numbers if s is not None]
+    where = "file names" if whole else "the numbers ending the file names"
+    return stamps, f"from {where} ({rule.removeprefix('name_')})"
+
+
+def _name_stem(path: Path) -> str:
+    """The file's name without its suffix (both of nuScenes' `.pcd.bin`)."""
+    stem = path.name[: -len(path.suffix)] if path.suffix else path.name
+    return stem[:-4] if stem.lower().endswith(".pcd") else stem
+
+
+def _name_number(path: Path) -> str | None:
+    """The number the file's name ends with (digits, optionally a decimal part), or None."""
+    match = re.search(r"\d+(\.\d+)?$", _name_stem(path))
+    return match.group(0) if match else None
+
+
+def _epoch_unit(numbers: list[str | None]) -> str | None:
+    """The unit (name_ns ... name_s) that puts the largest number after 1973, or None."""
+    if None in numbers or not numbers:
+        return None
+    top = max(float(s) for s in numbers if s is not None)
+    return next(
+        (n for n, scale in _NAME_UNITS_NS.items() if _EPOCH_NS[0] <= top * scale < _EPOCH_NS[1]),
+        None,
+    )
+
+
+def _ns(number: str, scale: int) -> int:
+    return round(float(number) * scale) if "." in number else int(number) * scale
+
+
+def _increasing(numbers: list[str | None], scale: int) -> bool:
+    stamps = [_ns(s, scale) for s in numbers if s is not None]
+    return all(a < b for a, b in itertools.pairwise(stamps))
 
 
 def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
