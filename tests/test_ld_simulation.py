@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -292,8 +293,6 @@ def test_cli_errors_are_one_line(hd_dataset: Path, tmp_path: Path) -> None:
 
 
 def test_uncalibrated_step_is_estimated_on_the_source_scan(hd_frame) -> None:
-    import dataclasses
-
     from gsf_data.lidar.ld_job import _ld_calibration
 
     frame, calibration = hd_frame
@@ -305,19 +304,22 @@ def test_uncalibrated_step_is_estimated_on_the_source_scan(hd_frame) -> None:
     assert np.isclose(np.rad2deg(ld.azimuth_step), 0.4, atol=2e-3)  # k times the source's
 
 
+@pytest.mark.parametrize("width", [1800, 100_000])
 @pytest.mark.parametrize("k", [1, 2, 3, 7, 10, 16])
-def test_column_and_ring_tests_match_their_definition(k: int) -> None:
-    """The kernel's branch-free tests (column: multiply-based divisibility; ring: clamped
-    table) keep exactly the finite points with kept ring and azimuth_idx % k == phase inside
-    the sweep, for every phase, with rings and columns outside the tables and NaNs about."""
+def test_column_and_ring_tests_match_their_definition(k: int, width: int) -> None:
+    """The kernel's branch-free tests (column: multiply-based divisibility, in 32 bits up to
+    2^16 columns and 64 beyond; ring: clamped table) keep exactly the finite points with kept
+    ring and azimuth_idx % k == phase inside the sweep, for every phase, with rings and
+    columns outside the tables and NaNs about."""
     rng = np.random.default_rng(k)
     n = 5000
     ring = rng.integers(-3, 70, n).astype(np.int16)  # the table has 64 beams
-    columns = rng.integers(-20, 2000, n).astype(np.int32)  # the sweep has 1800 columns
+    columns = rng.integers(-20, width + 200, n).astype(np.int32)
     xyz = rng.uniform(-50, 50, (3, n)).astype(np.float32)
     xyz[0, rng.random(n) < 0.02] = np.nan
     scan = LidarScan(*xyz, np.ones(n, np.float32), ring, columns, 0)
     calibration = SyntheticLog(SynthSpec(logs=1, frames=1, rig="none"), 0).calibration()[0]
+    calibration = dataclasses.replace(calibration, azimuth_step=2 * np.pi / width)
     kept = select_beams(calibration.beam_elevations, num_beams=13)
     for phase in sorted({0, 1 % k, k // 2, k - 1}):
         spec = LdSpec(beams=13, azimuth_subsample=k, azimuth_phase=phase, pd_map="none")
@@ -325,7 +327,7 @@ def test_column_and_ring_tests_match_their_definition(k: int) -> None:
         expected = (
             np.isin(ring, kept)
             & (columns >= 0)
-            & (columns < 1800)
+            & (columns < width)
             & (columns % k == phase)
             & np.isfinite(xyz[0])
         )
