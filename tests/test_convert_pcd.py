@@ -320,6 +320,23 @@ def test_a_bin_record_that_does_not_fit_names_the_one_that_does(tmp_path: Path) 
     code, out = cli("convert", xyz, "--out", tmp_path / "x")
     assert code != 0 and "records of 3 float32;" in out, out
 
+    # no-return marks (x = y = z = 0) are near each other under any record: they are left out
+    marked = np.fromfile(real_file("kitti/training/velodyne/000000.bin"), "<f4").reshape(-1, 4)
+    marked[np.arange(len(marked)) % 1000 < 300] = 0.0  # 30 % of the points, in runs
+    zeros = tmp_path / "zeros"
+    zeros.mkdir()
+    marked.tofile(zeros / "000000.bin")
+    (zeros / "sensor.toml").write_text('bin_fields = ["x", "y", "z", "intensity", "ring"]\n')
+    code, out = cli("convert", zeros, "--out", tmp_path / "z")
+    assert code != 0 and "records of 4 float32 (KITTI's .bin" in out, out
+    # two points tell nothing of the record: trusted
+    tiny = tmp_path / "tiny"
+    tiny.mkdir()
+    np.array([[10, 0, 0], [0, -20, 1]], np.float32).tofile(tiny / "scan.bin")
+    (tiny / "sensor.toml").write_text('bin_fields = ["x", "y", "z"]\n')
+    ds, _ = convert(tiny, "--out", tmp_path / "t")
+    assert len(ds.frame(0).lidar["lidar"]) == 2
+
     shuffled = tmp_path / "shuffled"
     shuffled.mkdir()
     np.random.default_rng(0).permutation(points).tofile(shuffled / "scan.bin")
@@ -357,6 +374,19 @@ def test_times_from_the_numbers_ending_the_file_names(tmp_path: Path) -> None:
     stamped = folder("stamped", ["a_1600000000000000100", "b_1600000000000000000"])
     ds, output = convert(stamped, "--out", tmp_path / "c")  # out of order in the files' order
     assert "(file names are not times)" in output
+    mixed = folder("mixed", ["a_5", "b_1533151603547590"])  # one number is no time
+    ds, output = convert(mixed, "--out", tmp_path / "m")
+    assert [ds.frame(i).timestamp_ns for i in range(2)] == [0, 100_000_000]
+    # decimal seconds in order of their value: .10 s before .9 s
+    decimals = folder("decimals", ["1600000000.9", "1600000000.10"])
+    ds, output = convert(decimals, "--out", tmp_path / "s")
+    assert [ds.frame(i).timestamp_ns for i in range(2)] == [
+        1_600_000_000_100_000_000,
+        1_600_000_000_900_000_000,
+    ]
     explicit = folder("explicit", ["cam_1000", "cam_2000"], 'timestamps = "name_ms"\n')
     ds, output = convert(explicit, "--out", tmp_path / "d")
     assert [ds.frame(i).timestamp_ns for i in range(2)] == [1_000_000_000, 2_000_000_000]
+    backwards = folder("backwards", ["a_2000", "b_1000"], 'timestamps = "name_ms"\n')
+    code, out = cli("convert", backwards, "--out", tmp_path / "e")
+    assert code != 0 and "'b_1000.bin' is not later than 'a_2000.bin'" in out, out

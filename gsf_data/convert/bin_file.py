@@ -18,6 +18,8 @@ from gsf_data.convert.errors import ConversionError, CorruptInputError
 
 # how many records the layout check reads: enough for stable fractions, a fraction of a scan
 _SAMPLE_RECORDS = 16384
+# fewer points than this (no-return marks and NaN aside) tell nothing: the record is trusted
+_MIN_RECORDS = 32
 _RECORD_FLOATS = range(3, 17)  # the record lengths tried when the given one does not fit
 # a scan in firing order: this share of consecutive points lie within _NEAR_M of each other
 # (0.2-0.85 on the real KITTI, nuScenes, VLP-16/32 and XT16 scans; under 0.01 when the record
@@ -30,7 +32,7 @@ _MIN_NEAR_SHARE = 0.1
 _MIN_FIELD_CONTRAST = 0.5
 _KNOWN_LAYOUTS = {
     4: "KITTI's .bin: x, y, z, reflectance",
-    5: "nuScenes' and Lyft's .pcd.bin: x, y, z, intensity, ring",
+    5: "nuScenes' .pcd.bin and Lyft's .bin: x, y, z, intensity, ring",
 }
 
 
@@ -69,15 +71,20 @@ def read_bin(path: Path, names: tuple[str, ...]) -> np.ndarray:
 
 def _reads_as_a_scan(values: np.ndarray, floats: int) -> bool:
     """Whether float32 `values` (V,) read as records of `floats` fields look like a LiDAR
-    scan: consecutive points near each other, or fields that differ in kind."""
+    scan: consecutive points near each other, or fields that differ in kind (the share of
+    whole numbers, or of values in [0, 1], in one field at least _MIN_FIELD_CONTRAST above
+    another's). Points that are NaN or x = y = z = 0 (no-return marks: near each other under
+    any record) are left out; too few points left say nothing, and read as a scan."""
     count = min(len(values) // floats, _SAMPLE_RECORDS)
-    if count < 2:
-        return True
     rows = values[: count * floats].reshape(count, floats).astype(np.float64)
+    xyz = rows[:, :3]
+    rows = rows[np.isfinite(xyz).all(axis=1) & (xyz != 0).any(axis=1)]
+    if len(rows) < _MIN_RECORDS:
+        return True
+    steps = np.linalg.norm(np.diff(rows[:, :3], axis=0), axis=1)
+    if np.mean(steps < _NEAR_M) >= _MIN_NEAR_SHARE:
+        return True
     with np.errstate(invalid="ignore"):
-        steps = np.linalg.norm(np.diff(rows[:, :3], axis=0), axis=1)
-        if np.mean(steps < _NEAR_M) >= _MIN_NEAR_SHARE:
-            return True
         whole = (rows == np.round(rows)) & (rows != 0) & (np.abs(rows) < 2**16)
         unit = (rows >= 0) & (rows <= 1)
     contrast = max(np.ptp(whole.mean(axis=0)), np.ptp(unit.mean(axis=0)))
@@ -85,9 +92,10 @@ def _reads_as_a_scan(values: np.ndarray, floats: int) -> bool:
 
 
 def _other_record(values: np.ndarray, given: int) -> int | None:
-    """The shortest record length other than `given` that divides `values` (V,) and reads
-    as a scan, or None."""
+    """The shortest record length other than `given` that divides `values` (V,) into
+    enough records to tell and reads as a scan, or None."""
     for floats in _RECORD_FLOATS:
-        if floats != given and len(values) % floats == 0 and _reads_as_a_scan(values, floats):
+        fits = floats != given and len(values) % floats == 0
+        if fits and len(values) >= _MIN_RECORDS * floats and _reads_as_a_scan(values, floats):
             return floats
     return None

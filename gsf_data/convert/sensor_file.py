@@ -46,7 +46,7 @@ else:  # pragma: no cover - Python 3.10
 SENSOR_FILE = "sensor.toml"
 TIMESTAMP_RULES = ("auto", "name_ns", "name_us", "name_ms", "name_s", "interval")
 KITTI_BIN_FIELDS = ("x", "y", "z", "intensity")
-NUSCENES_BIN_FIELDS = ("x", "y", "z", "intensity", "ring")  # nuScenes' and Lyft's *.pcd.bin
+NUSCENES_BIN_FIELDS = ("x", "y", "z", "intensity", "ring")  # nuScenes' *.pcd.bin, Lyft's .bin
 _KEYS = {
     "name",
     "model",

@@ -28,6 +28,7 @@ import itertools
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
+from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
@@ -95,19 +96,23 @@ def scan_files(path: Path) -> list[Path]:
 
 
 def natural_key(path: Path) -> tuple[Any, ...]:
-    """Sort key of a file name with its digit runs compared as numbers (frame_2 < frame_10)."""
-    parts = re.split(r"(\d+)", path.name)
-    return tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in parts)
+    """Sort key of a file name with its numbers compared as numbers (frame_2 < frame_10,
+    1600000000.9 < 1600000000.10 as decimal times)."""
+    parts = re.split(r"(\d+(?:\.\d+)?)", path.name)
+    return tuple(
+        (1, Decimal(0), p) if i % 2 == 0 else (0, Decimal(p), "") for i, p in enumerate(parts)
+    )
 
 
 def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str]:
     """Each file's time in ns and how it was found (for the conversion's notes).
 
     The time in a name is the number it ends with (`1600000000123456789.pcd`, nuScenes'
-    `n015-...__LIDAR_TOP__1532402927647951.pcd.bin`, `scan_000042.pcd`). With "auto", names
-    that are wholly numbers give times since the epoch or frame indices by their magnitude;
-    other names give times only when their numbers do (since 1973 in some unit, increasing in
-    the files' order), else the files are spaced by the interval in order."""
+    `n015-...__LIDAR_TOP__1532402927647951.pcd.bin`, `scan_000042.pcd`). With "auto", the
+    numbers are times since the epoch where all of them are in one unit (1973-2286) and they
+    increase in the files' order; else names that are wholly numbers are frame indices, and
+    other names are spaced by the interval in order. A unit named (name_ns ... name_s) reads
+    every name's number in it, and times out of order are an error."""
     rule = sensor.timestamps
     interval = round(sensor.frame_interval_ms * 1e6)
     by_position = [i * interval for i in range(len(files))]
@@ -116,13 +121,14 @@ def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str
     numbers = [_name_number(f) for f in files]
     whole = all(n == _name_stem(f) for n, f in zip(numbers, files, strict=True))
     if rule == "auto":
-        rule = _epoch_unit(numbers) or "index"
-        if rule == "index" and whole:
-            return [round(float(s)) * interval for s in numbers if s is not None], (
-                f"file names as frame indices, every {sensor.frame_interval_ms} ms"
-            )
-        if rule == "index" or (not whole and not _increasing(numbers, _NAME_UNITS_NS[rule])):
+        unit = _epoch_unit(numbers)
+        if unit is None or _out_of_order(files, numbers, _NAME_UNITS_NS[unit]):
+            if whole:
+                return [round(float(s)) * interval for s in numbers if s is not None], (
+                    f"file names as frame indices, every {sensor.frame_interval_ms} ms"
+                )
             return by_position, f"every {sensor.frame_interval_ms} ms (file names are not times)"
+        rule = unit
     if None in numbers:
         bad = next(f.name for f, n in zip(files, numbers, strict=True) if n is None)
         raise ConversionError(
@@ -131,6 +137,12 @@ def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str
         )
     scale = _NAME_UNITS_NS[rule]
     stamps = [_ns(s, scale) for s in numbers if s is not None]
+    disorder = _out_of_order(files, numbers, scale)
+    if disorder:
+        raise ConversionError(
+            f"{sensor.source or 'sensor file'}: timestamps = {sensor.timestamps!r}: {disorder}; "
+            "expected times that increase in the files' name order"
+        )
     where = "file names" if whole else "the numbers ending the file names"
     return stamps, f"from {where} ({rule.removeprefix('name_')})"
 
@@ -148,12 +160,18 @@ def _name_number(path: Path) -> str | None:
 
 
 def _epoch_unit(numbers: list[str | None]) -> str | None:
-    """The unit (name_ns ... name_s) that puts the largest number after 1973, or None."""
+    """The unit (name_ns ... name_s) that puts every number between 1973 and 2286 since the
+    epoch, or None."""
     if None in numbers or not numbers:
         return None
-    top = max(float(s) for s in numbers if s is not None)
+    values = [float(s) for s in numbers if s is not None]
+    low, high = min(values), max(values)
     return next(
-        (n for n, scale in _NAME_UNITS_NS.items() if _EPOCH_NS[0] <= top * scale < _EPOCH_NS[1]),
+        (
+            name
+            for name, scale in _NAME_UNITS_NS.items()
+            if _EPOCH_NS[0] <= low * scale and high * scale < _EPOCH_NS[1]
+        ),
         None,
     )
 
@@ -162,9 +180,14 @@ def _ns(number: str, scale: int) -> int:
     return round(float(number) * scale) if "." in number else int(number) * scale
 
 
-def _increasing(numbers: list[str | None], scale: int) -> bool:
-    stamps = [_ns(s, scale) for s in numbers if s is not None]
-    return all(a < b for a, b in itertools.pairwise(stamps))
+def _out_of_order(files: list[Path], numbers: list[str | None], scale: int) -> str | None:
+    """The first two files whose names' times (numbers x scale ns) do not increase, named, or
+    None."""
+    stamps = [_ns(s, scale) if s is not None else None for s in numbers]
+    for (a, t), (b, u) in itertools.pairwise(zip(files, stamps, strict=True)):
+        if t is not None and u is not None and t >= u:
+            return f"{b.name!r} is not later than {a.name!r}"
+    return None
 
 
 def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
