@@ -20,6 +20,7 @@ from gsf_data.counter_rng import stream_key, uniform
 from gsf_data.errors import GsfError
 from gsf_data.geometry.spherical import azimuth_columns, estimate_azimuth_step
 from gsf_data.lidar.beams import select_beams
+from gsf_data.lidar.column_subsample import column_flags, divisibility_multiple
 from gsf_data.lidar.incidence import incidence_deg
 from gsf_data.lidar.pd_map import DetectionProbabilityMap, blend, locate_centre
 from gsf_data.lidar.ring_recovery import NotSpinningLidarError, RingRecovery, recover_rings
@@ -131,13 +132,9 @@ class LdScanSimulator:
         step = calibration.azimuth_step
         self._width: int | None = round(2 * np.pi / step) if step else None
         self._kept_elevations = None if self.table is None else np.asarray(self.table)[self.kept]
-        # the column test of _simulate: column c is kept when d = c - phase is in [0, width -
-        # phase) and k divides d, i.e. (d * M) mod 2^64 <= M - 1 for M = ceil(2^64 / k)
-        # (Lemire, Kaser & Kurz 2019; exact for d < 2^32): a multiply that vectorizes, where
-        # a table lookup needs a gather and % a division
-        k = spec.azimuth_subsample
+        # the column test of _simulate (`column_subsample`)
         self._phase = np.int64(spec.azimuth_phase)
-        self._multiple = np.uint64(-(-(2**64) // k) % 2**64)
+        self._multiple = divisibility_multiple(spec.azimuth_subsample)
         # _ring_lookups' cache: the (rings, kept) layout and its tables
         self._layout: tuple[int, bytes] | None = None
         self._tables: tuple[np.ndarray, np.ndarray] | None = None
@@ -363,9 +360,6 @@ def _finite_points(scan: LidarScan) -> tuple[LidarScan, int]:
     )
 
 
-_SPAN_32 = 1 << 16  # sweeps of up to this many columns take _simulate's 32-bit column test
-
-
 @numba.njit(cache=True, nogil=True)
 def _simulate(
     x: np.ndarray,
@@ -393,7 +387,7 @@ def _simulate(
     x, y, z, intensity: (N,) float32 (metres); ring, columns: (N,) integers; ring_kept,
     new_ring_of: the tables of LdScanSimulator._ring_lookups; k, phase: the azimuth subsample
     and phase, span: width - phase (width: columns in the sweep), multiple: ceil(2^64 / k)
-    mod 2^64 (see LdScanSimulator.__init__); reflectance: the factor from intensity to the
+    mod 2^64 (`column_subsample`); reflectance: the factor from intensity to the
     map's reflectance axis. Returns (index, x, y, z, intensity, ring,
     column, invalid): the (K,) int64 source index of each LD point, its float32 columns,
     int16 renumbered ring and int32 column (source column // k), and how many non-finite
@@ -401,10 +395,11 @@ def _simulate(
     `_survivors` does, so the result is the same whatever the split.
 
     Passes in the cheapest form of their job: a vectorized count of non-finite points; a
-    vectorized column test into 0/1 bytes; a count of those, skipping eight-byte words of
-    zeros (1/k of the scan is on a kept column); their indices where the ring is kept
-    too, branch-free (which points of a word are kept has no pattern a branch predictor
-    learns); and, only for those few, the finite test, the map, the draw and the stores.
+    vectorized column test into 0/1 bytes (`column_subsample`); a count of those, skipping
+    eight-byte words of zeros (1/k of the scan is on a kept column); their indices where the
+    ring is kept too, branch-free (which points of a word are kept has no pattern a branch
+    predictor learns); and, only for those few, the finite test, the map, the draw and the
+    stores.
     """
     n = ring.shape[0]
     invalid = 0
@@ -412,20 +407,7 @@ def _simulate(
         # x - x is 0 for finite x and NaN otherwise: one test covers NaN and inf
         nan_if_any = (x[i] - x[i]) + (y[i] - y[i]) + (z[i] - z[i]) + (intensity[i] - intensity[i])
         invalid += nan_if_any != 0
-    on = np.empty(n, np.uint8)
-    if span <= np.uint64(_SPAN_32):
-        # the same test in 32 bits (M = ceil(2^32 / k), exact for d < 2^16, and d < span
-        # is needed too): AVX2 multiplies 32-bit lanes natively, 64-bit ones only emulated
-        # (4x faster here)
-        m32 = np.uint32((((1 << 32) + k - 1) // k) & 0xFFFFFFFF)
-        span32, phase32 = np.uint32(span), np.int32(phase)
-        for i in range(n):
-            d32 = np.uint32(np.int32(columns[i]) - phase32)  # below phase: wraps past span
-            on[i] = (d32 < span32) & (np.uint32(d32 * m32) <= np.uint32(m32 - np.uint32(1)))
-    else:
-        for i in range(n):
-            d = np.uint64(np.int64(columns[i]) - phase)  # columns below phase wrap past span
-            on[i] = (d < span) & (d * multiple <= multiple - np.uint64(1))
+    on = column_flags(columns, k, phase, span, multiple)
     words = n // 8
     on_words = on[: 8 * words].view(np.uint64)
     on_column = 0
