@@ -31,7 +31,6 @@ from gsf_data.store.shard import write_shard
 from gsf_data.store.tables import calibration_table
 
 
-
 def test_write_json_refuses_nan_naming_the_key_path(tmp_path: Path) -> None:
     path = tmp_path / "manifest.json"
     record = {"provenance": {"spec": {"target_elevations_deg": [math.nan, 1.0]}}}

@@ -35,7 +35,6 @@ from gsf_data.store.shard_stream import ShardStream
 from gsf_data.store.tables import lidar_scans_from_table
 
 
-
 def _scan(n: int, rng: np.random.Generator, ring: bool = True) -> LidarScan:
     return LidarScan(
         x=rng.normal(size=n),
