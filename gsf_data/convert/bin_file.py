@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from gsf_data.convert.errors import ConversionError, CorruptInputError
+from gsf_data.store.lidar_scan import no_return
 
 # how many records the layout check reads: enough for stable fractions, a fraction of a scan
 _SAMPLE_RECORDS = 16384
@@ -78,7 +79,7 @@ def _reads_as_a_scan(values: np.ndarray, floats: int) -> bool:
     count = min(len(values) // floats, _SAMPLE_RECORDS)
     rows = values[: count * floats].reshape(count, floats).astype(np.float64)
     xyz = rows[:, :3]
-    rows = rows[np.isfinite(xyz).all(axis=1) & (xyz != 0).any(axis=1)]
+    rows = rows[np.isfinite(xyz).all(axis=1) & ~no_return(xyz)]
     if len(rows) < _MIN_RECORDS:
         return True
     steps = np.linalg.norm(np.diff(rows[:, :3], axis=0), axis=1)

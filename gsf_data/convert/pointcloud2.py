@@ -219,7 +219,7 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
     ring_out = arrays.empty(n if ring is not None else 1, np.int16)
     azimuth_out = arrays.empty(n if azimuth is not None else 1, np.int32)
     x, y, z, intensity = sources
-    kept, ring_lo, ring_hi, azimuth_lo, azimuth_hi = _gather_finite(
+    kept, ring_lo, ring_hi, azimuth_lo, azimuth_hi = _gather_valid(
         x,
         y,
         z,
@@ -238,7 +238,7 @@ def decode_cloud(message: object, where: str) -> DecodedCloud:
     if azimuth is not None and not _holds(np.int32, azimuth_lo, azimuth_hi):
         _check_indices(points, azimuth_name, np.int32, where)
     # the fields not gathered (time; ring or azimuth of other types) are selected by this mask
-    keep = None if kept == n else _finite(sources, intensity_name is not None)
+    keep = None if kept == n else _valid(sources, intensity_name is not None)
     gathered: dict[str | None, np.ndarray] = {}
     if ring is not None:
         gathered[ring_name] = ring_out[:kept]
@@ -341,9 +341,9 @@ def _native_int(points: np.ndarray, name: str | None) -> np.ndarray | None:
     return values
 
 
-def _finite(columns: Sequence[np.ndarray], with_intensity: bool) -> np.ndarray:
+def _valid(columns: Sequence[np.ndarray], with_intensity: bool) -> np.ndarray:
     """(N,) bool: x, y, z (and intensity) all finite, and x, y, z not all 0 (no return): the
-    points `_gather_finite` keeps."""
+    points `_gather_valid` keeps."""
     used = columns if with_intensity else columns[:3]
     finite: np.ndarray = np.logical_and.reduce([np.isfinite(v) for v in used])
     finite &= (columns[0] != 0) | (columns[1] != 0) | (columns[2] != 0)
@@ -351,7 +351,7 @@ def _finite(columns: Sequence[np.ndarray], with_intensity: bool) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather_finite(
+def _gather_valid(
     x: npt.NDArray[np.float32],
     y: npt.NDArray[np.float32],
     z: npt.NDArray[np.float32],

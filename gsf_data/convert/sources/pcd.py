@@ -120,24 +120,24 @@ def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str
         return by_position, f"every {sensor.frame_interval_ms} ms"
     numbers = [_name_number(f) for f in files]
     whole = all(n == _name_stem(f) for n, f in zip(numbers, files, strict=True))
-    if rule == "auto":
-        unit = _epoch_unit(numbers)
-        if unit is None or _out_of_order(files, numbers, _NAME_UNITS_NS[unit]):
-            if whole:
-                return [round(float(s)) * interval for s in numbers if s is not None], (
-                    f"file names as frame indices, every {sensor.frame_interval_ms} ms"
-                )
-            return by_position, f"every {sensor.frame_interval_ms} ms (file names are not times)"
-        rule = unit
-    if None in numbers:
+    automatic = rule == "auto"
+    if automatic:
+        rule = _epoch_unit(numbers) or "index"
+    if rule != "index" and None in numbers:
         bad = next(f.name for f, n in zip(files, numbers, strict=True) if n is None)
         raise ConversionError(
             f"{sensor.source or 'sensor file'}: timestamps = {sensor.timestamps!r} but file name "
             f"{bad!r} does not end with a number"
         )
-    scale = _NAME_UNITS_NS[rule]
-    stamps = [_ns(s, scale) for s in numbers if s is not None]
-    disorder = _out_of_order(files, numbers, scale)
+    present = [s for s in numbers if s is not None]  # all of them where rule is a unit
+    stamps = [] if rule == "index" else [_ns(s, _NAME_UNITS_NS[rule]) for s in present]
+    disorder = _out_of_order(files, stamps)
+    if automatic and (rule == "index" or disorder):
+        if whole:
+            return [round(float(s)) * interval for s in present], (
+                f"file names as frame indices, every {sensor.frame_interval_ms} ms"
+            )
+        return by_position, f"every {sensor.frame_interval_ms} ms (file names are not times)"
     if disorder:
         raise ConversionError(
             f"{sensor.source or 'sensor file'}: timestamps = {sensor.timestamps!r}: {disorder}; "
@@ -180,12 +180,10 @@ def _ns(number: str, scale: int) -> int:
     return round(float(number) * scale) if "." in number else int(number) * scale
 
 
-def _out_of_order(files: list[Path], numbers: list[str | None], scale: int) -> str | None:
-    """The first two files whose names' times (numbers x scale ns) do not increase, named, or
-    None."""
-    stamps = [_ns(s, scale) if s is not None else None for s in numbers]
-    for (a, t), (b, u) in itertools.pairwise(zip(files, stamps, strict=True)):
-        if t is not None and u is not None and t >= u:
+def _out_of_order(files: list[Path], stamps: list[int]) -> str | None:
+    """The first two files whose times (ns) do not increase, named, or None."""
+    for (a, t), (b, u) in itertools.pairwise(zip(files, stamps, strict=False)):
+        if t >= u:
             return f"{b.name!r} is not later than {a.name!r}"
     return None
 
