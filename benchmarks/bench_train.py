@@ -8,10 +8,11 @@ torch thread (as `train.threads` sets): panoramic frames, or stereo ones at 576 
 - `baseline`: the model as `gsf-model train` builds it today;
 - `before`: the code before the speed-ups (`train_before.py`): the grid_sample warp of every
   encoder Grid onto the backbone lattice (today a lattice of the same extent is a bilinear
-  resize), the PointNet encoder's scatter pooling over every point slot (today segment
-  reductions over the real points), torch's own backward of the Raycast's bilinear gather
-  the stereo cost volume channels-first with a grid_sample plane sweep and SSIM's window
-  means by avg_pool2d;
+  resize), the PointNet encoder's scatter pooling over every point slot and torch's batch
+  norm and ReLU on its points (today numba loops over each voxel's run of real points and one
+  numba batch norm + ReLU, `voxel_pooling`, `point_layer`), torch's own backward of the
+  Raycast's bilinear gather, the stereo cost volume channels-first with a grid_sample plane
+  sweep and SSIM's window means by avg_pool2d;
 - `channels_last`: every 4-D parameter and activation in channels-last memory format;
 - `compile`: `torch.compile` of the backbone and the heads (inductor, CPU; the first step
   pays the compilation, reported apart).
@@ -52,6 +53,10 @@ from gsf_model.data import Collate, FrameSamples
 from gsf_model.model import GSFModel
 
 VARIANTS = ("baseline", "before", "channels_last", "compile")
+LIDAR_BEFORE = (
+    "the code before (grid_sample warp, scatter pooling, torch's point batch norm, "
+    "embedding_bag backward)"
+)
 
 
 def make_batch(model: GSFModel, data: Path, size: int = 4) -> dict[str, Any]:
@@ -143,7 +148,7 @@ def bench(config: str, variants: list[str], data: Path, steps: int, record: Reco
                 "the code before (channels-first cost volume, grid_sample plane sweep, "
                 "avg_pool2d SSIM)"
                 if config.startswith("stereo_")
-                else "the code before (grid_sample warp, scatter pooling, embedding_bag backward)"
+                else LIDAR_BEFORE
             )
             record.add(
                 what,

@@ -5,7 +5,9 @@
 - the SpaceWarp that warped every encoder Grid onto the backbone lattice with grid_sample
   (today a lattice of the same extent is a bilinear resize, `primitives/space_warp.py`);
 - the PointNet encoder that decorated all V x P point slots, then pooled each voxel with a
-  scatter over an (M, C) index (today: the real points only, and segment reductions);
+  scatter over an (M, C) index (today: the real points only, pooled by numba loops over each
+  voxel's run, `voxel_pooling`), its point layers torch's batch norm and ReLU (today one numba
+  batch norm + ReLU in training, `point_layer.PointLayer`);
 - the Raycast's bilinear gather differentiated by torch's own `embedding_bag` backward (today
   `raycast.WeightedGather`, which reads each feature row as a bag of its entries);
 - the stereo cost volume built channels-first and aggregated so (today channels-last on the
@@ -25,7 +27,9 @@ from collections.abc import Iterator, Mapping
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
+from gsf_model.encoders.point_layer import PointLayer
 from gsf_model.encoders.pointnet import PointNetEncoder
 from gsf_model.encoders.stereo_warp import warp_right_to_left
 from gsf_model.primitives.grid import Grid
@@ -82,12 +86,14 @@ def _pointnet_forward(self: PointNetEncoder, inputs: Mapping[str, torch.Tensor])
 def before() -> Iterator[None]:
     """Today's model runs as the code before the speed-ups while this lasts."""
     resize, forward = warp_module._resize_axes, PointNetEncoder.forward
+    point_layer = PointLayer.forward
     gather = raycast_module.weighted_gather
     layout, cat = hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat
     sweep = cost_volume_module.sweep_right_to_left
     window_mean = depth_loss_module.window_mean_3x3
     warp_module._resize_axes = lambda *args: None
     PointNetEncoder.forward = _pointnet_forward  # type: ignore[method-assign]
+    PointLayer.forward = nn.Sequential.forward  # type: ignore[method-assign]
     raycast_module.weighted_gather = _embedding_bag_gather
     hourglass_module.conv3d_layout = lambda volume: volume
     cost_volume_module.conv3d_cat = lambda parts: torch.cat(parts, 1)
@@ -98,6 +104,7 @@ def before() -> Iterator[None]:
     finally:
         warp_module._resize_axes = resize
         PointNetEncoder.forward = forward  # type: ignore[method-assign]
+        PointLayer.forward = point_layer  # type: ignore[method-assign]
         raycast_module.weighted_gather = gather
         hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat = layout, cat
         cost_volume_module.sweep_right_to_left = sweep

@@ -99,3 +99,17 @@ def test_pointnet_trains_as_the_plain_formula() -> None:
         torch.testing.assert_close(a.grad, b_.grad, rtol=1e-4, atol=1e-6, msg=name)
     for a, b_ in zip(encoder.buffers(), plain.buffers(), strict=True):
         torch.testing.assert_close(a, b_)
+
+
+def test_point_features_kernel_is_the_torch_formula() -> None:
+    """On the CPU the features come from one numba pass; float64 takes the torch formula
+    (as other devices do): both give the same features and voxels."""
+    space = CartesianSpace((-4.0, -4.0, -2.0), (4.0, 4.0, 2.0), (1.0, 1.0, 4.0))
+    encoder = PointNetEncoder(space, PointNetConfig(channels=(6, 8)))
+    inputs = _inputs(3, padding=7.0)
+    args = (inputs["coordinates"], inputs["points_per_voxel"])
+    features, voxel_of_point, lengths = encoder.point_features(inputs["voxels"], *args)
+    want = encoder.point_features(inputs["voxels"].double(), *args)
+    assert features.dtype == torch.float32 and features.shape == (11, 10)
+    torch.testing.assert_close(features.double(), want[0], rtol=0, atol=1e-6)
+    assert torch.equal(voxel_of_point, want[1]) and torch.equal(lengths, want[2])

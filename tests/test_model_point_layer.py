@@ -1,0 +1,76 @@
+"""The PointNet point layer (numba batch norm + ReLU in training) is torch's modules to
+rounding: outputs, gradients, running statistics, and the state dict."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from torch import nn
+
+from gsf_model.encoders.point_layer import PointLayer
+
+
+def _layers(seed: int, momentum: float | None = 0.1) -> tuple[PointLayer, nn.Sequential]:
+    torch.manual_seed(seed)
+    layer = PointLayer(10, 16)
+    norm = layer[1]
+    assert isinstance(norm, nn.BatchNorm1d)
+    norm.momentum = momentum
+    with torch.no_grad():
+        norm.weight.uniform_(0.5, 1.5)
+        norm.bias.uniform_(-0.3, 0.3)
+    # the reference in float64: torch's float32 batch norm over 100k rows is itself off by
+    # ~1e-5 (its sums run in float32); the layer's run in float64
+    return layer, nn.Sequential(*copy.deepcopy(list(layer))).double()
+
+
+def _step(
+    layer: nn.Module, x: torch.Tensor, grad: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    x = x.clone().requires_grad_(True)
+    layer.zero_grad()
+    out = layer(x)
+    out.backward(grad)
+    assert x.grad is not None
+    return out.detach(), x.grad, [p.grad for p in layer.parameters() if p.grad is not None]
+
+
+@pytest.mark.parametrize("momentum", [0.1, None])
+def test_training_matches_batch_norm_and_relu(momentum: float | None) -> None:
+    layer, reference = _layers(0, momentum)
+    g = torch.Generator().manual_seed(1)
+    for rows in (100_000, 37):  # two steps: the running statistics move twice
+        x = torch.randn(rows, 10, generator=g) * 3.0 + 1.0
+        grad = torch.randn(rows, 16, generator=g)
+        got = _step(layer, x, grad)
+        want = _step(reference, x.double(), grad.double())
+        for a, b in zip((got[0], got[1], *got[2]), (want[0], want[1], *want[2]), strict=True):
+            scale = float(b.abs().max())
+            torch.testing.assert_close(a.double(), b, rtol=0, atol=2e-5 * scale)
+    assert torch.equal(got[0] >= 0, torch.ones_like(got[0], dtype=torch.bool))
+    for name, buffer in reference[1].named_buffers():
+        mine = dict(layer[1].named_buffers())[name]
+        torch.testing.assert_close(mine.double(), buffer.double(), rtol=1e-5, atol=1e-6)
+
+
+def test_evaluation_is_torchs_modules() -> None:
+    layer, reference = _layers(2)
+    layer.eval()
+    reference = reference.float().eval()
+    x = torch.randn(500, 10)
+    assert torch.equal(layer(x), reference(x))
+
+
+def test_state_dict_is_the_plain_sequentials() -> None:
+    layer, reference = _layers(3)
+    assert list(layer.state_dict()) == list(reference.state_dict())
+    plain = nn.Sequential(nn.Linear(10, 16, bias=False), nn.BatchNorm1d(16), nn.ReLU())
+    plain.load_state_dict(layer.state_dict())
+
+
+def test_one_point_in_training_is_refused_as_torch_refuses() -> None:
+    layer, _ = _layers(4)
+    with pytest.raises(ValueError, match="more than 1 value per channel"):
+        layer(torch.randn(1, 10))
