@@ -76,6 +76,12 @@ def test_unknown_units_are_refused_naming_the_option(tmp_path: Path) -> None:
     assert simulate(tmp_path / "hd", "--out", tmp_path / "none", "--pd-map", "none").exit_code == 0
     stats = lidar_stats(Dataset.open(tmp_path / "hd"), "lidar_top")
     assert stats.intensity_units == "unknown" and stats.median_reflectance is None
+    # the factor given travels with the LD scans (they keep the sensor's units): lidar-stats
+    # reads them as reflectance, and a simulation of the LD dataset needs no option
+    ld = Dataset.open(tmp_path / "ld")
+    assert ld.calibration(ld.log_ids[0])["lidar_top"].intensity_scale == 0.01
+    assert lidar_stats(ld, "lidar_top").median_reflectance is not None
+    assert simulate(tmp_path / "ld", "--out", tmp_path / "ld2", "--beams", "4").exit_code == 0
 
 
 def test_converters_and_the_synthetic_world_record_units(tmp_path: Path) -> None:

@@ -118,7 +118,9 @@ def _recount(boxes: Boxes, scan: LidarScan, calibration: SensorCalibration, sens
 
 def _ld_calibration(simulator: LdScanSimulator, log: dict[str, list[Any]]) -> SensorCalibration:
     """The simulated sensor's calibration: kept beams, k times wider azimuth columns (or the
-    target step's).
+    target step's), and the intensity scale the simulation read the intensities with where
+    --intensity-scale gave one (the LD scans keep the sensor's units, so the factor to
+    reflectance travels with them: lidar-stats and a further simulation need it).
 
     The kept beams are those of the log's first scan that has any: an empty scan of a LiDAR
     without a beam table shows none, and a log that starts with one still has beams.
@@ -131,6 +133,7 @@ def _ld_calibration(simulator: LdScanSimulator, log: dict[str, list[Any]]) -> Se
         model=f"ld-sim({source.model or 'unknown'})",
         beam_elevations=np.sort(beams),
         azimuth_step=simulator.spec.ld_step(step),
+        intensity_scale=simulator.spec.intensity_scale or source.intensity_scale,
     )
 
 
