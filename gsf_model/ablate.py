@@ -37,6 +37,7 @@ if sys.version_info >= (3, 11):
 else:  # the same parser, before it joined the standard library
     import tomli as tomllib
 
+from gsf_data.jobs.output_lock import output_lock
 from gsf_data.store.atomic import write_json
 from gsf_data.store.dataset import Dataset
 from gsf_eval.compare import ComparedRun, compare_runs, write_comparison
@@ -243,7 +244,10 @@ def run_sweep(
     seeds: training seeds (default: the configs' train.seed). settings: gsf_eval EvalSettings
     for every report and the comparison (default: the sweep's `eval_settings()`).
     finished_only: train nothing; compare the runs that are finished (a long sweep's partial
-    table), each unfinished one left out of its seed and named under the table. jobs: runs
+    table), each unfinished one left out of its seed and named under the table. A run is
+    reported under its own writer lock and OUT/compare written under compare's, so a
+    --finished-only table beside a live sweep fails at once, naming the other process,
+    rather than write the same files at the same time (the sweep itself waits for them). jobs: runs
     trained at once, each in a process of its own (`sweep_training`; 1: one after another,
     a seed's runs compared as soon as they are all done). Returns each seed's comparison rows.
     """
@@ -296,18 +300,23 @@ def run_sweep(
             else:
                 train_tasks([task(run, seed)], 1, progress=progress, log=log)
             run_dirs.append(run_dir)
-            _label(run_dir, run.name)
-            report_run(run_dir, settings)
+            # the run's writer lock, which its training held: a second `ablate` (a
+            # --finished-only table beside the live sweep) never reports it at the same time
+            with output_lock(run_dir, wait=not finished_only):
+                _label(run_dir, run.name)
+                report_run(run_dir, settings)
         if run_dirs:
             compared[seed] = compare_runs(run_dirs, settings)
-            write_comparison(compared[seed], out / COMPARE_DIR / seed_dir(seed))
+            with output_lock(out / COMPARE_DIR, wait=not finished_only):
+                write_comparison(compared[seed], out / COMPARE_DIR / seed_dir(seed))
     if not compared:
         raise ConfigError(
             f"no run of {sweep.source} is finished under {out} with seeds "
             f"{', '.join(map(str, chosen))}; expected at least one to compare",
             field="finished_only",
         )
-    write_sweep_report(sweep, compared, configs, out / COMPARE_DIR, unequal, left_out)
+    with output_lock(out / COMPARE_DIR, wait=not finished_only):
+        write_sweep_report(sweep, compared, configs, out / COMPARE_DIR, unequal, left_out)
     return compared
 
 

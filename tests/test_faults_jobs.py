@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -163,6 +164,29 @@ def test_a_second_writer_on_one_output_fails_at_once_naming_the_first(
     assert first.returncode == 0, stderr
     assert validate(out, progress=False).ok
     assert not _leftovers(out)
+
+
+def test_a_waiting_writer_takes_the_lock_once_the_holder_lets_it_go(tmp_path: Path) -> None:
+    """`wait`: for short writes (a sweep's reports) that another writer's at once must not
+    fail; the lock file the holder removes on leaving is not the one the waiter then holds."""
+    out, held = tmp_path / "out", threading.Event()
+
+    def hold() -> None:
+        with output_lock(out):
+            held.set()
+            time.sleep(0.5)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    held.wait(10)
+    with pytest.raises(DatasetError, match="is being written by process"), output_lock(out):
+        pass
+    start = time.monotonic()
+    with output_lock(out, wait=True) as lock:
+        waited = time.monotonic() - start
+        assert (out / LOCK_FILE).is_file() and lock.holder.pid == os.getpid()
+    holder.join()
+    assert 0.2 < waited < 10 and not (out / LOCK_FILE).exists()
 
 
 DIE_IN_SYNTH = """

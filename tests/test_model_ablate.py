@@ -20,6 +20,7 @@ from click.testing import CliRunner
 from test_faults_store import LIDAR_COMPONENT, _file, _flip, _page_byte
 from test_notebooks import NOTEBOOKS, run_notebook
 
+from gsf_data.jobs.output_lock import output_lock
 from gsf_model.ablate import COMPARE_DIR, load_sweep, run_config, shipped_sweeps
 from gsf_model.cli import main
 from gsf_model.config import ConfigError, from_dict, load_config
@@ -186,6 +187,19 @@ def test_finished_only_compares_what_is_finished_and_trains_nothing(
     assert len(finding["per_seed"]) == 1  # the only seed that measured both runs
     assert "over 1 seed " in table
     assert (out / COMPARE_DIR / "seed-1" / "comparison.csv").is_file()
+    # beside another writer of the table or of a run's report (the live sweep), a
+    # --finished-only table fails at once naming it, and leaves what is there alone
+    before = table
+    for busy in (out / COMPARE_DIR, out / "hd" / "seed-0"):
+        args = ["ablate", str(sweep), "--out", str(out), "--eval-split", "train"]
+        args += ["--max-steps", "1", "--seeds", "0,1", "--finished-only"]
+        args += [f"--data={name}={path}" for name, path in datasets.items()]
+        with output_lock(busy):
+            result = CliRunner().invoke(main, args)
+        assert result.exit_code == 1, result.output
+        last = result.output.splitlines()[-1]
+        assert last.startswith(f"error: {busy} is being written by ") and str(os.getpid()) in last
+        assert (out / COMPARE_DIR / SWEEP_TABLE).read_text() == before
     # the plot's legend says which runs have fewer seeds than its title's mean
     assert plot_label("ld", [0], [0, 1]) == "ld (seed 0 of 0, 1)"
     assert plot_label("hd", [0, 1], [0, 1]) == "hd"

@@ -93,10 +93,12 @@ class HeldLock:
 
 
 @contextlib.contextmanager
-def output_lock(root: Path | str) -> Iterator[HeldLock]:
+def output_lock(root: Path | str, *, wait: bool = False) -> Iterator[HeldLock]:
     """Hold `root`'s writer lock for the block (creating `root` if needed).
 
-    DatasetError at once, naming the holder, when another process holds it. On entry,
+    DatasetError at once, naming the holder, when another process holds it; with `wait`,
+    block until it is free instead (for a short write that must not fail because another
+    one is under way). On entry,
     temporary files a dead writer left are removed; on exit the lock file is removed (and
     `root` too when this call created it and it is left empty).
     """
@@ -104,7 +106,7 @@ def output_lock(root: Path | str) -> Iterator[HeldLock]:
     created = not root.exists()
     root.mkdir(parents=True, exist_ok=True)
     path = root / LOCK_FILE
-    fd, previous = _acquire(path, root)
+    fd, previous = _acquire(path, root, wait)
     try:
         holder = LockHolder.current()
         os.ftruncate(fd, 0)
@@ -123,12 +125,16 @@ def output_lock(root: Path | str) -> Iterator[HeldLock]:
                 root.rmdir()  # only succeeds when the job left nothing
 
 
-def _acquire(path: Path, root: Path) -> tuple[int, LockHolder | None]:
-    """An open descriptor of `path` holding its flock, and the record of a dead holder."""
+def _acquire(path: Path, root: Path, wait: bool) -> tuple[int, LockHolder | None]:
+    """An open descriptor of `path` holding its flock, and the record of a dead holder (or,
+    with `wait`, of the last one)."""
     while True:
+        # again on each try: a holder that created the output removes it, left empty, as it
+        # lets go of the lock this loop may have been waiting for
+        root.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = _wait_for_record(fd)
             os.close(fd)

@@ -159,14 +159,14 @@ class PointNetEncoder(Encoder):
         """
         lengths = points_per_voxel.clamp(0, voxels.shape[1]).to(torch.int64)
         if voxels.device.type == "cpu" and voxels.dtype == torch.float32:
-            features, voxel_of_point = _decorate(
+            decorated, owner = _decorate(
                 voxels.contiguous().numpy(),
                 lengths.numpy(),
                 coordinates.contiguous().numpy(),
                 self._lo.numpy(),
                 self._res.numpy(),
             )
-            return torch.from_numpy(features), torch.from_numpy(voxel_of_point), lengths
+            return torch.from_numpy(decorated), torch.from_numpy(owner), lengths
         voxel_of_point = torch.repeat_interleave(
             torch.arange(len(voxels), device=voxels.device), lengths
         )
