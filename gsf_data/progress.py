@@ -47,6 +47,13 @@ def set_label(label: str | None) -> None:
     _label = label
 
 
+def labelled(message: str) -> str:
+    """`message` begun with this process's label (`set_label`), for the lines a job prints
+    beside its bars (warnings, notes), so that several jobs' lines on one terminal say whose
+    they are."""
+    return message if _label is None else f"{_label}: {message}"
+
+
 class _LogLines(tqdm):  # type: ignore[misc]  # tqdm has no type information
     """A tqdm that writes whole lines (for a file or a pipe, not a terminal): at most one every
     LOG_INTERVAL_S seconds, however often the work updates or sets its postfix, and the last."""
@@ -96,8 +103,7 @@ def progress_bar(
     """
     stream = sys.stderr if file is None else file
     disable = not enabled or is_quiet()
-    if _label is not None:
-        desc = f"{_label}: {desc}"
+    desc = labelled(desc)
     if disable or (stream.isatty() and _label is None):
         return tqdm(
             iterable,

@@ -34,7 +34,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from gsf_data.errors import GsfError
 from gsf_data.jobs.output_lock import output_lock
-from gsf_data.progress import progress_bar
+from gsf_data.progress import labelled, progress_bar
 from gsf_data.store.dataset import Dataset
 from gsf_eval.run_dir import (
     BEST_CHECKPOINT,
@@ -171,7 +171,7 @@ def _train(
     job = _prepare(config, dataset, out, place)
     if place.writes:
         for warning in upsampling_warnings(job.network.encoder_inputs(), dataset):
-            print(warning, file=sys.stderr)
+            print(labelled(warning), file=sys.stderr)
     _resume(job, resume)
     _open_run_dir(job)
     stop = job.total_steps if max_steps is None else min(job.total_steps, max_steps)
@@ -249,7 +249,7 @@ def _resume(job: _Job, resume: bool) -> None:
     if resume and last.exists():
         _load_checkpoint(job, last)
     elif resume and job.place.writes:
-        print(f"no checkpoint in {job.checkpoints}; starting from scratch")
+        print(labelled(f"no checkpoint in {job.checkpoints}; starting from scratch"))
     elif any(job.checkpoints.glob("*.pt")):
         raise GsfError(
             f"{job.checkpoints}: holds checkpoints of an earlier run; expected to resume it or "

@@ -275,3 +275,23 @@ def test_a_second_writer_on_a_run_directory_fails_at_once(
         assert sorted(p.name for p in run.iterdir()) == [LOCK_FILE]
     done = train(config, tiny_dataset, run, progress=False, predict=False)
     assert done.step > 0 and not (run / LOCK_FILE).exists()  # released with the run
+
+
+def test_a_labelled_job_labels_the_notes_it_prints(
+    tiny_dataset: Path,  # noqa: F811
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A run of `ablate --jobs` (its process labelled with run and seed) begins the lines it
+    prints beside its bars with the label, so several runs' lines on one terminal say whose."""
+    from gsf_data.progress import labelled, set_label
+
+    set_label("hd (seed 0)")
+    try:
+        assert labelled("warning: x") == "hd (seed 0): warning: x"
+        train(tiny_config(), tiny_dataset, tmp_path / "run", resume=True, max_steps=1,
+              progress=False, predict=False)  # fmt: skip
+    finally:
+        set_label(None)
+    assert "hd (seed 0): no checkpoint in " in capsys.readouterr().out
+    assert labelled("warning: x") == "warning: x"
