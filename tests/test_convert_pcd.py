@@ -377,12 +377,14 @@ def test_times_from_the_numbers_ending_the_file_names(tmp_path: Path) -> None:
     mixed = folder("mixed", ["a_5", "b_1533151603547590"])  # one number is no time
     ds, output = convert(mixed, "--out", tmp_path / "m")
     assert [ds.frame(i).timestamp_ns for i in range(2)] == [0, 100_000_000]
-    # decimal seconds in order of their value: .10 s before .9 s
-    decimals = folder("decimals", ["1600000000.9", "1600000000.10"])
+    # decimal seconds in order of their value: .10 s before .9 s; to the nanosecond (19
+    # digits: a float would be off by up to ~100 ns)
+    decimals = folder("decimals", ["1600000000.9", "1600000000.10", "1600000000.987654321"])
     ds, output = convert(decimals, "--out", tmp_path / "s")
-    assert [ds.frame(i).timestamp_ns for i in range(2)] == [
+    assert [ds.frame(i).timestamp_ns for i in range(3)] == [
         1_600_000_000_100_000_000,
         1_600_000_000_900_000_000,
+        1_600_000_000_987_654_321,
     ]
     explicit = folder("explicit", ["cam_1000", "cam_2000"], 'timestamps = "name_ms"\n')
     ds, output = convert(explicit, "--out", tmp_path / "d")

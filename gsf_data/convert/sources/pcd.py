@@ -177,7 +177,9 @@ def _epoch_unit(numbers: list[str | None]) -> str | None:
 
 
 def _ns(number: str, scale: int) -> int:
-    return round(float(number) * scale) if "." in number else int(number) * scale
+    """The decimal `number` times `scale` (ns per unit), exactly: a float holds ~16 digits,
+    and seconds since the epoch to the nanosecond have 19."""
+    return round(Decimal(number) * scale)
 
 
 def _out_of_order(files: list[Path], stamps: list[int]) -> str | None:
