@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from gsf_model.primitives.bilinear_resize import resize_planes
 from gsf_model.primitives.grid import Grid
 from gsf_model.primitives.pose import Pose
 from gsf_model.primitives.space import Space
@@ -112,21 +113,11 @@ def _resize_axes(
 
 def _resize(features: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Bilinear samples of every z slab at the x/y lattice (Xt,), (Yt,) that spans the
-    source exactly (`_resize_axes`), zero padding outside as grid_sample's. Resizing clamps a
-    point less than half a cell beyond the first or last centre to that cell; grid_sample
-    blends it with the zero outside, so those edge rows are scaled by the weight they keep."""
+    source exactly (`_resize_axes`), zero padding outside as grid_sample's: a point less than
+    half a cell beyond the first or last centre keeps the weight of the cell it has
+    (`bilinear_resize`)."""
     n, c, z, xs, ys = features.shape
-    out = F.interpolate(
-        features.reshape(n, c * z, xs, ys),
-        size=(len(x), len(y)),
-        mode="bilinear",
-        align_corners=False,
-    )
-    kept = [
-        (1.0 - torch.relu(-u) - torch.relu(u - (size - 1))).to(features.dtype)
-        for u, size in ((x, xs), (y, ys))
-    ]
-    out = out * (kept[0][:, None] * kept[1][None, :])
+    out = resize_planes(features.reshape(n, c * z, xs, ys), x, y)
     return out.reshape(n, c, z, len(x), len(y))
 
 
