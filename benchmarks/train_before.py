@@ -8,6 +8,8 @@
   scatter over an (M, C) index (today: the real points only, pooled by numba loops over each
   voxel's run, `voxel_pooling`), its point layers torch's batch norm and ReLU (today one numba
   batch norm + ReLU in training, `point_layer.PointLayer`);
+- 1x1 convolutions (heads, the backbone's channel-changing shortcuts) by torch's convolution
+  (today a batched product on the CPU, `pointwise_conv.PointwiseConv2d`);
 - the Raycast's bilinear gather differentiated by torch's own `embedding_bag` backward (today
   `raycast.WeightedGather`, which reads each feature row as a bag of its entries);
 - the stereo cost volume built channels-first and aggregated so (today channels-last on the
@@ -32,6 +34,7 @@ from torch import nn
 from gsf_model.encoders.point_layer import PointLayer
 from gsf_model.encoders.pointnet import PointNetEncoder
 from gsf_model.encoders.stereo_warp import warp_right_to_left
+from gsf_model.pointwise_conv import PointwiseConv2d
 from gsf_model.primitives.grid import Grid
 
 warp_module = importlib.import_module("gsf_model.primitives.space_warp")
@@ -86,7 +89,7 @@ def _pointnet_forward(self: PointNetEncoder, inputs: Mapping[str, torch.Tensor])
 def before() -> Iterator[None]:
     """Today's model runs as the code before the speed-ups while this lasts."""
     resize, forward = warp_module._resize_axes, PointNetEncoder.forward
-    point_layer = PointLayer.forward
+    point_layer, pointwise = PointLayer.forward, PointwiseConv2d.forward
     gather = raycast_module.weighted_gather
     layout, cat = hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat
     sweep = cost_volume_module.sweep_right_to_left
@@ -94,6 +97,7 @@ def before() -> Iterator[None]:
     warp_module._resize_axes = lambda *args: None
     PointNetEncoder.forward = _pointnet_forward  # type: ignore[method-assign]
     PointLayer.forward = nn.Sequential.forward  # type: ignore[method-assign]
+    PointwiseConv2d.forward = nn.Conv2d.forward  # type: ignore[method-assign]
     raycast_module.weighted_gather = _embedding_bag_gather
     hourglass_module.conv3d_layout = lambda volume: volume
     cost_volume_module.conv3d_cat = lambda parts: torch.cat(parts, 1)
@@ -105,6 +109,7 @@ def before() -> Iterator[None]:
         warp_module._resize_axes = resize
         PointNetEncoder.forward = forward  # type: ignore[method-assign]
         PointLayer.forward = point_layer  # type: ignore[method-assign]
+        PointwiseConv2d.forward = pointwise  # type: ignore[method-assign]
         raycast_module.weighted_gather = gather
         hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat = layout, cat
         cost_volume_module.sweep_right_to_left = sweep

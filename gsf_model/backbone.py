@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from gsf_model.config import part_config
+from gsf_model.pointwise_conv import PointwiseConv2d
 from gsf_model.primitives.grid import Grid
 from gsf_model.primitives.pose import Pose
 from gsf_model.primitives.space import CartesianSpace, Space
@@ -61,7 +62,7 @@ class ResidualBlock(nn.Module):
         self.shortcut: nn.Module = nn.Identity()
         if stride != 1 or in_channels != out_channels:
             self.shortcut = nn.Sequential(
-                nn.Conv2d(in_channels, out_channels, 1, stride, bias=False),
+                PointwiseConv2d(in_channels, out_channels, stride, bias=False),
                 nn.BatchNorm2d(out_channels),
             )
         self.relu = nn.ReLU(inplace=True)

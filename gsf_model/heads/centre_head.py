@@ -25,6 +25,7 @@ from torch import nn
 
 from gsf_model.config import part_config
 from gsf_model.heads.base import Head
+from gsf_model.pointwise_conv import PointwiseConv2d
 from gsf_model.primitives.grid import Grid
 from gsf_model.primitives.pose import Pose
 from gsf_model.primitives.space import CartesianSpace
@@ -135,12 +136,12 @@ class CentreHead(Head):
         self.heatmap = nn.Sequential(
             nn.Conv2d(head_channels, head_channels, 3, 1, 1),
             nn.ReLU(True),
-            nn.Conv2d(head_channels, len(self.classes), 1),
+            PointwiseConv2d(head_channels, len(self.classes)),
         )
         self.regression = nn.Sequential(
             nn.Conv2d(head_channels, head_channels, 3, 1, 1),
             nn.ReLU(True),
-            nn.Conv2d(head_channels, self.regression_channels, 1),
+            PointwiseConv2d(head_channels, self.regression_channels),
         )
         # start every cell at a 0.1 object prior so the focal loss does not begin swamped
         prior = self.heatmap[-1]

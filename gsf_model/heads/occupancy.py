@@ -22,6 +22,7 @@ from gsf_data.store.frame import Frame
 from gsf_model.config import part_config
 from gsf_model.encoders.voxelize import lattice_cells
 from gsf_model.heads.base import Head, HeadTargets
+from gsf_model.pointwise_conv import PointwiseConv2d
 from gsf_model.primitives.grid import Grid
 from gsf_model.primitives.space import CartesianSpace
 from gsf_model.primitives.space_warp import SpaceWarp
@@ -97,7 +98,7 @@ class OccupancyHead(Head):
         self.layers = nn.Sequential(
             nn.Conv2d(bev_channels, config.hidden_channels, 3, 1, 1),
             nn.ReLU(True),
-            nn.Conv2d(config.hidden_channels, space.shape[0], 1),
+            PointwiseConv2d(config.hidden_channels, space.shape[0]),
         )
 
     @staticmethod
