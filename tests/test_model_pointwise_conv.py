@@ -31,5 +31,7 @@ def test_pointwise_conv_is_a_1x1_conv2d(stride: int, bias: bool, channels_last: 
         outputs.append(out)
         grads.append([source.grad, *(p.grad for p in module.parameters())])
     torch.testing.assert_close(outputs[0], outputs[1], rtol=1e-5, atol=1e-6)
+    layout = torch.channels_last if channels_last else torch.contiguous_format
+    assert outputs[0].is_contiguous(memory_format=layout)
     for a, b in zip(*grads, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
