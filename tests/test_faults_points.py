@@ -164,6 +164,11 @@ def test_clean_and_empty_scans_pass_unchanged(logs: list[Log]) -> None:
     scans = [_scan(0, rng), _scan(0, rng, ring=False), _scan(5, rng), _scan(0, rng)]
     table = frame_tables(_with_scans(logs[0], [*scans, _scan(1, rng)]).frames)[LIDAR_COMPONENT]
     assert drop_invalid_points(table, "test") is table
+    # finite values so large that the quick check's sum of squares overflows: still kept
+    huge = _scan(5, rng)
+    huge.x[:] = 3e38
+    table = frame_tables(_with_scans(logs[0], [*scans, huge]).frames)[LIDAR_COMPONENT]
+    assert drop_invalid_points(table, "test") is table
 
 
 def test_point_lists_of_different_lengths_are_named(tmp_path: Path, logs: list[Log]) -> None:
