@@ -285,6 +285,7 @@ def run_sweep(
         trained = set()
     compared: dict[int, list[ComparedRun]] = {}
     left_out: dict[str, list[int]] = {}
+    wait = not finished_only  # for the writer locks: the live sweep waits, a table fails
     for seed in chosen:
         run_dirs = []
         for run in sweep.runs:
@@ -300,14 +301,10 @@ def run_sweep(
             else:
                 train_tasks([task(run, seed)], 1, progress=progress, log=log)
             run_dirs.append(run_dir)
-            # the run's writer lock, which its training held: a second `ablate` (a
-            # --finished-only table beside the live sweep) never reports it at the same time
-            with output_lock(run_dir, wait=not finished_only):
-                _label(run_dir, run.name)
-                report_run(run_dir, settings)
+            _report(run_dir, run.name, settings, wait)
         if run_dirs:
             compared[seed] = compare_runs(run_dirs, settings)
-            with output_lock(out / COMPARE_DIR, wait=not finished_only):
+            with output_lock(out / COMPARE_DIR, wait=wait):
                 write_comparison(compared[seed], out / COMPARE_DIR / seed_dir(seed))
     if not compared:
         raise ConfigError(
@@ -315,7 +312,7 @@ def run_sweep(
             f"{', '.join(map(str, chosen))}; expected at least one to compare",
             field="finished_only",
         )
-    with output_lock(out / COMPARE_DIR, wait=not finished_only):
+    with output_lock(out / COMPARE_DIR, wait=wait):
         write_sweep_report(sweep, compared, configs, out / COMPARE_DIR, unequal, left_out)
     return compared
 
@@ -328,6 +325,14 @@ def _check_inputs(
     opened = {name: Dataset.open(paths[name]) for name in sorted({r.dataset for r in sweep.runs})}
     for run in sweep.runs:
         check_training_inputs(configs[run.name].train, opened[run.dataset], world=1, predict=True)
+
+
+def _report(run_dir: Path, name: str, settings: EvalSettings, wait: bool) -> None:
+    """The run's report, under the run's writer lock (which its training held), so that a
+    second `ablate` (a --finished-only table beside the live sweep) never writes it at once."""
+    with output_lock(run_dir, wait=wait):
+        _label(run_dir, name)
+        report_run(run_dir, settings)
 
 
 def _label(run_dir: Path, name: str) -> None:

@@ -225,8 +225,9 @@ def _decorate(
     concatenation (kept for other devices) took 5x as long.
     """
     kind = voxels.dtype.type
-    out = np.empty((lengths.sum(), 10), dtype=voxels.dtype)
-    owner = np.empty(lengths.sum(), dtype=np.int64)
+    points_total = lengths.sum()
+    out = np.empty((points_total, 10), dtype=voxels.dtype)
+    owner = np.empty(points_total, dtype=np.int64)
     row = 0
     for v in range(voxels.shape[0]):
         n = lengths[v]

@@ -25,7 +25,7 @@ def axis_taps(
     cells: (T,) int64 lower and upper cell, (T,) float32 weights (zero beyond the ends)."""
     u = positions.to(torch.float64)
     clamped = u.clamp(0.0, size - 1.0)
-    lower = clamped.floor().clamp(max=size - 1).to(torch.int64)
+    lower = clamped.floor().to(torch.int64)
     upper = (lower + 1).clamp(max=size - 1)
     upper_weight = clamped - lower.to(torch.float64)
     # grid_sample's zero padding: what lies beyond the first or last centre blends with 0
