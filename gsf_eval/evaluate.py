@@ -25,7 +25,8 @@ from gsf_eval.camera_geometry import CameraModel
 from gsf_eval.depth_error import box_depth, ground_range, mean_absolute_error
 from gsf_eval.errors import EvaluationError
 from gsf_eval.ground_truth import GroundTruth, load_ground_truth
-from gsf_eval.matching import FALSE_POSITIVE, IGNORED, OUTSIDE, TRUE_POSITIVE, match_detections
+from gsf_eval.matches import FALSE_POSITIVE, IGNORED, OUTSIDE, TRUE_POSITIVE
+from gsf_eval.matching import match_detections
 from gsf_eval.metrics import BucketMetrics, ClassMetrics, Evaluation
 from gsf_eval.outcomes import BoxOutcomes
 from gsf_eval.predictions import Predictions, load_predictions

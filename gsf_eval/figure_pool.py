@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 from types import TracebackType
 from typing import Any
 
@@ -55,16 +55,19 @@ class FigurePool:
 
     def __init__(self, background: bool) -> None:
         self._executor: ProcessPoolExecutor | None = None
+        self._submitted: list[Future[Any]] = []
         if background:
             # spawn, not fork: the evaluating process holds pyarrow's and numba's threads
             context = multiprocessing.get_context("spawn")
             self._executor = ProcessPoolExecutor(1, mp_context=context, initializer=_preload)
-            self._executor.submit(int)  # starts the helper now, not at the first figure
+            self._submitted.append(self._executor.submit(int))  # starts the helper now
 
     def submit(self, target: str, /, *args: Any, **kwargs: Any) -> Future[Any]:
         """`target(*args, **kwargs)` ("module:function"), drawn now or in the helper."""
         if self._executor is not None:
-            return self._executor.submit(_call, target, args, kwargs)
+            submitted = self._executor.submit(_call, target, args, kwargs)
+            self._submitted.append(submitted)
+            return submitted
         future: Future[Any] = Future()
         try:
             future.set_result(_call(target, args, kwargs))
@@ -73,15 +76,20 @@ class FigurePool:
         return future
 
     def close(self, cancel: bool = False) -> None:
-        """Wait for the figures being drawn; with `cancel` (leaving on an error), end the
-        helper at once instead: it may still be importing matplotlib, ~1 s a failed command
-        would otherwise spend waiting before its error line."""
+        """Wait for the figures being drawn, then end the helper; with `cancel` (leaving on an
+        error), end it at once instead: it may still be importing matplotlib, ~1 s a failed
+        command would otherwise spend waiting before its error line.
+
+        The helper is ended, not asked to exit, either way: once its last figure is written
+        and its result received it has nothing left to do, and a Python process that has
+        loaded matplotlib takes 0.15-0.35 s (here) to tear its modules down, which the
+        command would otherwise wait for.
+        """
         if self._executor is None:
             return
         executor, self._executor = self._executor, None
         if not cancel:
-            executor.shutdown(wait=True)
-            return
+            wait(self._submitted)
         # ProcessPoolExecutor has no public way to end its workers before Python 3.14
         helpers = list(getattr(executor, "_processes", {}).values())
         executor.shutdown(wait=False, cancel_futures=True)

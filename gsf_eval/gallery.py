@@ -1,15 +1,13 @@
 """The report's gallery: bird's-eye views of the frames with the most misses and the most
-false positives, each box drawn in its role (`gsf_data.render`).
+false positives (chosen by `gallery_index.choose_frames`), each box drawn in its role
+(`gsf_data.render`).
 
-Frames are ranked by missed counted ground truth, and separately by false positives (ties:
-the earlier frame), skipping frames with none; each picture shows the frame's LiDAR points
-where the dataset has a LiDAR, its ground truth (found, missed, ignored) and the run's
-detections (true and false positives, dropped).
+Each picture shows the frame's LiDAR points where the dataset has a LiDAR, its ground truth
+(found, missed, ignored) and the run's detections (true and false positives, dropped).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,45 +20,32 @@ from gsf_data.store.boxes import Boxes
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.frame_lookup import frame_positions
 from gsf_eval.box_table import BoxArrays
+from gsf_eval.gallery_index import GalleryEntry, GalleryFrame
 from gsf_eval.outcomes import GT_STATUS, PRED_STATUS, BoxOutcomes
 
 GALLERY = "gallery"
 
 
-@dataclass(frozen=True)
-class GalleryEntry:
-    """One picture: why it was chosen ("misses" or "false positives"), the frame's key, its
-    counts and the file, relative to the report directory."""
-
-    reason: str
-    log_id: str
-    frame_id: int
-    misses: int
-    false_positives: int
-    path: str
-
-
 def write_gallery(
-    outcomes: BoxOutcomes, dataset: Dataset, out_dir: Path, count: int
+    frames: list[GalleryFrame], outcomes: BoxOutcomes, dataset: Dataset, out_dir: Path
 ) -> list[GalleryEntry]:
-    """Up to `count` pictures per reason in out_dir/gallery/; the entries, misses first."""
-    misses, false = outcomes.per_frame()
-    chosen: list[tuple[str, int]] = []
-    for reason, per_frame in (("misses", misses), ("false positives", false)):
-        ranked = np.argsort(-per_frame, kind="stable")
-        chosen += [(reason, int(f)) for f in ranked[:count] if per_frame[f] > 0]
-    if not chosen:
+    """A picture of each of `frames` in out_dir/gallery/, in that order; the entries.
+
+    outcomes: the evaluation's, or the part of them in `frames` (`BoxOutcomes.in_frames`).
+    """
+    if not frames:
         return []
     (out_dir / GALLERY).mkdir(parents=True, exist_ok=True)
     lidar = dataset.lidar_sensors[0] if dataset.lidar_sensors else None
     positions = frame_positions(dataset) if lidar is not None else {}
     entries = []
-    for rank, (reason, frame) in enumerate(chosen):
+    for rank, chosen in enumerate(frames):
+        reason, frame = chosen.reason, chosen.frame
         log_id, frame_id = outcomes.frames.key(frame)
         layers = _layers(outcomes, frame)
         title = (
-            f"{log_id} frame {frame_id}: {int(misses[frame])} missed, "
-            f"{int(false[frame])} false positives"
+            f"{log_id} frame {frame_id}: {chosen.misses} missed, "
+            f"{chosen.false_positives} false positives"
         )
         if lidar is not None:
             picked = dataset.frame(positions[(log_id, frame_id)], components=[f"lidar/{lidar}"])
@@ -72,31 +57,9 @@ def write_gallery(
         with atomic_path(out_dir / name) as tmp:
             image.save(tmp, format="png")
         entries.append(
-            GalleryEntry(reason, log_id, frame_id, int(misses[frame]), int(false[frame]), name)
+            GalleryEntry(reason, log_id, frame_id, chosen.misses, chosen.false_positives, name)
         )
     return entries
-
-
-def gallery_markdown(entries: list[GalleryEntry]) -> list[str]:
-    """report.md's section for the gallery."""
-    if not entries:
-        return []
-    out = [
-        "## Frames to look at",
-        "",
-        "The frames with the most missed ground truth and the most false positives (every "
-        "class), seen from above: ground truth found green, missed red, ignored grey; true "
-        "positives blue, false positives magenta, dropped detections light grey.",
-        "",
-        "| why | log | frame | missed | false positives | picture |",
-        "|---|---|---:|---:|---:|---|",
-    ]
-    for e in entries:
-        out.append(
-            f"| most {e.reason} | {e.log_id} | {e.frame_id} | {e.misses} | "
-            f"{e.false_positives} | [view]({e.path}) |"
-        )
-    return [*out, ""]
 
 
 def _layers(outcomes: BoxOutcomes, frame: int) -> list[BoxLayer]:

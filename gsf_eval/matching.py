@@ -12,32 +12,12 @@ in parallel over (frame, class) groups.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numba
 import numpy as np
 
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.iou import MAX_VERTICES, bev_iou_pair, iou_3d_pair
-
-TRUE_POSITIVE = 1
-FALSE_POSITIVE = 0
-IGNORED = -1  # matched an ignored ground-truth box
-OUTSIDE = -2  # matched nothing, centre outside the evaluated region
-
-
-@dataclass(frozen=True, eq=False)
-class Matches:
-    """The outcome for each of P detections, in the detections' order.
-
-    status: (P,) int8, one of TRUE_POSITIVE, FALSE_POSITIVE, IGNORED, OUTSIDE; gt_index: (P,)
-    int64 row of the matched ground-truth box, -1 unless a true positive; iou: (P,) float64
-    IoU (BEV, or 3D where asked) with that box, 0 unless a true positive.
-    """
-
-    status: np.ndarray
-    gt_index: np.ndarray
-    iou: np.ndarray
+from gsf_eval.matches import FALSE_POSITIVE, IGNORED, OUTSIDE, TRUE_POSITIVE, Matches
 
 
 @numba.njit(parallel=True, cache=True)
@@ -85,13 +65,13 @@ def _match_groups(
                         hits_ignored = True
             if best >= 0:
                 taken[best - lo] = True
-                status[i] = 1
+                status[i] = TRUE_POSITIVE
                 matched[i] = best
                 matched_iou[i] = best_iou
             elif hits_ignored:
-                status[i] = -1
+                status[i] = IGNORED
             else:
-                status[i] = 0
+                status[i] = FALSE_POSITIVE
 
 
 def _geometry(boxes: BoxArrays, rows: np.ndarray, three_d: bool) -> np.ndarray:

@@ -13,6 +13,7 @@ in the dataset; a detection's row in predictions.parquet) and status.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +23,7 @@ from gsf_data.store import arrow
 from gsf_data.store.dataset import Dataset
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.frame_index import FrameIndex
-from gsf_eval.matching import FALSE_POSITIVE, TRUE_POSITIVE, Matches
+from gsf_eval.matches import FALSE_POSITIVE, TRUE_POSITIVE, Matches
 
 GT_STATUS = ("found", "missed", "ignored")
 PRED_STATUS = ("true_positive", "false_positive", "dropped")
@@ -77,6 +78,21 @@ class BoxOutcomes:
         misses = np.bincount(self.gt_frame[self.gt_status == 1], minlength=size)
         false = np.bincount(self.pred_frame[self.pred_status == 1], minlength=size)
         return misses, false
+
+    def in_frames(self, frames: Sequence[int]) -> BoxOutcomes:
+        """The outcomes of the boxes in `frames` (positions in `self.frames`, which is
+        kept whole so positions stay valid), without the dataset: what a picture of those
+        frames needs, a few kilobytes to send to another process rather than every box."""
+        gt = np.isin(self.gt_frame, frames)
+        pred = np.isin(self.pred_frame, frames)
+        return BoxOutcomes(
+            self.frames,
+            self.gt.take(gt),
+            self.gt_status[gt],
+            self.pred.take(pred),
+            self.pred_status[pred],
+            self.score[pred],
+        )
 
     def gt_index_in_frame(self) -> np.ndarray:
         """(N,) each ground-truth box's position among its frame's boxes (rows keep the

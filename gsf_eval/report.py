@@ -6,12 +6,12 @@ from concurrent.futures import Future
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from gsf_data.store.atomic import atomic_path, atomic_write_bytes, write_json
 from gsf_data.store.dataset import Dataset
 from gsf_eval.evaluate import evaluate_run
 from gsf_eval.figure_pool import FigurePool
+from gsf_eval.gallery_index import GalleryEntry, choose_frames, gallery_markdown
 from gsf_eval.ground_truth import GroundTruth
 from gsf_eval.metrics import ClassMetrics, Evaluation
 from gsf_eval.outcomes import BoxOutcomes
@@ -19,9 +19,6 @@ from gsf_eval.run_dir import METRICS as TRAINING_LOG
 from gsf_eval.run_dir import RunInfo
 from gsf_eval.settings import EvalSettings
 from gsf_eval.training_log import read_training_log
-
-if TYPE_CHECKING:  # loaded only when a gallery is drawn
-    from gsf_eval.gallery import GalleryEntry
 
 METRICS = "metrics.json"
 MATCHES = "matches.parquet"
@@ -94,8 +91,6 @@ def write_report(
         entries: list[GalleryEntry] = [] if drawn.gallery is None else drawn.gallery.result()
         text = markdown_report(evaluation, title)
         if entries:
-            from gsf_eval.gallery import gallery_markdown
-
             text += "\n" + "\n".join(gallery_markdown(entries))
         if drawn.loss_curve is not None:
             text += f"\n## Training\n\n![loss curve]({LOSS_CURVE})\n"
@@ -127,9 +122,15 @@ def _submit_figures(
     settings = evaluation.settings
     head = evaluation.headline
     drawn_gallery = None
-    if evaluation.outcomes is not None and dataset is not None and gallery > 0:
+    outcomes = evaluation.outcomes
+    if outcomes is not None and dataset is not None and gallery > 0:
+        frames = choose_frames(outcomes, gallery)
         drawn_gallery = pool.submit(
-            "gsf_eval.gallery:write_gallery", evaluation.outcomes, dataset, out_dir, gallery
+            "gsf_eval.gallery:write_gallery",
+            frames,
+            outcomes.in_frames([f.frame for f in frames]),
+            dataset,
+            out_dir,
         )
     loss_curve = None
     log_path = None if run is None else run.path / TRAINING_LOG

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
@@ -57,6 +58,8 @@ def test_a_failing_figure_raises_where_its_result_is_asked(tmp_path: Path, backg
 def test_report_command_draws_without_importing_matplotlib(tmp_path: Path) -> None:
     synthesize(tmp_path / "synth", SynthSpec(logs=1, frames=2, rig="none"), progress=False)
     boxes = Dataset.open(tmp_path / "synth").read_component("boxes").select(COLUMNS)
+    # frame 1 without detections: its boxes are missed, so the gallery has an entry to return
+    boxes = boxes.filter(pc.equal(boxes.column("frame_id"), 0))
     run = tmp_path / "run"
     run.mkdir()
     pq.write_table(
@@ -72,17 +75,19 @@ if __name__ == "__main__":
         gsf_eval.cli.run()
     except SystemExit as e:
         assert not e.code, e.code
-    print("matplotlib" in sys.modules, "pandas" in sys.modules)
+    # the gallery's entries come back without bringing the drawing code (PIL, the renderer)
+    print("matplotlib" in sys.modules, "pandas" in sys.modules, "gsf_eval.gallery" in sys.modules)
 """
     script = tmp_path / "report.py"
     script.write_text(code)
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split()[-2:] == ["False", "False"], out.stdout
+    assert out.stdout.split()[-3:] == ["False", "False", "False"], out.stdout
     eval_dir = run / "eval"
     for name in ("ap_vs_distance.png", "pr_curve.png", "metrics.json", "report.md"):
         assert (eval_dir / name).stat().st_size > 0, name
     assert "![" in (eval_dir / "report.md").read_text()
+    assert "| most misses |" in (eval_dir / "report.md").read_text()
 
 
 def test_leaving_on_an_error_ends_the_helper_without_waiting_for_it() -> None:

@@ -15,13 +15,8 @@ import pytest
 from gsf_eval.buckets import DistanceBuckets
 from gsf_eval.evaluate import evaluate
 from gsf_eval.ground_truth import ground_truth_from_table
-from gsf_eval.matching import (
-    FALSE_POSITIVE,
-    IGNORED,
-    OUTSIDE,
-    TRUE_POSITIVE,
-    match_detections,
-)
+from gsf_eval.matches import FALSE_POSITIVE, IGNORED, OUTSIDE, TRUE_POSITIVE
+from gsf_eval.matching import match_detections
 from gsf_eval.predictions import predictions_from_table
 from gsf_eval.settings import EvalSettings
 

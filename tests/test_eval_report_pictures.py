@@ -65,3 +65,48 @@ def test_report_pictures(tmp_path: Path) -> None:
     assert none.exit_code == 0, none.output
     assert not (tmp_path / "e" / "gallery").exists()
     assert np.isfinite(json.loads((out / "metrics.json").read_text())["ap"])
+
+
+def test_gallery_frames_are_chosen_here_and_drawn_from_their_boxes_alone(tmp_path: Path) -> None:
+    """The frames are ranked where the evaluation ran (most misses, then most false
+    positives; ties: the earlier frame), and the pictures drawn from only those frames'
+    boxes (what travels to the figures' process) are the pictures drawn from all of them."""
+    from gsf_eval.evaluate import evaluate_run
+    from gsf_eval.gallery import write_gallery
+    from gsf_eval.gallery_index import choose_frames
+    from gsf_eval.settings import EvalSettings
+
+    synthesize(tmp_path / "synth", SynthSpec(logs=1, frames=4, rig="panoramic"), progress=False)
+    boxes = Dataset.open(tmp_path / "synth").read_component("boxes").select(COLUMNS)
+    table = boxes.to_pandas()
+    # frames 1 and 3 lose every detection, frame 2 gains far false positives
+    kept = table[~table["frame_id"].isin([1, 3])]
+    ghosts = table[table["frame_id"] == 2].assign(x=lambda t: t["x"] + 500.0)
+    run = tmp_path / "run"
+    run.mkdir()
+    pq.write_table(
+        pa.Table.from_pandas(pd.concat([kept, ghosts]).assign(score=0.9), preserve_index=False),
+        run / "predictions.parquet",
+    )
+    (run / "run.json").write_text(json.dumps({"dataset": str(tmp_path / "synth")}))
+    evaluation, _ = evaluate_run(run, EvalSettings(bootstrap=0))
+    outcomes = evaluation.outcomes
+    assert outcomes is not None and outcomes.dataset is not None
+    misses, false = outcomes.per_frame()
+    chosen = choose_frames(outcomes, 2)
+    keys = [(c.reason, outcomes.frames.key(c.frame)[1]) for c in chosen]
+    worst = sorted({1, 3}, key=lambda f: (-misses[f], f))
+    assert keys == [("misses", f) for f in worst] + [("false positives", 2)]
+    assert [(c.misses, c.false_positives) for c in chosen] == [
+        (int(misses[c.frame]), int(false[c.frame])) for c in chosen
+    ]
+    part = outcomes.in_frames([c.frame for c in chosen])
+    assert part.dataset is None and set(part.gt_frame) == {c.frame for c in chosen}
+    assert len(part.gt) < len(outcomes.gt)
+    whole = write_gallery(chosen, outcomes, outcomes.dataset, tmp_path / "whole")
+    alone = write_gallery(chosen, part, outcomes.dataset, tmp_path / "alone")
+    assert whole == alone and len(whole) == 3
+    for entry in whole:
+        assert (tmp_path / "whole" / entry.path).read_bytes() == (
+            tmp_path / "alone" / entry.path
+        ).read_bytes()

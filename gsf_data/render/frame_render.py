@@ -17,7 +17,6 @@ from PIL import Image, ImageDraw
 
 from gsf_data.geometry.se3 import transform_points
 from gsf_data.render.bev import BevGrid, BoxLayer, draw_bev
-from gsf_data.render.camera_view import draw_camera
 from gsf_data.render.styles import BACKGROUND, STYLES, TEXT, point_colours
 from gsf_data.store.frame import Frame
 
@@ -78,6 +77,10 @@ def render_frame(
     legend = _legend(grid.size, roles, colour_by, float(low), float(high))
     top = _row([*panels, legend])
     names = sorted(first.frame.camera) if cameras is None else list(cameras)
+    if names:
+        # imported where a camera is drawn: its projection brings numba (~0.2 s to import),
+        # which a bird's-eye picture alone (gsf-eval's gallery) need not load
+        from gsf_data.render.camera_view import draw_camera
     shots = [
         _scaled(
             draw_camera(

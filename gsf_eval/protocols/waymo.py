@@ -37,7 +37,8 @@ import numpy as np
 from gsf_data.geometry.se3 import wrap_angle
 from gsf_eval.box_table import BoxArrays
 from gsf_eval.ground_truth import GroundTruth
-from gsf_eval.matching import FALSE_POSITIVE, TRUE_POSITIVE, match_detections
+from gsf_eval.matches import FALSE_POSITIVE, TRUE_POSITIVE
+from gsf_eval.matching import match_detections
 from gsf_eval.predictions import Predictions
 from gsf_eval.protocols.classes import (
     WAYMO_CLASSES,
@@ -225,7 +226,7 @@ def heading_accuracy(gt_yaw: np.ndarray, pred_yaw: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class _LevelMatch:
     """One level's matching: counted (N,) ground truth; status (P,) as in
-    `gsf_eval.matching`; gt_index (P,) the matched box (-1: none); credit (P,) each true
+    `gsf_eval.matches`; gt_index (P,) the matched box (-1: none); credit (P,) each true
     positive's heading accuracy (0 otherwise)."""
 
     counted: np.ndarray
