@@ -23,6 +23,7 @@ if TYPE_CHECKING:  # types only: a process that just draws loads no evaluation m
     from gsf_eval.training_log import TrainingLog
 
 _DPI = 110
+_PAD_INCHES = 0.1  # matplotlib's savefig.pad_inches default, the margin "tight" leaves
 
 
 def plot_ap_vs_distance(
@@ -232,6 +233,12 @@ def _thinned(recall: np.ndarray, points: int = 2000) -> np.ndarray:
 
 
 def _save(figure: Figure, path: Path) -> None:
+    """`figure` as a PNG cropped to what it draws (matplotlib's bbox_inches="tight" and its
+    0.1-inch pad), drawn once: "tight" draws the whole figure an extra time to measure it
+    (~30 % of a plot here), while the extents computed from the canvas's renderer are the
+    same and give the same pixels (tests/test_eval_figure_pool.py)."""
+    # measured with the figure's own Agg canvas's renderer (every figure here has one)
+    box = figure.get_tightbbox().padded(_PAD_INCHES)
     # a temporary name and a rename: a half-drawn PNG never sits under the final name
     with atomic_path(Path(path)) as tmp:
-        figure.savefig(tmp, format="png", bbox_inches="tight")
+        figure.savefig(tmp, format="png", bbox_inches=box)

@@ -99,3 +99,36 @@ def test_leaving_on_an_error_ends_the_helper_without_waiting_for_it() -> None:
         helpers = list(executor._processes.values())  # type: ignore[attr-defined]
         raise RuntimeError("early")
     assert helpers and not any(h.is_alive() for h in helpers)
+
+
+def test_plots_are_cropped_as_matplotlibs_tight_bbox(tmp_path: Path) -> None:
+    """The plots' crop, measured once from the canvas's renderer, gives the pixels
+    matplotlib's bbox_inches="tight" (which draws the figure an extra time) gives."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from PIL import Image
+
+    from gsf_eval.plots import _save
+
+    def figure() -> Figure:
+        fig = Figure(figsize=(6.0, 4.0), dpi=110)
+        FigureCanvasAgg(fig)
+        top, bottom = fig.subplots(2, 1, sharex=True)
+        top.plot([0, 10, 20, 50], [90, 80, 60, 30], marker="o", label="a long series label")
+        # wider than the figure: the crop must grow past the canvas, as "tight" does
+        top.set_title(
+            "car: BEV AP by distance (IoU 0.5, all-points AP, < 50 m, visible in front)" * 2
+        )
+        top.legend(loc="lower left")
+        bottom.bar([5, 15, 25], [300, 200, 100])
+        bottom.set_xlabel("distance (m)")
+        bottom.set_ylabel("ground truth\n(boxes)")
+        return fig
+
+    _save(figure(), tmp_path / "ours.png")
+    figure().savefig(tmp_path / "tight.png", format="png", bbox_inches="tight")
+    ours = np.asarray(Image.open(tmp_path / "ours.png"))
+    tight = np.asarray(Image.open(tmp_path / "tight.png"))
+    assert ours.shape == tight.shape and ours.shape[1] > 6.0 * 110  # the title widened it
+    assert np.array_equal(ours, tight)
