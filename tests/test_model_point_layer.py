@@ -74,3 +74,35 @@ def test_one_point_in_training_is_refused_as_torch_refuses() -> None:
     layer, _ = _layers(4)
     with pytest.raises(ValueError, match="more than 1 value per channel"):
         layer(torch.randn(1, 10))
+
+
+@pytest.mark.parametrize("training", [True, False])
+def test_forward_parts_is_the_layer_of_the_concatenation(training: bool) -> None:
+    """forward_parts(points, voxels, ...) is the layer of [points, voxels[voxel_of_point]]
+    to rounding, forward and backward (inputs and weights), in training (the numba path)
+    and in evaluation (torch's modules), with the same running statistics after."""
+    torch.manual_seed(3)
+    layer = PointLayer(16 + 8, 32)
+    twin = copy.deepcopy(layer)
+    layer.train(training)
+    twin.train(training)
+    g = torch.Generator().manual_seed(4)
+    lengths = torch.randint(1, 9, (500,), generator=g)
+    voxel_of_point = torch.repeat_interleave(torch.arange(500), lengths)
+    points = torch.randn(int(lengths.sum()), 16, generator=g).requires_grad_(True)
+    voxels = torch.randn(500, 8, generator=g).requires_grad_(True)
+    grad = torch.randn(len(points), 32, generator=g)
+    parts = layer.forward_parts(points, voxels, lengths, voxel_of_point)
+    parts.backward(grad)
+    got = [parts.detach(), points.grad, voxels.grad, *(p.grad for p in layer.parameters())]
+    points.grad, voxels.grad = None, None
+    whole = twin(torch.cat([points, voxels[voxel_of_point]], dim=1))
+    whole.backward(grad)
+    want = [whole.detach(), points.grad, voxels.grad, *(p.grad for p in twin.parameters())]
+    for a, b in zip(got, want, strict=True):
+        assert a is not None and b is not None
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * float(b.abs().max()))
+    for (name, mine), (_, theirs) in zip(
+        layer[1].named_buffers(), twin[1].named_buffers(), strict=True
+    ):
+        torch.testing.assert_close(mine, theirs, rtol=1e-5, atol=1e-6, msg=name)

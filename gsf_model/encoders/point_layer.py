@@ -16,6 +16,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from gsf_model.encoders.voxel_pooling import voxel_broadcast
+
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _moments(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -154,19 +156,67 @@ class PointLayer(nn.Sequential):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        linear, norm = self[0], self[1]
-        assert isinstance(linear, nn.Linear) and isinstance(norm, nn.BatchNorm1d)
-        fused = norm.training and norm.affine and linear.bias is None and x.device.type == "cpu"
-        if not fused or x.dtype != torch.float32 or len(x) < 2:
+        linear = self[0]
+        assert isinstance(linear, nn.Linear)
+        if not self._fused(x):
             plain: torch.Tensor = super().forward(x)  # type: ignore[no-untyped-call]
             return plain
-        y: torch.Tensor = _PointLinear.apply(x, linear.weight)  # type: ignore[no-untyped-call]
+        return self._norm_relu(_PointLinear.apply(x, linear.weight))  # type: ignore[no-untyped-call]
+
+    def forward_parts(
+        self,
+        points: torch.Tensor,
+        voxels: torch.Tensor,
+        lengths: torch.Tensor,
+        voxel_of_point: torch.Tensor,
+    ) -> torch.Tensor:
+        """The layer of (M, P + Q) features whose first P columns are (M, P) `points` and
+        whose last Q are each point's voxel's row of (V, Q) `voxels` (a PointNet's point and
+        pooled features), without building them: the linear of the voxel part is taken once
+        a voxel and broadcast to its points (`voxel_broadcast`: lengths (V,), voxel_of_point
+        (M,), sorted). The same as forward on the concatenation to rounding, with the
+        product over the Q voxel columns done for V rather than M rows."""
+        linear = self[0]
+        assert isinstance(linear, nn.Linear) and linear.bias is None
+        split = points.shape[1]
+        per_point, per_voxel = linear.weight[:, :split], linear.weight[:, split:]
+        fused = self._fused(points)
+        product = _PointLinear.apply if fused else _plain_linear
+        y = product(points, per_point) + voxel_broadcast(
+            product(voxels, per_voxel), lengths, voxel_of_point
+        )
+        if fused:
+            return self._norm_relu(y)
+        after: torch.Tensor = self[2](self[1](y))
+        return after
+
+    def _fused(self, x: torch.Tensor) -> bool:
+        """Whether the numba batch norm + ReLU runs: training on the CPU in float32."""
+        linear, norm = self[0], self[1]
+        assert isinstance(linear, nn.Linear) and isinstance(norm, nn.BatchNorm1d)
+        return (
+            norm.training
+            and norm.affine
+            and linear.bias is None
+            and x.device.type == "cpu"
+            and x.dtype == torch.float32
+            and len(x) >= 2
+        )
+
+    def _norm_relu(self, y: torch.Tensor) -> torch.Tensor:
+        """Batch norm (batch statistics, running ones updated) and ReLU of (M, C) `y`."""
+        norm = self[1]
+        assert isinstance(norm, nn.BatchNorm1d)
         mean, variance = (torch.from_numpy(m) for m in _moments(y.detach().numpy()))
         if norm.track_running_stats:
             _update_running_statistics(norm, mean, variance, len(y))
         invstd = 1.0 / torch.sqrt(variance + norm.eps)
         out: torch.Tensor = _BatchNormReLU.apply(y, norm.weight, norm.bias, mean, invstd)  # type: ignore[no-untyped-call]
         return out
+
+
+def _plain_linear(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    return x @ weight.t()
 
 
 def _update_running_statistics(

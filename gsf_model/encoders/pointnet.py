@@ -20,7 +20,7 @@ from gsf_data.store.frame import Frame
 from gsf_model.config import part_config
 from gsf_model.encoders.base import Encoder, EncoderInput, PoseSource, check_pose_source
 from gsf_model.encoders.point_layer import PointLayer
-from gsf_model.encoders.voxel_pooling import voxel_broadcast, voxel_max
+from gsf_model.encoders.voxel_pooling import voxel_max
 from gsf_model.encoders.voxelize import Voxelizer
 from gsf_model.primitives.grid import Grid
 from gsf_model.primitives.pose import Pose
@@ -192,8 +192,8 @@ class PointNetEncoder(Encoder):
             voxels, coordinates, inputs["points_per_voxel"]
         )
         h = self.layer1(features)
-        pooled = voxel_broadcast(voxel_max(h, lengths), lengths, voxel_of_point)
-        h = self.layer2(torch.cat([h, pooled], dim=1))
+        # layer2 of [h, h's voxel max at each point], its pooled half taken once a voxel
+        h = self.layer2.forward_parts(h, voxel_max(h, lengths), lengths, voxel_of_point)
         return self.scatter(voxel_max(h, lengths), inputs)
 
     def scatter(self, voxel_features: torch.Tensor, inputs: Mapping[str, torch.Tensor]) -> Grid:
