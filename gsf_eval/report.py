@@ -123,8 +123,8 @@ def _submit_figures(
     head = evaluation.headline
     drawn_gallery = None
     outcomes = evaluation.outcomes
-    if outcomes is not None and dataset is not None and gallery > 0:
-        frames = choose_frames(outcomes, gallery)
+    frames = [] if outcomes is None or dataset is None else choose_frames(outcomes, gallery)
+    if outcomes is not None and frames:
         drawn_gallery = pool.submit(
             "gsf_eval.gallery:write_gallery",
             frames,
