@@ -76,14 +76,13 @@ _P_LOW = 0.02425
 
 
 @numba.njit(cache=True, inline="always")
-def normal_quantile(p: float) -> float:
-    """The standard normal quantile (inverse CDF) at p in (0, 1)."""
-    if p < _P_LOW or p > 1.0 - _P_LOW:
-        q = float(np.sqrt(-2.0 * np.log(min(p, 1.0 - p))))
-        x = (((((_C[0] * q + _C[1]) * q + _C[2]) * q + _C[3]) * q + _C[4]) * q + _C[5]) / (
-            (((_D[0] * q + _D[1]) * q + _D[2]) * q + _D[3]) * q + 1.0
-        )
-        return x if p < 0.5 else -x
+def _is_tail(p: float) -> bool:
+    return p < _P_LOW or p > 1.0 - _P_LOW
+
+
+@numba.njit(cache=True, inline="always")
+def _central_quantile(p: float) -> float:
+    """normal_quantile for p in [_P_LOW, 1 - _P_LOW]: one rational function, no branch."""
     q = p - 0.5
     r = q * q
     return (
@@ -91,6 +90,22 @@ def normal_quantile(p: float) -> float:
         * q
         / (((((_B[0] * r + _B[1]) * r + _B[2]) * r + _B[3]) * r + _B[4]) * r + 1.0)
     )
+
+
+@numba.njit(cache=True, inline="always")
+def _tail_quantile(p: float) -> float:
+    """normal_quantile for p outside [_P_LOW, 1 - _P_LOW]."""
+    q = float(np.sqrt(-2.0 * np.log(min(p, 1.0 - p))))
+    x = (((((_C[0] * q + _C[1]) * q + _C[2]) * q + _C[3]) * q + _C[4]) * q + _C[5]) / (
+        (((_D[0] * q + _D[1]) * q + _D[2]) * q + _D[3]) * q + 1.0
+    )
+    return x if p < 0.5 else -x
+
+
+@numba.njit(cache=True, inline="always")
+def normal_quantile(p: float) -> float:
+    """The standard normal quantile (inverse CDF) at p in (0, 1)."""
+    return _tail_quantile(p) if _is_tail(p) else _central_quantile(p)
 
 
 @numba.njit(cache=True, inline="always")
@@ -109,10 +124,33 @@ def uniform_array(key: np.uint64, n: int) -> npt.NDArray[np.float64]:
     return out
 
 
+@numba.njit(cache=True, error_model="numpy")
+def fill_normals(key: np.uint64, first: np.uint64, stride: np.uint64, out: np.ndarray) -> None:
+    """out[k] = normal(key, first + stride * k) for each k of the (n,) float64 `out`, the
+    same values bit for bit, several times faster: the central approximation for every draw
+    in one branch-free loop (which vectorises), then the tails (about 5 % of draws) redone
+    from a list of where they are. A branch per draw, as in normal(), keeps a loop scalar
+    and costs ~10 ns a draw; this ~2-3 ns."""
+    salted = key ^ _NORMAL_SALT
+    n = out.shape[0]
+    p = np.empty(n)
+    for k in range(n):
+        u = uniform(salted, first + stride * np.uint64(k)) + 0.5 * _INV_2_53
+        p[k] = u
+        out[k] = _central_quantile(u)
+    tails = np.empty(n, np.int64)
+    count = 0
+    for k in range(n):  # a store every draw and a conditional count: no branch to mispredict
+        tails[count] = k
+        count += _is_tail(p[k])
+    for j in range(count):
+        k = tails[j]
+        out[k] = _tail_quantile(p[k])
+
+
 @numba.njit(cache=True)
 def normal_array(key: np.uint64, n: int) -> npt.NDArray[np.float64]:
     """(n,) float64 standard normals for counters 0..n-1."""
     out = np.empty(n)
-    for i in range(n):
-        out[i] = normal(key, np.uint64(i))
+    fill_normals(key, np.uint64(0), np.uint64(1), out)
     return out

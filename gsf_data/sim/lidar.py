@@ -16,7 +16,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from gsf_data.counter_rng import normal, uniform
+from gsf_data.counter_rng import fill_normals, uniform
 from gsf_data.sim.world import FrameWorld
 from gsf_data.store.lidar_scan import LidarScan
 
@@ -183,6 +183,12 @@ def _returns_kernel(
         keep[i] = True
         strength[i] = s
         count += 1
+    # every ray's two draws in bulk (fill_normals: the values normal() gives, vectorised),
+    # though only the kept ones are used: most rays are kept, and a draw a branch costs 4x
+    range_noise = np.empty(n)
+    intensity_noise = np.empty(n)
+    fill_normals(key, np.uint64(0), np.uint64(2), range_noise)
+    fill_normals(key, np.uint64(1), np.uint64(2), intensity_noise)
     x = np.empty(count, np.float32)
     y = np.empty(count, np.float32)
     z = np.empty(count, np.float32)
@@ -192,11 +198,11 @@ def _returns_kernel(
     k = 0
     for i in range(n):
         if keep[i]:
-            r = distance[i] + range_noise_std * normal(key, np.uint64(2 * i))
+            r = distance[i] + range_noise_std * range_noise[i]
             x[k] = directions[i, 0] * r
             y[k] = directions[i, 1] * r
             z[k] = directions[i, 2] * r
-            v = strength[i] + intensity_noise_std * normal(key, np.uint64(2 * i + 1))
+            v = strength[i] + intensity_noise_std * intensity_noise[i]
             intensity[k] = min(max(v, 0.0), 1.0)
             kept_ring[k] = ring[i]
             kept_azimuth[k] = azimuth_idx[i]
