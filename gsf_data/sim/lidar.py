@@ -184,7 +184,8 @@ def _returns_kernel(
         strength[i] = s
         count += 1
     # every ray's two draws in bulk (fill_normals: the values normal() gives, vectorised),
-    # though only the kept ones are used: most rays are kept, and a draw a branch costs 4x
+    # though only the kept rays use theirs: most rays are kept, and drawn one at a time here
+    # (normal()'s branch keeps a loop scalar) the draws cost ~3x as much
     range_noise = np.empty(n)
     intensity_noise = np.empty(n)
     fill_normals(key, np.uint64(0), np.uint64(2), range_noise)
