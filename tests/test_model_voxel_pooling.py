@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from gsf_model.encoders.voxel_pooling import voxel_broadcast, voxel_max
+from gsf_model.encoders.voxel_pooling import voxel_broadcast, voxel_broadcast_add, voxel_max
 
 # runs of 3, 0 (an empty voxel), 5, 1 and 7 points
 LENGTHS = torch.tensor([3, 0, 5, 1, 7])
@@ -78,6 +78,21 @@ def test_voxel_broadcast_is_an_index_and_its_gradient_a_sum_per_voxel() -> None:
     assert torch.equal(got, want)
     torch.testing.assert_close(got_grad, want_grad, rtol=0, atol=1e-6)
     assert torch.equal(got_grad[1], torch.zeros(6))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])  # numba, then torch's
+def test_voxel_broadcast_add_is_points_plus_the_index(dtype: torch.dtype) -> None:
+    g = torch.Generator().manual_seed(5)
+    points = torch.randn(int(LENGTHS.sum()), 6, generator=g, dtype=dtype).requires_grad_(True)
+    pooled = torch.randn(len(LENGTHS), 6, generator=g, dtype=dtype).requires_grad_(True)
+    grad = torch.randn(len(points), 6, generator=g, dtype=dtype)
+    got = voxel_broadcast_add(points, pooled, LENGTHS, _runs(LENGTHS))
+    got_grads = torch.autograd.grad(got, (points, pooled), grad)
+    want = points + pooled[_runs(LENGTHS)]
+    want_grads = torch.autograd.grad(want, (points, pooled), grad)
+    assert torch.equal(got, want)
+    for a, b in zip(got_grads, want_grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
 
 
 def test_other_dtypes_take_torchs_operators() -> None:

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from gsf_model.encoders.voxel_pooling import voxel_broadcast
+from gsf_model.encoders.voxel_pooling import voxel_broadcast_add
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -173,7 +173,7 @@ class PointLayer(nn.Sequential):
         """The layer of (M, P + Q) features whose first P columns are (M, P) `points` and
         whose last Q are each point's voxel's row of (V, Q) `voxels` (a PointNet's point and
         pooled features), without building them: the linear of the voxel part is taken once
-        a voxel and broadcast to its points (`voxel_broadcast`: lengths (V,), voxel_of_point
+        a voxel and added to its points (`voxel_broadcast_add`: lengths (V,), voxel_of_point
         (M,), sorted). The same as forward on the concatenation to rounding, with the
         product over the Q voxel columns done for V rather than M rows."""
         linear = self[0]
@@ -182,8 +182,8 @@ class PointLayer(nn.Sequential):
         per_point, per_voxel = linear.weight[:, :split], linear.weight[:, split:]
         fused = self._fused(points)
         product = _PointLinear.apply if fused else _plain_linear
-        y = product(points, per_point) + voxel_broadcast(
-            product(voxels, per_voxel), lengths, voxel_of_point
+        y = voxel_broadcast_add(
+            product(points, per_point), product(voxels, per_voxel), lengths, voxel_of_point
         )
         if fused:
             return self._norm_relu(y)

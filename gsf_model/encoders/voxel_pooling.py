@@ -84,6 +84,23 @@ def _broadcast_kernel(pooled: np.ndarray, lengths: np.ndarray, rows: int) -> np.
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def _broadcast_add_kernel(
+    points: np.ndarray, pooled: np.ndarray, lengths: np.ndarray
+) -> np.ndarray:
+    """(M, C) `points` plus each point's voxel's (C,) row of `pooled`, in one pass."""
+    out = np.empty_like(points)
+    start = 0
+    for v in range(lengths.shape[0]):
+        source = pooled[v]
+        for i in range(start, start + lengths[v]):
+            row, out_row = points[np.uint64(i)], out[np.uint64(i)]
+            for c in range(points.shape[1]):
+                out_row[c] = row[c] + source[c]
+        start += lengths[v]
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _run_sum_kernel(values: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """(V, C) sum of each run of rows of (M, C) `values` (0 for an empty run)."""
     out = np.zeros((lengths.shape[0], values.shape[1]), dtype=values.dtype)
@@ -158,6 +175,20 @@ def voxel_max(h: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
     return torch.segment_reduce(h, "max", lengths=lengths, axis=0, unsafe=True, initial=0.0)
 
 
+def voxel_broadcast_add(
+    points: torch.Tensor,
+    pooled: torch.Tensor,
+    lengths: torch.Tensor,
+    voxel_of_point: torch.Tensor,
+) -> torch.Tensor:
+    """(M, C) `points` + `voxel_broadcast(pooled, lengths, voxel_of_point)`, without the
+    broadcast's (M, C) intermediate: one pass over the points instead of three."""
+    if _on_cpu(points, pooled, lengths):
+        out: torch.Tensor = _VoxelBroadcastAdd.apply(points, pooled, lengths)  # type: ignore[no-untyped-call]
+        return out
+    return points + pooled[voxel_of_point]
+
+
 def voxel_broadcast(
     pooled: torch.Tensor, lengths: torch.Tensor, voxel_of_point: torch.Tensor
 ) -> torch.Tensor:
@@ -168,3 +199,23 @@ def voxel_broadcast(
         out: torch.Tensor = _VoxelBroadcast.apply(pooled, lengths, rows)  # type: ignore[no-untyped-call]
         return out
     return pooled[voxel_of_point]
+
+
+class _VoxelBroadcastAdd(torch.autograd.Function):
+    @staticmethod
+    def forward(
+        ctx: torch.autograd.function.FunctionCtx,
+        points: torch.Tensor,
+        pooled: torch.Tensor,
+        lengths: torch.Tensor,
+    ) -> torch.Tensor:
+        ctx.save_for_backward(lengths)
+        parts = (points, pooled, lengths)
+        return torch.from_numpy(_broadcast_add_kernel(*(_numpy(t) for t in parts)))
+
+    @staticmethod
+    def backward(
+        ctx: torch.autograd.function.FunctionCtx, grad: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, None]:
+        (lengths,) = ctx.saved_tensors  # type: ignore[attr-defined]
+        return grad, torch.from_numpy(_run_sum_kernel(_numpy(grad), _numpy(lengths))), None
