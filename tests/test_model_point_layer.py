@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from gsf_model.encoders.point_layer import PointLayer
+from gsf_model.encoders.voxel_pooling import voxel_max
 
 
 def _layers(seed: int, momentum: float | None = 0.1) -> tuple[PointLayer, nn.Sequential]:
@@ -77,10 +78,12 @@ def test_one_point_in_training_is_refused_as_torch_refuses() -> None:
 
 
 @pytest.mark.parametrize("training", [True, False])
-def test_forward_parts_is_the_layer_of_the_concatenation(training: bool) -> None:
-    """forward_parts(points, voxels, ...) is the layer of [points, voxels[voxel_of_point]]
-    to rounding, forward and backward (inputs and weights), in training (the numba path)
-    and in evaluation (torch's modules), with the same running statistics after."""
+def test_voxel_max_of_parts_is_the_pooled_layer_of_the_concatenation(training: bool) -> None:
+    """voxel_max_of_parts(points, voxels, ...) is voxel_max of the layer of [points,
+    voxels[voxel_of_point]] to rounding, forward and backward (inputs and weights), in
+    training (the numba pooling inside the batch norm + ReLU) and in evaluation (torch's
+    modules), with the same running statistics after; rows that tie for a voxel's max
+    (duplicate points) share its gradient as voxel_max's backward shares it."""
     torch.manual_seed(3)
     layer = PointLayer(16 + 8, 32)
     twin = copy.deepcopy(layer)
@@ -89,19 +92,26 @@ def test_forward_parts_is_the_layer_of_the_concatenation(training: bool) -> None
     g = torch.Generator().manual_seed(4)
     lengths = torch.randint(1, 9, (500,), generator=g)
     voxel_of_point = torch.repeat_interleave(torch.arange(500), lengths)
-    points = torch.randn(int(lengths.sum()), 16, generator=g).requires_grad_(True)
+    points = torch.randn(int(lengths.sum()), 16, generator=g)
+    starts = torch.cumsum(lengths, 0) - lengths
+    twice = starts[lengths >= 2][::2]  # every other voxel of 2+ points: its first point twice
+    points[twice + 1] = points[twice]
+    points.requires_grad_(True)
     voxels = torch.randn(500, 8, generator=g).requires_grad_(True)
-    grad = torch.randn(len(points), 32, generator=g)
-    parts = layer.forward_parts(points, voxels, lengths, voxel_of_point)
-    parts.backward(grad)
-    got = [parts.detach(), points.grad, voxels.grad, *(p.grad for p in layer.parameters())]
+    grad = torch.randn(500, 32, generator=g)
+    pooled = layer.voxel_max_of_parts(points, voxels, lengths, voxel_of_point)
+    pooled.backward(grad)
+    got = [pooled.detach(), points.grad, voxels.grad, *(p.grad for p in layer.parameters())]
     points.grad, voxels.grad = None, None
-    whole = twin(torch.cat([points, voxels[voxel_of_point]], dim=1))
+    whole = voxel_max(twin(torch.cat([points, voxels[voxel_of_point]], dim=1)), lengths)
     whole.backward(grad)
     want = [whole.detach(), points.grad, voxels.grad, *(p.grad for p in twin.parameters())]
     for a, b in zip(got, want, strict=True):
         assert a is not None and b is not None
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * float(b.abs().max()))
+    assert points.grad is not None
+    # a duplicated point's two rows share: equal gradients, each half of a lone row's
+    torch.testing.assert_close(got[1][twice], got[1][twice + 1])
     for (name, mine), (_, theirs) in zip(
         layer[1].named_buffers(), twin[1].named_buffers(), strict=True
     ):

@@ -192,9 +192,10 @@ class PointNetEncoder(Encoder):
             voxels, coordinates, inputs["points_per_voxel"]
         )
         h = self.layer1(features)
-        # layer2 of [h, h's voxel max at each point], its pooled half taken once a voxel
-        h = self.layer2.forward_parts(h, voxel_max(h, lengths), lengths, voxel_of_point)
-        return self.scatter(voxel_max(h, lengths), inputs)
+        # layer2 of [h, h's voxel max at each point], its pooled half taken once a voxel,
+        # pooled per voxel
+        pooled = self.layer2.voxel_max_of_parts(h, voxel_max(h, lengths), lengths, voxel_of_point)
+        return self.scatter(pooled, inputs)
 
     def scatter(self, voxel_features: torch.Tensor, inputs: Mapping[str, torch.Tensor]) -> Grid:
         """The (N, C, Z, X, Y) Grid of (V, C) voxel features at the inputs' (sample, z, x, y)
