@@ -8,6 +8,8 @@
   scatter over an (M, C) index (today: the real points only, pooled by numba loops over each
   voxel's run, `voxel_pooling`), its point layers torch's batch norm and ReLU (today one numba
   batch norm + ReLU in training, `point_layer.PointLayer`);
+- the backbone's first convolutions of the LiDAR canvas dense (today at its occupied cells
+  only, `occupied_conv`);
 - 1x1 convolutions (heads, the backbone's channel-changing shortcuts) by torch's convolution
   (today a batched product on the CPU, `pointwise_conv.PointwiseConv2d`);
 - the Raycast's bilinear gather differentiated by torch's own `embedding_bag` backward (today
@@ -42,6 +44,7 @@ raycast_module = importlib.import_module("gsf_model.encoders.raycast")
 hourglass_module = importlib.import_module("gsf_model.encoders.hourglass")
 cost_volume_module = importlib.import_module("gsf_model.encoders.stereo_cost_volume")
 depth_loss_module = importlib.import_module("gsf_model.losses.depth")
+occupied_conv_module = importlib.import_module("gsf_model.occupied_conv")
 
 
 def _grid_sample_sweep(right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
@@ -94,7 +97,9 @@ def before() -> Iterator[None]:
     layout, cat = hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat
     sweep = cost_volume_module.sweep_right_to_left
     window_mean = depth_loss_module.window_mean_3x3
+    occupied = occupied_conv_module.applies
     warp_module._resize_axes = lambda *args: None
+    occupied_conv_module.applies = lambda *args: False
     PointNetEncoder.forward = _pointnet_forward  # type: ignore[method-assign]
     PointLayer.forward = nn.Sequential.forward  # type: ignore[method-assign]
     PointwiseConv2d.forward = nn.Conv2d.forward  # type: ignore[method-assign]
@@ -114,3 +119,4 @@ def before() -> Iterator[None]:
         hourglass_module.conv3d_layout, cost_volume_module.conv3d_cat = layout, cat
         cost_volume_module.sweep_right_to_left = sweep
         depth_loss_module.window_mean_3x3 = window_mean
+        occupied_conv_module.applies = occupied

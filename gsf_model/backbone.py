@@ -20,9 +20,10 @@ from typing import Any, Literal, get_args
 import torch
 from torch import nn
 
+from gsf_model import occupied_conv
 from gsf_model.config import part_config
 from gsf_model.pointwise_conv import PointwiseConv2d
-from gsf_model.primitives.grid import Grid
+from gsf_model.primitives.grid import Grid, Occupancy
 from gsf_model.primitives.pose import Pose
 from gsf_model.primitives.space import CartesianSpace, Space
 from gsf_model.primitives.space_warp import SpaceWarp
@@ -71,28 +72,49 @@ class ResidualBlock(nn.Module):
         out: torch.Tensor = self.relu(self.body(x) + self.shortcut(x))
         return out
 
-    def forward_parts(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+    def forward_parts(
+        self, parts: Sequence[torch.Tensor], occupied: Sequence[Occupancy | None] = ()
+    ) -> torch.Tensor:
         """`forward` of the channel concatenation of (N, C_i, H, W) `parts`, without building
         it: the first convolutions of the body and of a projecting shortcut split their
         weights by part and add the parts' outputs (the same sums). Fusing a wide Raycast
         map beside a LiDAR one, this saves the concatenation and a third of those
-        convolutions' time, forward and backward, on a CPU."""
+        convolutions' time, forward and backward, on a CPU. occupied: each part's
+        `Grid.occupied` (or none); a part that has one is convolved at its occupied cells
+        where `occupied_conv.applies`."""
+        where = list(occupied) or [None] * len(parts)
         if not isinstance(self.shortcut, nn.Sequential):  # the identity needs the whole input
-            return self.forward(torch.cat(list(parts), dim=1))
-        body = self.body[1:](_conv_of_parts(self.body[0], parts))
-        shortcut = self.shortcut[1](_conv_of_parts(self.shortcut[0], parts))
+            whole = parts[0] if len(parts) == 1 else torch.cat(list(parts), dim=1)
+            alone = where if len(parts) == 1 else [None]
+            body = self.body[1:](_conv_of_parts(self.body[0], [whole], alone))
+            residual: torch.Tensor = self.relu(body + whole)
+            return residual
+        body = self.body[1:](_conv_of_parts(self.body[0], parts, where))
+        shortcut = self.shortcut[1](_conv_of_parts(self.shortcut[0], parts, where))
         out: torch.Tensor = self.relu(body + shortcut)
         return out
 
 
-def _conv_of_parts(conv: nn.Module, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+def _conv_of_parts(
+    conv: nn.Module, parts: Sequence[torch.Tensor], occupied: Sequence[Occupancy | None]
+) -> torch.Tensor:
     """`conv` (a bias-free nn.Conv2d) of the channel concatenation of `parts`, as the sum of
-    each part's convolution with its slice of the weights."""
+    each part's convolution with its slice of the weights (at a part's occupied cells where
+    `occupied_conv.applies`)."""
     assert isinstance(conv, nn.Conv2d) and conv.bias is None
-    weights = torch.split(conv.weight, [int(p.shape[1]) for p in parts], dim=1)
+    if len(parts) == 1:
+        weights: Sequence[torch.Tensor] = [conv.weight]
+    else:
+        weights = torch.split(conv.weight, [int(p.shape[1]) for p in parts], dim=1)
     total: torch.Tensor | None = None
-    for part, weight in zip(parts, weights, strict=True):
-        out = nn.functional.conv2d(part, weight, None, conv.stride, conv.padding)
+    for part, weight, occupancy in zip(parts, weights, occupied, strict=True):
+        if occupancy is not None and occupied_conv.applies(conv, part, occupancy):
+            n, _, h, w = part.shape
+            out = occupied_conv.occupied_conv(occupancy.values, weight, occupancy.cells, (n, h, w))
+        elif len(parts) == 1:
+            out = conv(part)
+        else:
+            out = nn.functional.conv2d(part, weight, None, conv.stride, conv.padding)
         total = out if total is None else total + out
     assert total is not None
     return total
@@ -215,14 +237,14 @@ class HourglassBackbone(nn.Module):
             raise ValueError(
                 f"HourglassBackbone: built for {len(self.warps)} encoder Grids, got {len(grids)}"
             )
-        warped = [warp(g, target_pose).bev() for warp, g in zip(self.warps, grids, strict=True)]
-        if self.fusion == "concat" and len(warped) > 1:
-            first = self.stage1[0]
-            assert isinstance(first, ResidualBlock)
-            h1 = self.stage1[1:](first.forward_parts(warped))
+        on_lattice = [warp(g, target_pose) for warp, g in zip(self.warps, grids, strict=True)]
+        warped = [g.bev() for g in on_lattice]
+        first = self.stage1[0]
+        assert isinstance(first, ResidualBlock)
+        if self.fusion == "concat" or len(warped) == 1:
+            h1 = self.stage1[1:](first.forward_parts(warped, [g.occupied for g in on_lattice]))
         else:
-            fused = warped[0] if len(warped) == 1 else torch.stack(warped).sum(0)
-            h1 = self.stage1(fused)
+            h1 = self.stage1(torch.stack(warped).sum(0))
         h2 = self.stage2(h1)
         h3 = self.stage3(h2)
         h = self.up2(self.up3(h3) + h2) + h1

@@ -22,7 +22,7 @@ from gsf_model.encoders.base import Encoder, EncoderInput, PoseSource, check_pos
 from gsf_model.encoders.point_layer import PointLayer
 from gsf_model.encoders.voxel_pooling import voxel_max
 from gsf_model.encoders.voxelize import Voxelizer
-from gsf_model.primitives.grid import Grid
+from gsf_model.primitives.grid import Grid, Occupancy
 from gsf_model.primitives.pose import Pose
 from gsf_model.primitives.space import CartesianSpace
 
@@ -199,7 +199,8 @@ class PointNetEncoder(Encoder):
 
     def scatter(self, voxel_features: torch.Tensor, inputs: Mapping[str, torch.Tensor]) -> Grid:
         """The (N, C, Z, X, Y) Grid of (V, C) voxel features at the inputs' (sample, z, x, y)
-        coordinates (zeros elsewhere), posed as the inputs say."""
+        coordinates (zeros elsewhere), posed as the inputs say; for pillars (one Z cell) with
+        its occupied BEV columns (`Grid.occupied`)."""
         coordinates = inputs["coordinates"]
         n = int(inputs["batch_size"])
         nz, nx, ny = self.space.shape
@@ -207,7 +208,11 @@ class PointNetEncoder(Encoder):
         cell = (coordinates[:, 1] * nx + coordinates[:, 2]) * ny + coordinates[:, 3]
         canvas = canvas.index_put((coordinates[:, 0], cell), voxel_features)
         grid = canvas.permute(0, 2, 1).reshape(n, self.out_channels, nz, nx, ny)
-        return Grid(grid, self.space, Pose(inputs["pose"].to(torch.float64)))
+        # pillars (one Z cell): the voxels are the occupied BEV columns, one each
+        occupied = (
+            Occupancy(coordinates[:, 0] * nx * ny + cell, voxel_features) if nz == 1 else None
+        )
+        return Grid(grid, self.space, Pose(inputs["pose"].to(torch.float64)), occupied)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -11,14 +11,32 @@ from gsf_model.primitives.space import Space
 
 
 @dataclass(frozen=True, eq=False)
+class Occupancy:
+    """The few BEV columns that hold a Grid's features, the rest being zeros it was scattered
+    into: convolutions can read these alone (`occupied_conv`).
+
+    cells: (K,) int64 unique columns n * X * Y + x * Y + y; values: (K, C * Z) the Grid's
+    `bev()` features there, the tensor they were scattered from, so that gradients reach it
+    without passing through the dense map (whose zeros pass none back).
+    """
+
+    cells: torch.Tensor
+    values: torch.Tensor
+
+
+@dataclass(frozen=True, eq=False)
 class Grid:
     """features (N, C, Z, X, Y) over `space`'s lattice; pose (N or 1) maps the Space's frame
     to the base (ego) frame, `base_from_space`.
+
+    occupied: for features scattered into zeros (a PointNet canvas), where they are
+    (`Occupancy`); None when not known. Anything that makes new features drops it.
     """
 
     features: torch.Tensor
     space: Space
     pose: Pose
+    occupied: Occupancy | None = None
 
     def __post_init__(self) -> None:
         f = self.features
