@@ -83,6 +83,8 @@ def _rows(x: torch.Tensor) -> torch.Tensor:
 
 
 class _OccupiedConv(torch.autograd.Function):
+    """(N, O, X, Y) convolution of the map that holds (K, C) `values` at `cells`."""
+
     @staticmethod
     def forward(
         ctx: torch.autograd.function.FunctionCtx,
@@ -95,10 +97,9 @@ class _OccupiedConv(torch.autograd.Function):
         c, out_channels, kernel = values.shape[1], weight.shape[0], weight.shape[2]
         # (C, taps * O): column (i * kernel + j) * O + o holds weight[o, :, i, j]
         taps_weight = weight.permute(1, 2, 3, 0).reshape(c, kernel * kernel * out_channels)
-        targets = _targets(cells.numpy(), h, w, kernel)
+        targets = _targets(cells.contiguous().numpy(), h, w, kernel)
         out = _scatter_taps((values @ taps_weight).numpy(), targets, n * h * w)
         ctx.save_for_backward(values, weight, torch.from_numpy(targets))
-        ctx.shape = (n, h, w)  # type: ignore[attr-defined]
         return torch.from_numpy(out).view(n, h, w, out_channels).permute(0, 3, 1, 2)
 
     @staticmethod
