@@ -21,8 +21,10 @@ from torch import nn
 
 from gsf_model.primitives.grid import Occupancy
 
-# above this share of occupied cells the dense convolution is the faster one
-MAX_DENSITY = 0.3
+# above this share of occupied cells the dense convolution is the faster one: a 3x3, 32 -> 16
+# channels on 4 x 160 x 160 cells, forward + backward, took 7 / 19 / 35 / 50 ms at 5 / 15 / 30 /
+# 45 % occupied against oneDNN's 30 ms whatever the share
+MAX_DENSITY = 0.2
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -4,10 +4,13 @@ too; the backbone and a PointNet Grid use it and give what the dense maps give."
 
 from __future__ import annotations
 
+from unittest import mock
+
 import pytest
 import torch
 from torch import nn
 
+from gsf_model import occupied_conv as occupied_module
 from gsf_model.backbone import HourglassBackbone, HourglassConfig, ResidualBlock
 from gsf_model.encoders.pointnet import PointNetConfig, PointNetEncoder
 from gsf_model.occupied_conv import applies, occupied_conv
@@ -64,11 +67,11 @@ def test_the_occupied_convolution_is_the_dense_one(kernel: int, dtype: torch.dty
 
 def test_it_applies_to_sparse_same_padded_convolutions_only() -> None:
     x = torch.zeros(2, 4, 10, 10)
-    few = Occupancy(torch.arange(60), torch.zeros(60, 4))
-    many = Occupancy(torch.arange(61), torch.zeros(61, 4))
+    few = Occupancy(torch.arange(40), torch.zeros(40, 4))
+    many = Occupancy(torch.arange(41), torch.zeros(41, 4))
     assert applies(nn.Conv2d(4, 3, 3, 1, 1, bias=False), x, few)
     assert applies(nn.Conv2d(4, 3, 1, 1, 0, bias=False), x, few)
-    assert not applies(nn.Conv2d(4, 3, 3, 1, 1, bias=False), x, many)  # over 30 %
+    assert not applies(nn.Conv2d(4, 3, 3, 1, 1, bias=False), x, many)  # over 20 %
     assert not applies(nn.Conv2d(4, 3, 3, 1, 1, bias=False), x, None)
     assert not applies(nn.Conv2d(4, 3, 3, 1, 1), x, few)  # a bias
     assert not applies(nn.Conv2d(4, 3, 3, 2, 1, bias=False), x, few)  # strided
@@ -91,7 +94,13 @@ def test_a_residual_block_of_an_occupied_map_is_the_dense_block(
         block.zero_grad()
         v = values.clone().requires_grad_(True)
         x = _scattered(v, cells, n, h, w)
-        out = block.forward_parts([x], [Occupancy(cells, v)]) if occupied else block(x)
+        with mock.patch.object(
+            occupied_module, "occupied_conv", wraps=occupied_module.occupied_conv
+        ) as spy:
+            out = block.forward_parts([x], [Occupancy(cells, v)]) if occupied else block(x)
+        # the body's 3x3 and a projecting shortcut's 1x1 ran at the occupied cells
+        projecting = in_channels != out_channels
+        assert spy.call_count == (1 + projecting if occupied else 0)
         out.sin().sum().backward()
         assert v.grad is not None
         grads = [p.grad.clone() for p in block.parameters() if p.grad is not None]
@@ -120,7 +129,11 @@ def test_the_backbone_reads_an_occupied_grid_as_its_dense_map() -> None:
             occupancy = Occupancy(cells, v) if occupied else None
             grids = [Grid(lidar, space, Pose.identity(n), occupancy)]
             grids += [Grid(d, space, Pose.identity(n)) for d in dense]
-            out = backbone(grids, Pose.identity(n)).features
+            with mock.patch.object(
+                occupied_module, "occupied_conv", wraps=occupied_module.occupied_conv
+            ) as spy:
+                out = backbone(grids, Pose.identity(n)).features
+            assert spy.call_count == (2 if occupied else 0)  # stage 1's 3x3 and 1x1
             out.sin().sum().backward()
             assert v.grad is not None
             grads = [p.grad.clone() for p in backbone.parameters() if p.grad is not None]
