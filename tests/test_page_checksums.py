@@ -14,7 +14,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gsf_data.store.page_checksums import PageChecksumError, chunk_ranges, verify_pages
+from gsf_data.store.page_checksums import (
+    PageChecksumError,
+    chunk_ranges,
+    verify_chunk,
+    verify_pages,
+)
 
 LAYOUTS = [
     (compression, version, dictionary)
@@ -136,3 +141,12 @@ def test_a_flipped_byte_fails_our_check_exactly_when_it_fails_pyarrows_checksum(
         assert ours != "ok", at  # every page pyarrow finds damaged, we find damaged
     if ours == "crc":
         assert theirs != "ok", at  # and we fail no page that pyarrow reads whole
+
+
+@pytest.mark.parametrize("element", [1, 3, 7])  # bools, bytes, binaries of length 0
+def test_a_damaged_container_count_fails_at_the_end_of_the_chunk(element: int) -> None:
+    """A header whose list claims 2**40 elements that read no byte to skip (bools) or one
+    each: the walk stops where the chunk ends instead of counting them all."""
+    header = bytes([0x19, 0xF0 | element, 0x80, 0x80, 0x80, 0x80, 0x80, 0x20]) + bytes(64)
+    with pytest.raises(PageChecksumError, match="runs past the end of its column chunk"):
+        verify_chunk(memoryview(header).cast("B"), 0, 0)

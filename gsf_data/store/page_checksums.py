@@ -60,11 +60,16 @@ def _page_header(data: memoryview, pos: int) -> tuple[int, int, int, int]:
 
     The stack holds the open containers: [0, last field id] for a struct, [1, values left,
     type] for a list or set, [2, keys and values left, key type, value type] for a map.
-    Raises IndexError past the end of `data`.
+    Raises IndexError past the end of `data`: every value takes at least a byte, so a walk
+    ends within len(data) values.
     """
     size, crc, values = -1, _NO_CRC, 0
     stack: list[list[int]] = [[0, 0]]
     while stack:
+        if pos > len(data):
+            # a container's bools (and bytes, doubles, binaries) move on without reading: a
+            # damaged count of them would otherwise walk far past the data before failing
+            raise IndexError(pos)
         top = stack[-1]
         field = 0
         if top[0] == 0:
