@@ -195,7 +195,7 @@ def to_objects(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
     return array
 
 
-def _bits(buffer: pa.Buffer | None, offset: int, length: int, absent: bool) -> np.ndarray:
+def bitmap(buffer: pa.Buffer | None, offset: int, length: int, absent: bool) -> np.ndarray:
     """(length,) bool of an Arrow bitmap (LSB first) from bit `offset`; `absent` where the
     buffer is None (a validity bitmap is omitted when nothing is null). Only the bytes
     holding those bits are unpacked (a slice of a large array keeps the whole bitmap)."""
@@ -209,7 +209,7 @@ def _bits(buffer: pa.Buffer | None, offset: int, length: int, absent: bool) -> n
 
 def _nulls(chunk: pa.Array) -> np.ndarray:
     """(len(chunk),) bool, True where a row of the chunk is null."""
-    return ~_bits(chunk.buffers()[0], chunk.offset, len(chunk), True)
+    return ~bitmap(chunk.buffers()[0], chunk.offset, len(chunk), True)
 
 
 def to_floats(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
@@ -232,8 +232,8 @@ def to_booleans(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
     parts = [np.zeros(0, dtype=bool)]
     for chunk in _chunks(column):
         valid, data = chunk.buffers()
-        values = _bits(data, chunk.offset, len(chunk), False)
-        parts.append(values & _bits(valid, chunk.offset, len(chunk), True))
+        values = bitmap(data, chunk.offset, len(chunk), False)
+        parts.append(values & bitmap(valid, chunk.offset, len(chunk), True))
     return np.concatenate(parts)
 
 

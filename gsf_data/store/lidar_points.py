@@ -48,27 +48,36 @@ class _ListChunk:
 
     @staticmethod
     def of(chunk: pa.Array) -> _ListChunk:
+        """The views of one chunk of a list<number> column. A shard's table holds a chunk per
+        scan (its lists wrap each scan's arrays), so this runs once per scan and column and
+        asks pyarrow for the buffers once."""
         rows = len(chunk)
-        raw = chunk.buffers()[1]
+        # a list<number>'s buffers: its validity and offsets, then its child's validity, data
+        validity, raw, value_validity, data = chunk.buffers()
+        child = chunk.values
+        dtype = arrays.numpy_dtype(child.type)
         offsets = (
             np.frombuffer(raw, dtype=np.int32)[chunk.offset : chunk.offset + rows + 1]
             if raw is not None and rows
             else np.zeros(rows + 1, dtype=np.int32)
         )
-        child = chunk.values
-        data = child.buffers()[1]
-        dtype = arrays.numpy_dtype(child.type)
+        count, first = len(child), child.offset
         values = (
-            np.frombuffer(data, dtype=dtype)[child.offset : child.offset + len(child)]
+            np.frombuffer(data, dtype=dtype)[first : first + count]
             if data is not None
             else np.zeros(0, dtype=dtype)
         )
-        value_valid = _bits(child) if child.null_count else None
-        return _ListChunk(offsets, _bits(chunk), values, value_valid, bool(chunk.null_count))
+        value_valid = (
+            arrays.bitmap(value_validity, first, count, True) if child.null_count else None
+        )
+        has_null_rows = bool(chunk.null_count)
+        valid = arrays.bitmap(validity if has_null_rows else None, chunk.offset, rows, True)
+        return _ListChunk(offsets, valid, values, value_valid, has_null_rows)
 
     def lengths(self) -> np.ndarray:
         """(r,) int64 values in each row, -1 for a null row."""
-        lengths = np.diff(self.offsets.astype(np.int64))
+        ends = self.offsets.astype(np.int64)
+        lengths = ends[1:] - ends[:-1]
         return np.where(self.valid, lengths, -1) if self.has_null_rows else lengths
 
     def span(self) -> slice:
@@ -97,16 +106,6 @@ class _ListChunk:
         if self.value_valid is not None:
             bad |= ~self.value_valid[self.span()]
         return bad
-
-
-def _bits(array: pa.Array) -> np.ndarray:
-    """(N,) bool validity of `array` (True = present) from its bitmap, without pyarrow.compute."""
-    n = len(array)
-    bitmap = array.buffers()[0]
-    if bitmap is None or array.null_count == 0:
-        return np.ones(n, dtype=bool)
-    bits = np.unpackbits(np.frombuffer(bitmap, dtype=np.uint8), bitorder="little")
-    return bits[array.offset : array.offset + n].astype(bool)
 
 
 def _chunks(table: pa.Table, name: str) -> list[_ListChunk]:
