@@ -192,8 +192,8 @@ class PointNetEncoder(Encoder):
             voxels, coordinates, inputs["points_per_voxel"]
         )
         h = self.layer1(features)
-        # layer2 of [h, h's voxel max at each point], its pooled half taken once a voxel,
-        # pooled per voxel
+        # layer2 of [h, h's voxel max at each point] max-pooled per voxel; the voxel-max half
+        # of its input is multiplied once a voxel, not once a point
         pooled = self.layer2.voxel_max_of_parts(h, voxel_max(h, lengths), lengths, voxel_of_point)
         return self.scatter(pooled, inputs)
 
