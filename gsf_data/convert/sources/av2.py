@@ -12,7 +12,8 @@ sweep's timestamp. Camera images `sensors/cameras/<name>/<timestamp_ns>.jpg` joi
 they are nearest to (within half a sweep), with `calibration/intrinsics.feather`.
 
 One frame per sweep; the log id is the log folder's name; the split is the name of the folder
-above the log (train, val, test), else train.
+above the log (train, val, test), else train. Every file is read against its schema and its
+values checked (`av2_tables`); the cuboids are read and checked in `av2_annotations`.
 """
 
 from __future__ import annotations
@@ -24,16 +25,13 @@ from typing import Any
 
 import numba
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.feather as feather
 
-from gsf_data.convert.errors import ConversionError, CorruptInputError
+from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.images import image_file
-from gsf_data.convert.sources.devkit import devkit_pose
-from gsf_data.geometry.points_in_boxes import count_points_in_boxes_xyz
+from gsf_data.convert.pointcloud2 import intensity_units_of
+from gsf_data.convert.sources.av2_annotations import Annotations
+from gsf_data.convert.sources.av2_tables import POSE_COLUMNS, Av2Table, Column, read_feather
 from gsf_data.geometry.se3 import inverse
-from gsf_data.store.boxes import Boxes
 from gsf_data.store.frame import Frame
 from gsf_data.store.lidar_scan import LidarScan
 from gsf_data.store.sensor_calibration import SensorCalibration
@@ -113,43 +111,15 @@ def check_labelled_alike(logs: list[Path]) -> None:
         )
 
 
-def read_feather(path: Path, columns: dict[str, str]) -> pa.Table:
-    """The feather file at `path`, checked to hold `columns` (name -> what it is, for errors)."""
-    if not path.is_file():
-        raise ConversionError(f"{path}: missing; expected an Argoverse 2 feather file")
-    try:
-        table = feather.read_table(path)
-    except (OSError, pa.ArrowInvalid) as e:
-        raise CorruptInputError(str(path), None, f"not a readable feather file ({e})") from None
-    missing = [
-        f"{name} ({what})" for name, what in columns.items() if name not in table.column_names
-    ]
-    if missing:
-        raise ConversionError(f"{path}: no column {', '.join(missing)}; found {table.column_names}")
-    return table
-
-
-_POSE_COLUMNS = {name: "pose" for name in ("qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")}
-
-
-def poses_of(table: pa.Table, path: Path) -> np.ndarray:
-    """(R, 4, 4) a_from_b of a table's qw qx qy qz tx_m ty_m tz_m rows."""
-    values = np.column_stack([table.column(c).to_numpy() for c in _POSE_COLUMNS]).astype(float)
-    out = np.empty((len(values), 4, 4))
-    for i, row in enumerate(values):
-        try:
-            out[i] = devkit_pose(row[:4], row[4:])
-        except ValueError as e:
-            raise ConversionError(f"{path}: row {i}: {e}") from None
-    return out
-
-
 def sensor_poses(log: Path) -> dict[str, np.ndarray]:
     """ego_from_sensor (4, 4) by sensor name, from calibration/egovehicle_SE3_sensor.feather."""
     path = log / "calibration" / "egovehicle_SE3_sensor.feather"
-    table = read_feather(path, {"sensor_name": "sensor"} | _POSE_COLUMNS)
+    table = read_feather(
+        path, {"sensor_name": Column("string", "sensor")} | POSE_COLUMNS, "sensor_name"
+    )
+    table.unique("sensor_name", "sensor")
     names = table.column("sensor_name").to_pylist()
-    poses = dict(zip(names, poses_of(table, path), strict=True))
+    poses = dict(zip(names, table.poses(), strict=True))
     absent = [name for name in LIDARS if name not in poses]
     if absent:
         raise ConversionError(f"{path}: no row for {', '.join(absent)}; found {names}")
@@ -169,9 +139,12 @@ def camera_calibrations(log: Path, ego_from: dict[str, np.ndarray]) -> dict[str,
     if not cameras:
         return {}
     path = log / "calibration" / "intrinsics.feather"
-    columns = ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "k3", "width_px", "height_px")
-    table = read_feather(path, {"sensor_name": "camera"} | {c: "intrinsics" for c in columns})
-    rows = {row["sensor_name"]: row for row in table.to_pylist()}
+    columns = {c: Column("number", "intrinsics") for c in ("fx_px", "fy_px", "cx_px", "cy_px")}
+    columns |= {c: Column("number", "radial distortion") for c in ("k1", "k2", "k3")}
+    columns |= {c: Column("integer", "pixels") for c in ("width_px", "height_px")}
+    table = read_feather(path, {"sensor_name": Column("string", "camera")} | columns, "sensor_name")
+    table.unique("sensor_name", "camera")
+    rows = {row["sensor_name"]: row for row in table.table.to_pylist()}
     out = {}
     for name in cameras:
         if name not in rows or name not in ego_from:
@@ -195,8 +168,9 @@ def camera_calibrations(log: Path, ego_from: dict[str, np.ndarray]) -> dict[str,
     return out
 
 
-def lidar_calibrations(ego_from: dict[str, np.ndarray]) -> list[SensorCalibration]:
-    """Both VLP-32C units, beam table ascending (ring 0 lowest), intensities a byte 0-255."""
+def lidar_calibrations(ego_from: dict[str, np.ndarray], units: str) -> list[SensorCalibration]:
+    """Both VLP-32C units, beam table ascending (ring 0 lowest), intensities in `units` (the
+    sweeps' intensity column's, `sweep_intensity_units`: AV2's are bytes 0-255, "uint8")."""
     elevations = np.deg2rad(np.sort(VLP32C_ELEVATION_DEG))
     return [
         SensorCalibration(
@@ -205,28 +179,37 @@ def lidar_calibrations(ego_from: dict[str, np.ndarray]) -> list[SensorCalibratio
             ego_from_sensor=ego_from[name],
             model="Velodyne VLP-32C",
             beam_elevations=elevations,
-            intensity_units="uint8",
+            intensity_units=units,
         )
         for name in LIDARS
     ]
 
 
 _SWEEP_COLUMNS = {
-    "x": "metres, ego frame",
-    "y": "metres, ego frame",
-    "z": "metres, ego frame",
-    "intensity": "0-255",
-    "laser_number": "0-63",
+    **{c: Column("number", "metres, ego frame", nulls=True) for c in "xyz"},
+    "intensity": Column("number", "0-255", nulls=True),
+    "laser_number": Column("integer", "0-63"),
+    "offset_ns": Column("integer", "ns after the sweep's timestamp", optional=True),
 }
+
+
+def sweep_intensity_units(table: Av2Table) -> str:
+    """The units of a sweep's intensities by the column's Arrow type, as PCD and PointCloud2
+    fields map theirs (`intensity_units_of`): uint8 "uint8" (AV2's), uint16 "uint16", a float
+    (or another integer) "unknown"."""
+    kind = table.column("intensity").type.to_pandas_dtype()
+    return intensity_units_of(np.dtype([("intensity", kind)]), "intensity")
 
 
 def read_sweep(
     path: Path, ego_from: dict[str, np.ndarray], timestamp_ns: int, check_lasers: bool = True
-) -> tuple[dict[str, LidarScan], dict[str, np.ndarray]]:
-    """Each unit's scan (sensor frame) and its finite points in the ego frame ((3, N) float32,
-    for counting box points as AV2 does). check_lasers: check the lasers' elevations against
-    the table (`check_laser_elevations`; once a log is enough: numbering and mounting hold)."""
+) -> tuple[dict[str, LidarScan], dict[str, np.ndarray], str]:
+    """Each unit's scan (sensor frame), its finite points in the ego frame ((3, N) float32,
+    for counting box points as AV2 does) and the intensities' units. check_lasers: check the
+    lasers' elevations against the table (`check_laser_elevations`; once a log is enough:
+    numbering and mounting hold)."""
     table = read_feather(path, _SWEEP_COLUMNS)
+    intensity_units = sweep_intensity_units(table)
     ego = np.stack([table.column(c).to_numpy().astype(np.float32) for c in "xyz"])
     intensity = table.column("intensity").to_numpy().astype(np.float32)
     laser = table.column("laser_number").to_numpy()
@@ -235,10 +218,10 @@ def read_sweep(
         if "offset_ns" in table.column_names
         else None
     )
-    if len(laser) and int(laser.max()) >= LASERS_PER_UNIT * len(LIDARS):
-        raise ConversionError(
-            f"{path}: laser_number {int(laser.max())}: expected 0-63 (two 32-laser units)"
-        )
+    if len(laser) and not 0 <= int(laser.min()) <= int(laser.max()) < 2 * LASERS_PER_UNIT:
+        bad = int(laser.max()) if int(laser.min()) >= 0 else int(laser.min())
+        row = int(np.flatnonzero(laser == bad)[0])
+        raise table.error(row, f"laser_number {bad}: expected 0-63 (two 32-laser units)")
     sensor_from_ego = np.stack([inverse(ego_from[name]) for name in LIDARS])
     counts = np.bincount(laser // LASERS_PER_UNIT, minlength=len(LIDARS))
     units, most = len(LIDARS), int(counts.max()) if len(laser) else 0
@@ -272,7 +255,7 @@ def read_sweep(
             time_offset_ns=None if offsets is None else times[unit, :n],
         )
         ego_points[name] = ego_xyz[unit, :, :n]
-    return scans, ego_points
+    return scans, ego_points, intensity_units
 
 
 @numba.njit(cache=True)
@@ -334,53 +317,6 @@ def check_laser_elevations(path: Path, sensor: str, xyz: np.ndarray, ring: np.nd
             )
 
 
-def read_boxes(
-    annotations: pa.Table | None, timestamp_ns: int, ego_points: dict[str, np.ndarray]
-) -> tuple[Boxes | None, np.ndarray]:
-    """The cuboids at `timestamp_ns` (ego frame) with their points counted per unit, and the
-    annotation's own num_interior_pts (for the check); (None, empty) without annotations."""
-    if annotations is None:
-        return None, np.zeros(0, np.int64)
-    rows = annotations.filter(pc.equal(annotations.column("timestamp_ns"), timestamp_ns))
-    n = rows.num_rows
-    centres = np.column_stack([rows.column(c).to_numpy() for c in ("tx_m", "ty_m", "tz_m")])
-    dims = np.column_stack([rows.column(c).to_numpy() for c in ("length_m", "width_m", "height_m")])
-    qw, qx, qy, qz = (rows.column(c).to_numpy() for c in ("qw", "qx", "qy", "qz"))
-    # heading of the cuboid's +x axis (AV2 cuboids turn about the ego's z only)
-    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy**2 + qz**2))
-    counts = {
-        name: count_points_in_boxes_xyz(
-            points[0], points[1], points[2], centres.reshape(n, 3), dims.reshape(n, 3), yaw
-        )
-        for name, points in ego_points.items()
-    }
-    boxes = Boxes.create(
-        np.array(rows.column("track_uuid").to_pylist(), dtype=object),
-        np.array([c.lower() for c in rows.column("category").to_pylist()], dtype=object),
-        centres.reshape(n, 3),
-        dims.reshape(n, 3),
-        yaw,
-        num_lidar_points_by_sensor=counts,
-    )
-    interior = (
-        rows.column("num_interior_pts").to_numpy()
-        if "num_interior_pts" in rows.column_names
-        else np.full(n, -1)
-    )
-    return boxes, interior
-
-
-_ANNOTATION_COLUMNS = {
-    "timestamp_ns": "ns",
-    "track_uuid": "track",
-    "category": "class",
-    "length_m": "size",
-    "width_m": "size",
-    "height_m": "size",
-    **{c: "pose" for c in ("qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")},
-}
-
-
 class _Images:
     """Each camera's image files by timestamp, to find the one nearest a sweep."""
 
@@ -410,7 +346,9 @@ def av2_frames(
 ) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
     """(frame, its log's calibration) for every sweep of every log at `path`, in time order.
 
-    stats["notes"] gets, per log, how many cuboids' recounted points equal num_interior_pts.
+    stats["notes"] gets, per labelled log, how many cuboids' recounted points equal
+    num_interior_pts (a warning below 95 %) and how many sweeps have no cuboids; per log
+    whose intensities are not AV2's bytes, their units.
     """
     for log in av2_logs(path):
         yield from _log_frames(log, stats)
@@ -427,17 +365,20 @@ def _log_frames(
         raise ConversionError(f"{log.path / 'sensors' / 'lidar'}: no <timestamp_ns>.feather sweeps")
     ego_from = sensor_poses(log.path)
     cameras = camera_calibrations(log.path, ego_from)
-    calibrations = lidar_calibrations(ego_from) + list(cameras.values())
     pose_path = log.path / "city_SE3_egovehicle.feather"
-    pose_table = read_feather(pose_path, {"timestamp_ns": "ns"} | _POSE_COLUMNS)
-    pose_stamps = pose_table.column("timestamp_ns").to_numpy()
-    poses = poses_of(pose_table, pose_path)
-    annotation_path = log.path / "annotations.feather"
-    annotations = (
-        read_feather(annotation_path, _ANNOTATION_COLUMNS) if annotation_path.is_file() else None
+    pose_table = read_feather(
+        pose_path, {"timestamp_ns": Column("integer", "ns")} | POSE_COLUMNS, "timestamp_ns"
     )
+    pose_table.unique("timestamp_ns", "timestamp")
+    pose_stamps = pose_table.column("timestamp_ns").to_numpy()
+    poses = pose_table.poses()
+    annotation_path = log.path / "annotations.feather"
+    annotations = Annotations(annotation_path) if annotation_path.is_file() else None
+    if annotations is not None:
+        annotations.check_sweeps([int(p.stem) for p in sweeps])
     images = _Images(log.path, list(cameras))
-    agree = total = 0
+    calibrations: list[SensorCalibration] = []
+    units = ""
     for frame_id, sweep in enumerate(sweeps):
         stamp = int(sweep.stem)
         nearest = int(np.argmin(np.abs(pose_stamps - stamp))) if len(pose_stamps) else -1
@@ -445,12 +386,17 @@ def _log_frames(
             raise ConversionError(
                 f"{pose_path}: no pose within {POSE_TOLERANCE_NS / 1e6:.0f} ms of sweep {stamp}"
             )
-        scans, ego_points = read_sweep(sweep, ego_from, stamp, check_lasers=frame_id == 0)
-        boxes, interior = read_boxes(annotations, stamp, ego_points)
-        if boxes is not None:
-            known = interior >= 0
-            agree += int(np.sum(boxes.num_lidar_points[known] == interior[known]))
-            total += int(known.sum())
+        scans, ego_points, sweep_units = read_sweep(
+            sweep, ego_from, stamp, check_lasers=frame_id == 0
+        )
+        if not calibrations:
+            units = sweep_units
+            calibrations = lidar_calibrations(ego_from, units) + list(cameras.values())
+        elif sweep_units != units:
+            raise ConversionError(
+                f"{sweep}: column 'intensity' in units {sweep_units}; expected {units} as in "
+                f"the log's first sweep {sweeps[0].name} (a LiDAR's intensities have one unit)"
+            )
         camera = {name: image_file(*images.nearest(name, stamp)) for name in cameras}
         frame = Frame(
             log_id=log.log_id,
@@ -460,12 +406,21 @@ def _log_frames(
             world_from_ego=poses[nearest],
             lidar=scans,
             camera=camera,
-            boxes=boxes,
+            boxes=None if annotations is None else annotations.boxes_at(stamp, ego_points),
             source_id=sweep.stem,
         )
         yield frame, calibrations
-    if total:
-        stats.setdefault("notes", []).append(
-            f"{log.log_id}: {agree} of {total} cuboids have as many points as AV2's "
-            f"num_interior_pts ({100 * agree / total:.1f} %)"
+    notes = stats.setdefault("notes", [])
+    if annotations is not None:
+        notes += annotations.notes(log.log_id)
+    if units != "uint8":
+        notes.append(f"{log.log_id}: {_units_note(units)}")
+
+
+def _units_note(units: str) -> str:
+    if units == "unknown":
+        return (
+            "the sweeps' intensity is not AV2's uint8 0-255 but a float (or signed) column: "
+            "intensity units unknown (give simulate-lidar --intensity-scale)"
         )
+    return f"the sweeps' intensity is not AV2's uint8 0-255: intensity units {units}"
