@@ -227,9 +227,9 @@ def test_sensor_file_faults_are_one_error_line(tmp_path: Path) -> None:
     spinning_scan(np.linspace(-15, 15, 16)).astype(np.float32).tofile(folder / "scan.bin")
     cases = {
         'nmae = "x"\n': "unknown keys ['nmae']",
-        'intensity_units = "percent"\n': "intensity_units = 'percent'",
+        'intensity_units = "percent"\n': "key 'intensity_units': expected one of",
         'beam_table = "missing.csv"\n': "missing.csv",
-        "translation = [1, 2]\n": "translation: expected 3 numbers",
+        "translation = [1, 2]\n": "key 'translation': expected 3 finite numbers",
         'timestamps = "name_ns"\n': "does not end with a number",
     }
     for i, (text, expected) in enumerate(cases.items()):
@@ -371,9 +371,18 @@ def test_times_from_the_numbers_ending_the_file_names(tmp_path: Path) -> None:
     ds, output = convert(folder("small", ["scan_10", "scan_2"]), "--out", tmp_path / "b")
     assert "(file names are not times)" in output
     assert [ds.frame(i).timestamp_ns for i in range(2)] == [0, 100_000_000]
+    # times since the epoch that do not increase in the files' order, or two files of one
+    # time: an error naming them, never frames spaced by a guess
     stamped = folder("stamped", ["a_1600000000000000100", "b_1600000000000000000"])
-    ds, output = convert(stamped, "--out", tmp_path / "c")  # out of order in the files' order
-    assert "(file names are not times)" in output
+    code, output = cli("convert", stamped, "--out", tmp_path / "c")
+    assert code == 1 and output.count("\n") == 1, output
+    assert (
+        "read as times since the epoch (ns), but 'b_1600000000000000000.bin' is not later" in output
+    )
+    same = folder("same", ["1600000000.1", "1600000000.10"])
+    code, output = cli("convert", same, "--out", tmp_path / "e")
+    assert code == 1 and "is not later than" in output
+    assert "'1600000000.10.bin'" in output and "'1600000000.1.bin'" in output
     mixed = folder("mixed", ["a_5", "b_1533151603547590"])  # one number is no time
     ds, output = convert(mixed, "--out", tmp_path / "m")
     assert [ds.frame(i).timestamp_ns for i in range(2)] == [0, 100_000_000]

@@ -394,6 +394,65 @@ def test_bad_headers(tmp_path, header, words):
     assert words in message and "expected" in message
 
 
+NOT_A_POSE = "expected a finite translation and a non-zero quaternion (tx ty tz qw qx qy qz)"
+
+
+@pytest.mark.parametrize(
+    "lines, words",
+    [
+        ("FIELDS x X", "field 'X' named twice in FIELDS (as 'x'"),
+        ("FIELDS x\nCOUNT 2", "field 'x' has COUNT 2; expected 1"),
+        ("FIELDS x y z Intensity\nCOUNT 1 1 1 2", "field 'Intensity' has COUNT 2; expected 1"),
+        ("FIELDS x y z ring\nCOUNT 1 1 1 2", "field 'ring' has COUNT 2; expected 1"),
+        ("FIELDS x y z t\nCOUNT 1 1 1 3", "field 't' has COUNT 3; expected 1"),
+        ("FIELDS x y z\nTYPE I F F", "'x' has TYPE I SIZE 4 (integers); expected float x, y, z"),
+        ("FIELDS X Y Z\nTYPE F F U\nSIZE 4 4 2", "field 'Z' has TYPE U SIZE 2 (integers)"),
+        ("FIELDS x\nVIEWPOINT 0 0 0 0 0 0 0", f"VIEWPOINT '0 0 0 0 0 0 0': {NOT_A_POSE}"),
+        ("FIELDS x\nVIEWPOINT nan 0 0 1 0 0 0", f"VIEWPOINT 'nan 0 0 1 0 0 0': {NOT_A_POSE}"),
+        ("FIELDS x\nVIEWPOINT 0 0 0 1 inf 0 0", f"VIEWPOINT '0 0 0 1 inf 0 0': {NOT_A_POSE}"),
+        (
+            "FIELDS x\nVIEWPOINT 0 0 0 2 0 0 0",
+            "unit quaternion qw qx qy qz (norm within 0.001 of 1)",
+        ),
+        ("FIELDS x\n" + "x" * 99, "header line 2 'xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx... is not"),
+    ],
+)
+def test_fields_and_viewpoints_gsf_cannot_read(tmp_path, lines, words):
+    """Fields gsf reads (x, y, z, intensity, ring, time), in any case, hold one value a point
+    and x, y, z are floats; a VIEWPOINT is a pose; a bad line is quoted in 40 characters."""
+    path = write(tmp_path / "bad.pcd", lines + "\nPOINTS 1\nDATA ascii\n", b"1 2 3\n")
+    assert words in corrupt_message(path, ConversionError)
+
+
+def test_field_names_and_viewpoint_read_in_one_form(tmp_path):
+    """Field names in any case are keyed in lower case; a VIEWPOINT quaternion off unit norm
+    by rounding (0.7072 0 0 0.7072: 1.0001) is normalised."""
+    header = (
+        "FIELDS X Y Z Intensity\nTYPE F F F U\nSIZE 4 4 4 1\nVIEWPOINT 1 2 3 0.7072 0 0 0.7072\n"
+    )
+    cloud = read_pcd(write(tmp_path / "u.pcd", header + "POINTS 1\nDATA ascii\n", b"1 2 3 9\n"))
+    assert list(cloud.fields) == ["x", "y", "z", "intensity"] and cloud.fields["intensity"][0] == 9
+    np.testing.assert_allclose(cloud.viewpoint, [1, 2, 3, 2**-0.5, 0, 0, 2**-0.5])
+
+
+def test_empty_file_and_binary_before_data(tmp_path):
+    """A 0-byte file says so; binary bytes where a header line should be are quoted in
+    printable ASCII, at most 40 characters (a binary body after a header without DATA)."""
+    path = write(tmp_path / "zero.pcd", "", b"")
+    for read in (read_pcd, read_pcd_header):
+        with pytest.raises(
+            ConversionError, match=r"zero.pcd: is empty \(0 bytes\); expected a PCD"
+        ):
+            read(path)
+    body = np.array([3.3, -0.1, 7e-4, 0.0, np.nan], "<f4").tobytes() * 8
+    path = write(tmp_path / "bin.pcd", "VERSION 0.7\nFIELDS x\nPOINTS 40\n", body)
+    message = corrupt_message(path, ConversionError)
+    assert "header line 4 is binary data before a DATA line (" in message, message
+    quoted = message.split("DATA line (")[1].split("); expected")[0]
+    assert len(quoted) <= 40 and quoted.isascii() and quoted.isprintable(), quoted
+    assert message.endswith("expected a text header ending in a DATA line")
+
+
 def test_header_without_data(tmp_path):
     path = write(tmp_path / "nodata.pcd", "FIELDS x\nSIZE 4\nTYPE F\nPOINTS 1\n", b"")
     assert "no DATA line" in corrupt_message(path, ConversionError)

@@ -10,6 +10,7 @@ from real_data import real_file
 
 from gsf_data.lidar.ld_simulation import LdScanSimulator, LdSpec
 from gsf_data.lidar.ring_recovery import (
+    BeamTableMismatchError,
     NotSpinningLidarError,
     from_beam_table,
     recover_rings,
@@ -304,8 +305,23 @@ def test_clouds_not_from_a_spinning_lidar_are_refused(cloud) -> None:
     with pytest.raises(NotSpinningLidarError, match="elevations are not banded") as error:
         recover_rings(x, y, z)
     assert "spinning LiDAR" in str(error.value) and "beam table" in str(error.value)
-    # a beam table says the sensor spins: it is used as it is
-    assert recover_rings(x, y, z, np.deg2rad(VLP16)).method == "beam_table"
+    # a beam table does not make such a cloud a spinning LiDAR's: its beams explain too little
+    with pytest.raises(NotSpinningLidarError, match=r"the beam table's 16 beams explain \d+%"):
+        recover_rings(x, y, z, np.deg2rad(VLP16))
+
+
+@pytest.mark.parametrize(
+    ("scan", "table", "beams"),
+    [
+        ("hesai_xt16.pcd", VLP32C, 32),  # another sensor's table, with more beams
+        ("velodyne_vlp32.pcd", VLP16, 16),  # with fewer beams (the XT16's fan)
+        ("hesai_xt16.pcd", [-10.0, 10.0], 2),  # a table of two beams
+    ],
+)
+def test_a_beam_table_of_another_sensor_is_refused(scan: str, table, beams: int) -> None:
+    x, y, z = _xyz(_pcd(scan))
+    with pytest.raises(BeamTableMismatchError, match=rf"the nearest of the table's {beams} "):
+        recover_rings(x, y, z, np.deg2rad(np.asarray(table, float)))
 
 
 def test_a_cloud_too_small_to_tell_is_refused() -> None:

@@ -106,12 +106,12 @@ def detect(path: Path) -> InputKind:
             return "mcap"
         if head.startswith(ROS1_MAGIC):
             return "ros1"
-        if head.startswith((b"# .PCD", b"VERSION")):
-            return "pcd"
+        if head.startswith((b"# .PCD", b"VERSION")) or path.suffix.lower() == ".pcd":
+            return "pcd"  # by its name too: the PCD reader then says what is wrong with it
         if not head:
             raise ConversionError(
                 f"{path}: file is empty (0 bytes); expected an MCAP file (magic \\x89MCAP), a "
-                "ROS 1 bag ('#ROSBAG V2.0' header) or a folder"
+                "ROS 1 bag ('#ROSBAG V2.0' header), a PCD file or a folder"
             )
         # a .bin has no mark of its own: a LiDAR scan of float32 records is converted only
         # when asked, so that any other binary file is not read as points

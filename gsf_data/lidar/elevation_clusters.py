@@ -48,6 +48,7 @@ TIER_EDGES_M = (40.0, 20.0, 10.0, 5.0, 2.5, 1.25, 0.6)
 MIN_RANGE_M = 0.3  # nearer points have no usable elevation (the ego's own body, the housing)
 MIN_TIER_POINTS = 300
 TWIN_SLOPE_M = 0.02  # a twin line's slope may stray this far from its neighbours'
+REGULAR_SHARE = 0.05  # spacings of a regular fan agree within this share (`fill_gaps`)
 TOLERANCE_FLOOR = np.deg2rad(0.005)  # elevation residual every line explains (float32, jitter)
 
 
@@ -302,24 +303,27 @@ def fill_gaps(elevations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Absent beams inside a regular fan put back: (R',) ascending elevations (radians) with
     them, and (R,) the index there of each given beam.
 
-    A gap of two (three) times the spacing on both of its sides, those agreeing within 10 %
-    and the gap within 15 % of the multiple, holds one (two) absent beams: a VLP-16 whose
-    -1 deg laser saw nothing keeps 16 rings. Non-uniform fans (a VLP-32C's spacing steps
-    from 0.33 to 0.67 to 1 deg) have no such gaps. Beams absent beyond either end of the fan
-    cannot be told and are not counted.
+    A gap of two (three) times the spacing, within 15 % of the multiple, holds one (two)
+    absent beams where the fan is regular around it: two spacings on each side (at an end of
+    the fan, the two on its inner side) agreeing within REGULAR_SHARE of their mean. A VLP-16
+    whose -1 deg laser saw nothing keeps 16 rings. A fan that is merely uneven (a VLP-32C's
+    spacing steps from 0.33 to 0.67 to 1 deg; a wider gap with one spacing beside it) is
+    left as found: one beam short is the lesser error than a beam invented. Beams absent
+    beyond either end of the fan cannot be told and are not counted.
     """
     e = np.asarray(elevations, np.float64)
     d = np.diff(e)
     out, index = [e[:1]], [0]
     for k, gap in enumerate(d):
-        sides = [d[j] for j in (k - 1, k + 1) if 0 <= j < len(d)]
         if k == 0 or k == len(d) - 1:  # at an end, the two spacings on the inner side
             sides = list(d[1:3]) if k == 0 else list(d[-3:-1])
+        else:
+            sides = [d[j] for j in (k - 2, k - 1, k + 1, k + 2) if 0 <= j < len(d)]
         filled = 1
-        if len(sides) == 2 and len(d) >= 3:
+        if len(sides) in (2, 4) and len(d) >= 3:
             spacing = float(np.mean(sides))
             multiple = round(gap / spacing)
-            regular = abs(sides[0] - sides[1]) <= 0.1 * spacing
+            regular = max(sides) - min(sides) <= REGULAR_SHARE * spacing
             if regular and multiple in (2, 3) and abs(gap / spacing - multiple) <= 0.15:
                 filled = multiple
         out.append(e[k] + gap * np.arange(1, filled + 1) / filled)

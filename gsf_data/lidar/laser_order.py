@@ -24,7 +24,8 @@ FAR_RANGE = 10.0  # metres: nearer returns smear with each laser's height in the
 @dataclass(frozen=True)
 class LaserOrder:
     """ring_of_laser: each laser number's ring (0 = lowest elevation); elevations: (R,)
-    radians ascending, each ring's elevation; source: "table" or "measured"."""
+    radians ascending, each ring's elevation; source: "table", "measured" or "rows" (an
+    organised cloud's rows as its lasers)."""
 
     ring_of_laser: dict[int, int]
     elevations: np.ndarray
@@ -52,20 +53,30 @@ class LaserOrder:
         ring_of = {int(numbers[i]): rank for rank, i in enumerate(order)}
         return LaserOrder(ring_of, np.asarray(medians)[order], "measured")
 
-    def rings(self, laser: np.ndarray, where: str) -> np.ndarray:
-        """(N,) int16 ring of each laser number; GsfError naming `where` for a number this
-        order does not know (a laser silent in the scan it was learnt from)."""
+    def rings(self, laser: np.ndarray, where: str, table: str | None = None) -> np.ndarray:
+        """(N,) int16 ring of each laser number; GsfError naming `where` (and `table`, the
+        beam table's name) for a number this order does not know (a laser silent in the
+        scan it was learnt from, or not in the table)."""
         numbers = np.unique(laser)
         unknown = [int(n) for n in numbers if int(n) not in self.ring_of_laser]
         if unknown:
-            raise GsfError(
-                f"{where}: laser numbers {unknown[:8]} are not in the "
-                + (
-                    "beam table"
-                    if self.source == "table"
-                    else "log's first scan, from which the laser order was learnt"
+            known = sorted(self.ring_of_laser)
+            span = f"{known[0]}..{known[-1]}" if known else "none"
+            if self.source == "table":
+                raise GsfError(
+                    f"{where}: laser numbers {unknown[:8]} are not in {table or 'the beam table'}"
+                    f" (its laser ids: {span}); expected every scan's lasers there (are the "
+                    "table's ids numbered as the scan's, from 0 or from 1?)"
                 )
-                + "; expected every scan's lasers there (give the sensor's beam table)"
+            if self.source == "rows":
+                raise GsfError(
+                    f"{where}: rows {unknown[:8]} are beyond the {len(known)} rows of the "
+                    "log's first organised scan; expected scans of one sensor"
+                )
+            raise GsfError(
+                f"{where}: laser numbers {unknown[:8]} are not in the log's first scan, from "
+                f"which the laser order was learnt (lasers {span}); expected every scan's "
+                "lasers there (give the sensor's beam table)"
             )
         lookup = np.array([self.ring_of_laser[int(n)] for n in numbers], dtype=np.int16)
         return lookup[np.searchsorted(numbers, laser)]

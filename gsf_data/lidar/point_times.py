@@ -22,6 +22,24 @@ MIN_SWEEP_SPAN_NS = 10_000_000  # a full turn takes 50-200 ms; a packet ~1 ms
 _INT32 = np.iinfo(np.int32)
 
 
+def sweep_start_ns(times: np.ndarray) -> int | None:
+    """The earliest of a sweep's (N,) per-point times as ns since the epoch, where the field
+    holds times since the epoch (seconds or ns, as `time_offsets_ns` tells them), else None
+    (relative times, none, or not finite)."""
+    values = np.asarray(times)
+    if len(values) == 0:
+        return None
+    as_float = values.astype(np.float64)
+    if not np.isfinite(as_float).all():
+        return None
+    top = float(np.abs(as_float).max())
+    if EPOCH_SECONDS[0] <= top <= EPOCH_SECONDS[1]:
+        return round(float(as_float.min()) * 1e9)
+    if top >= EPOCH_NS_MIN and float(as_float.min()) >= EPOCH_NS_MIN:
+        return int(values.min()) if values.dtype.kind in "iu" else round(float(as_float.min()))
+    return None
+
+
 def time_offsets_ns(times: np.ndarray, scan_timestamp_ns: int) -> np.ndarray | None:
     """(N,) int32 ns after `scan_timestamp_ns` of each point, or None where the field's values
     fit no known convention or do not fit int32.

@@ -35,7 +35,6 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from gsf_data.errors import GsfError
@@ -49,6 +48,7 @@ from gsf_data.lidar.elevation_clusters import (
     labelled_fit,
     usable_uv,
 )
+from gsf_data.lidar.firing_order import firing_rings
 from gsf_data.lidar.ring_model import RingModel, nearest_sorted
 from gsf_data.lidar.sensor_frame import SensorFrame
 
@@ -58,6 +58,10 @@ MIN_POINTS = 1000  # usable returns below which a cloud is too small to tell its
 MAX_GAP_SHARE = 0.1  # far returns between bands above which elevations are not banded
 MAX_BAND_DEG = 0.5  # a lone band wider than this is a continuum of elevations, not a beam
 TABLE_BIAS_DEG = 0.5  # largest error of a beam table's elevations looked for
+# a beam found this far from its table beam (the bias removed) means the table is another
+# sensor's; a correct one is within a few hundredths of a degree
+TABLE_FIT_DEG = 0.5
+MIN_TABLE_SHARE = 0.8  # share of returns a table's beams must explain where none are found
 RELIABLE_RANGE_M = 10.0  # scan order and clusters are compared on returns beyond this
 SCAN_ORDER_SLACK = 0.01  # confidence scan order may lose to clusters and still be preferred
 ASK_TABLE = "give the sensor's beam table"
@@ -67,6 +71,23 @@ class NotSpinningLidarError(GsfError):
     """Points whose elevations do not show a spinning LiDAR's beams (a solid-state or MEMS
     scan, uniformly spread directions) or too few points to tell; the message says what was
     measured and what was expected."""
+
+
+class TooFewReturnsError(NotSpinningLidarError):
+    """A cloud with too few usable returns to tell whether it shows beams (a partial scan):
+    another scan of the same sensor may tell."""
+
+
+class BeamTableMismatchError(GsfError):
+    """A beam table whose beams are not the scan's (another sensor's table); `detail` names
+    the beam that does not fit."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(
+            f"the beam table does not fit the scan: {detail}; expected every beam within "
+            f"{TABLE_FIT_DEG} deg of one (is it this sensor's table?)"
+        )
+        self.detail = detail
 
 
 @dataclass(frozen=True)
@@ -146,7 +167,7 @@ def _clusters(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[RingRecovery
     x, y, z = (np.asarray(a, np.float64) for a in (x, y, z))
     usable = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & (np.hypot(x, y) > MIN_RANGE_M)
     if usable.sum() < MIN_POINTS:
-        raise NotSpinningLidarError(
+        raise TooFewReturnsError(
             f"{usable.sum()} usable returns (finite, beyond {MIN_RANGE_M} m): too few to tell "
             f"a spinning LiDAR's beams apart, expected at least {MIN_POINTS}; {ASK_TABLE}"
         )
@@ -209,6 +230,11 @@ def from_beam_table(
     from far to near returns instead (`fit_bands` with `initial`), after fitting a common
     height offset and elevation bias on the far ones. Beams of one elevation cannot be told
     apart: their returns go to one of them.
+
+    Raises BeamTableMismatchError where a beam found in the cloud lies more than
+    TABLE_FIT_DEG from its table beam (the table is another sensor's), and
+    NotSpinningLidarError where no beams are found and the table's explain under
+    MIN_TABLE_SHARE of the returns (a cloud that is not a spinning LiDAR's).
     """
     table = np.sort(np.asarray(beam_elevations, np.float64))
     x, y, z = (np.asarray(a, np.float64) for a in (x, y, z))
@@ -218,12 +244,17 @@ def from_beam_table(
         found = bands.lines.elevations
         bias = _table_bias(found, table)
         to_table = nearest_sorted(table, found - bias)
+        tracked = False
     except (ValueError, NotSpinningLidarError):
         _, u, v, horizontal = usable_uv(x, y, z, SensorFrame())
         dz, bias = _common_offset_and_bias(u, v, horizontal, table)
         start = BeamLines(np.tan(table + bias), np.full(len(table), dz))
         bands = fit_bands(x, y, z, initial=start)
         to_table = np.arange(len(table))
+        tracked = True
+    if not tracked:
+        seen = np.bincount(bands.label[bands.label >= 0], minlength=len(found))
+        _check_table_fit(found - bias, table, to_table, seen)
     ring = np.where(bands.label >= 0, to_table[np.maximum(bands.label, 0)], 0)
     lost = bands.label < 0
     if lost.any():  # unusable points: the beam nearest their elevation where they have one
@@ -232,10 +263,38 @@ def from_beam_table(
         )
     explained = (bands.margin < 0.5) & (bands.residual <= bands.tolerance)
     confidence = float(np.mean(explained[~lost])) if (~lost).any() else 1.0
+    if tracked and confidence < MIN_TABLE_SHARE and (~lost).sum() < MIN_POINTS:
+        raise TooFewReturnsError(
+            f"{(~lost).sum()} usable returns, of which the beam table's {len(table)} beams "
+            f"explain {confidence:.0%}: too few to tell, expected at least {MIN_POINTS}"
+        )
+    if tracked and confidence < MIN_TABLE_SHARE:
+        raise NotSpinningLidarError(
+            f"elevations are not banded, and the beam table's {len(table)} beams explain "
+            f"{confidence:.0%} of the returns; expected at least {MIN_TABLE_SHARE:.0%} (a "
+            "spinning LiDAR's scan with the table of its own beams)"
+        )
     model = RingModel(bands.frame, bands.lines, to_table, table, bands.tolerance)
     return RingRecovery(
         ring.astype(np.int16), table, "beam_table", confidence, _spacing_deg(table), (), model
     )
+
+
+def _check_table_fit(
+    found: np.ndarray, table: np.ndarray, to_table: np.ndarray, returns: np.ndarray
+) -> None:
+    """Raise BeamTableMismatchError unless every beam found (F,) radians, the table's bias
+    removed, with at least MIN_RUN_POINTS returns (returns: (F,) counts) lies within
+    TABLE_FIT_DEG of its table beam table[to_table] ((B,) ascending)."""
+    off = np.rad2deg(np.abs(found - table[to_table]))
+    off[returns < MIN_RUN_POINTS] = 0.0  # a beam of a few returns: its line is loose
+    worst = int(np.argmax(off)) if len(off) else 0
+    if len(off) and off[worst] > TABLE_FIT_DEG:
+        raise BeamTableMismatchError(
+            f"of the {len(found)} beams the scan shows, the one at "
+            f"{np.rad2deg(found[worst]):.2f} deg is {off[worst]:.2f} deg from the nearest of "
+            f"the table's {len(table)} ({np.rad2deg(table[to_table[worst]]):.2f} deg)"
+        )
 
 
 def _table_bias(found: np.ndarray, table: np.ndarray) -> float:
@@ -387,7 +446,7 @@ def from_firing_order(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> RingRecove
         return None
     index = bounds[complete][:, None] + np.arange(beams)[None, :]
     table = np.median(signed[index], axis=0)  # ascending along the column
-    ring_in_order = _firing_rings(signed, table)
+    ring_in_order = firing_rings(signed, table)
     if direction > 0:
         ring, ring_elevations = ring_in_order, table
     else:  # columns fire from the top beam down: ring 0 is the last in each column
@@ -398,55 +457,6 @@ def from_firing_order(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> RingRecove
         "scan_order",
         ring_confidence(x, y, z, ring),
     )
-
-
-@numba.njit(cache=True)
-def _firing_rings(signed: np.ndarray, table: np.ndarray) -> np.ndarray:
-    """The most likely ring of every point of a firing-order scan (Viterbi).
-
-    A point either continues its column on a higher ring (skipped rings cost SKIP each: those
-    beams saw nothing) or, where its elevation falls below the previous point's, starts a new
-    column (NEW_COLUMN, plus SKIP per missing lowest ring);
-    each point costs its elevation error in ring spacings, capped so that a stray return (off
-    the ego's own body, say) costs no more than a skipped ring and cannot derail its column.
-    """
-    n, beams = signed.shape[0], table.shape[0]
-    spacing = (table[-1] - table[0]) / max(beams - 1, 1)
-    skip, new_column, cap = 0.3, 1.0, 2.0
-    cost = np.empty(beams)
-    for r in range(beams):
-        cost[r] = min(abs(signed[0] - table[r]) / spacing, cap) + skip * r
-    came = np.empty((n, beams), np.int16)  # previous ring, or -1 - previous for a new column
-    nxt = np.empty(beams)
-    for i in range(1, n):
-        falls = signed[i] < signed[i - 1]  # a column only ever starts where elevation falls back
-        best_all, arg_all = np.inf, 0
-        for r in range(beams):
-            if cost[r] < best_all:
-                best_all, arg_all = cost[r], r
-        running, arg = np.inf, -1
-        for r in range(beams):
-            emit = min(abs(signed[i] - table[r]) / spacing, cap)
-            # continue the column from any lower ring r0: cost[r0] + skip * (r - r0 - 1)
-            if r > 0 and cost[r - 1] + skip * (-(r - 1)) < running:
-                running, arg = cost[r - 1] - skip * (r - 1), r - 1
-            stay = running + skip * (r - 1) if arg >= 0 else np.inf
-            start = best_all + new_column + skip * r if falls else np.inf
-            if stay <= start:
-                nxt[r], came[i, r] = stay + emit, arg
-            elif start < np.inf:
-                nxt[r], came[i, r] = start + emit, -1 - arg_all
-            else:  # unreachable: ring r cannot follow anything here
-                nxt[r], came[i, r] = np.inf, 0
-        cost[:] = nxt
-    ring = np.empty(n, np.int64)
-    r = int(np.argmin(cost))
-    for i in range(n - 1, -1, -1):
-        ring[i] = r
-        if i > 0:
-            prev = came[i, r]
-            r = prev if prev >= 0 else -1 - prev
-    return ring
 
 
 def _run_medians(values: np.ndarray, label: np.ndarray, count: int) -> np.ndarray:

@@ -1,23 +1,17 @@
 """A PCD file, a KITTI-style `.bin` scan, or a folder of them, as the frames of one log.
 
-Frames follow the files' names in natural order (scan_2 before scan_10); each frame's time
-comes from its file name or a fixed interval (`sensor_file.SensorFile.timestamps`). Fields
-are found by name as in PointCloud2: intensity (intensity, reflectivity, reflectance, i),
-laser (ring, channel, laser_id, beam) and per-point time (time, t, timestamp, time_offset).
-A PCD's VIEWPOINT is the sensor's pose in the cloud's frame, so points are moved into the
-sensor frame by its inverse. Rings, 0 at the lowest beam:
-
-- a laser field: renumbered by elevation (a factory table's laser ids where the sensor file
-  gives one, else the lasers' measured elevations, learnt on the log's first scan);
-- an organised cloud (HEIGHT > 1) without one: its rows, ordered the same way (an
-  organised cloud's columns are its azimuth_idx, with a laser field or without);
-- neither: recovered from the points (`lidar.ring_recovery`), through the beam table where
-  one is given, else from the first scan's elevations; the beams found in the first scan
-  (`lidar.ring_model`) then give the log's later scans their rings. A cloud that is not a
-  spinning LiDAR's keeps no rings (and says why).
+Frames follow the files' names in natural order (scan_2 before scan_10). Each frame's time
+comes from its file name (`timestamps_of`, `sensor_file.SensorFile.timestamps`); where the
+names hold no times, from the sweep's earliest per-point time where the points carry times
+since the epoch, else a fixed interval. Each file's points are read by `scan_file` (fields
+by name as in PointCloud2, moved into the sensor frame by the VIEWPOINT's inverse); a
+VIEWPOINT also gives the frame its pose (world_from_ego = cloud_from_sensor @
+sensor_from_ego), so clouds registered into one map keep their trajectory. The log's rings
+are learnt once, on the first scan that can tell (`log_rings`: a laser field, an organised
+cloud's rows where they are beams, or recovered from the points).
 
 The sensor file gives the rest (name, pose, intensity units, split); without it the sensor
-is "lidar" at the ego origin, poses are identity (a folder of scans has none), intensity
+is "lidar" at the ego origin, poses are identity unless VIEWPOINTs give them, intensity
 units come from the field's type (uint8, uint16; a float is unknown unless named
 reflectance).
 """
@@ -34,50 +28,20 @@ from typing import Any
 
 import numpy as np
 
-from gsf_data.convert.bin_file import read_bin
 from gsf_data.convert.errors import ConversionError
-from gsf_data.convert.pcd_file import read_pcd
-from gsf_data.convert.pointcloud2 import (
-    INTENSITY_NAMES,
-    RING_NAMES,
-    TIME_NAMES,
-    first_field,
-    intensity_units_of,
-)
+from gsf_data.convert.log_rings import LogRings
+from gsf_data.convert.scan_file import read_scan_file
 from gsf_data.convert.sensor_file import SensorFile
 from gsf_data.errors import GsfError
-from gsf_data.geometry.quaternion import quaternion_to_matrix
-from gsf_data.geometry.se3 import inverse, transform_points
-from gsf_data.lidar.laser_order import LaserOrder
-from gsf_data.lidar.point_times import sweep_time_offsets
-from gsf_data.lidar.ring_model import RingModel
-from gsf_data.lidar.ring_recovery import NotSpinningLidarError, RingRecovery, recover_rings
+from gsf_data.geometry.se3 import inverse
+from gsf_data.lidar.point_times import sweep_start_ns, sweep_time_offsets
 from gsf_data.store.frame import Frame
-from gsf_data.store.lidar_scan import LidarScan, no_return
+from gsf_data.store.lidar_scan import LidarScan
 from gsf_data.store.sensor_calibration import SensorCalibration
 
 SCAN_SUFFIXES = (".pcd", ".bin")
 _EPOCH_NS = (1e17, 1e19)  # times since the epoch from 1973 to 2286, in ns
 _NAME_UNITS_NS = {"name_ns": 1, "name_us": 1_000, "name_ms": 1_000_000, "name_s": 1_000_000_000}
-
-
-@dataclass(frozen=True, eq=False)
-class ScanPoints:
-    """One file's valid points in the sensor frame: xyz (N, 3) float64 metres; intensity
-    (N,) float32 (zeros without a field); laser (N,) int64 or None; row, column (N,) int64
-    of an organised cloud or None; times (N,) the time field or None; dropped: points left
-    out as NaN/inf or no return (x = y = z = 0); intensity_units by the field's type;
-    intensity_field: its name or None."""
-
-    xyz: np.ndarray
-    intensity: np.ndarray
-    laser: np.ndarray | None
-    row: np.ndarray | None
-    column: np.ndarray | None
-    times: np.ndarray | None
-    dropped: int
-    intensity_units: str
-    intensity_field: str | None
 
 
 def scan_files(path: Path) -> list[Path]:
@@ -104,47 +68,81 @@ def natural_key(path: Path) -> tuple[Any, ...]:
     )
 
 
-def timestamps_of(files: list[Path], sensor: SensorFile) -> tuple[list[int], str]:
-    """Each file's time in ns and how it was found (for the conversion's notes).
+@dataclass(frozen=True)
+class NameTimes:
+    """Each file's time (ns) as the names give it: stamps (one per file); how: for the
+    conversion's notes; from_names: whether the names hold times (else the frames are
+    spaced by the interval, and scans whose points carry times since the epoch take theirs)."""
+
+    stamps: list[int]
+    how: str
+    from_names: bool
+
+
+def timestamps_of(files: list[Path], sensor: SensorFile) -> NameTimes:
+    """Each file's time in ns and how it was found.
 
     The time in a name is the number it ends with (`1600000000123456789.pcd`, nuScenes'
     `n015-...__LIDAR_TOP__1532402927647951.pcd.bin`, `scan_000042.pcd`). With "auto", the
-    numbers are times since the epoch where all of them are in one unit (1973-2286) and they
-    increase in the files' order; else names that are wholly numbers are frame indices, and
-    other names are spaced by the interval in order. A unit named (name_ns ... name_s) reads
-    every name's number in it, and times out of order are an error."""
+    numbers are times since the epoch where all of them are in one unit (1973-2286); two
+    files whose names give the same time are then an error. Else names that are wholly
+    whole numbers, distinct, are frame indices spaced by the interval, and other names are
+    spaced by the interval in order. A unit named (name_ns ... name_s) reads every name's
+    number in it, and times out of order are an error."""
     rule = sensor.timestamps
     interval = round(sensor.frame_interval_ms * 1e6)
-    by_position = [i * interval for i in range(len(files))]
+    spaced = NameTimes(
+        [i * interval for i in range(len(files))],
+        f"every {sensor.frame_interval_ms} ms (file names are not times)",
+        False,
+    )
     if rule == "interval":
-        return by_position, f"every {sensor.frame_interval_ms} ms"
+        return NameTimes(spaced.stamps, f"every {sensor.frame_interval_ms} ms", False)
     numbers = [_name_number(f) for f in files]
-    whole = all(n == _name_stem(f) for n, f in zip(numbers, files, strict=True))
     automatic = rule == "auto"
     if automatic:
         rule = _epoch_unit(numbers) or "index"
-    if rule != "index" and None in numbers:
+    if rule == "index":
+        return _frame_indices(files, numbers, interval, sensor) or spaced
+    if None in numbers:
         bad = next(f.name for f, n in zip(files, numbers, strict=True) if n is None)
         raise ConversionError(
             f"{sensor.source or 'sensor file'}: timestamps = {sensor.timestamps!r} but file name "
             f"{bad!r} does not end with a number"
         )
-    present = [s for s in numbers if s is not None]  # all of them where rule is a unit
-    stamps = [] if rule == "index" else [_ns(s, _NAME_UNITS_NS[rule]) for s in present]
+    stamps = [_ns(s, _NAME_UNITS_NS[rule]) for s in numbers if s is not None]
     disorder = _out_of_order(files, stamps)
-    if automatic and (rule == "index" or disorder):
-        if whole:
-            return [round(float(s)) * interval for s in present], (
-                f"file names as frame indices, every {sensor.frame_interval_ms} ms"
-            )
-        return by_position, f"every {sensor.frame_interval_ms} ms (file names are not times)"
     if disorder:
-        raise ConversionError(
-            f"{sensor.source or 'sensor file'}: timestamps = {sensor.timestamps!r}: {disorder}; "
-            "expected times that increase in the files' name order"
+        given = (
+            f"the file names read as times since the epoch ({rule.removeprefix('name_')})"
+            if automatic
+            else f"{sensor.source or 'sensor file'}: timestamps = {sensor.timestamps!r}"
         )
+        raise ConversionError(
+            f"{files[0].parent}: {given}, but {disorder}; expected times that increase in the "
+            "files' name order (a sensor file's timestamps = \"interval\" spaces the frames "
+            "evenly instead)"
+        )
+    whole = all(n == _name_stem(f) for n, f in zip(numbers, files, strict=True))
     where = "file names" if whole else "the numbers ending the file names"
-    return stamps, f"from {where} ({rule.removeprefix('name_')})"
+    return NameTimes(stamps, f"from {where} ({rule.removeprefix('name_')})", True)
+
+
+def _frame_indices(
+    files: list[Path], numbers: list[str | None], interval: int, sensor: SensorFile
+) -> NameTimes | None:
+    """Names that are wholly distinct whole numbers as frame indices, or None."""
+    whole = all(n == _name_stem(f) for n, f in zip(numbers, files, strict=True))
+    if not whole or any(n is None or not n.isdigit() for n in numbers):
+        return None
+    indices = [int(n) for n in numbers if n is not None]
+    if len(set(indices)) < len(indices) or max(indices) * interval >= 2**62:
+        return None
+    return NameTimes(
+        [i * interval for i in indices],
+        f"file names as frame indices, every {sensor.frame_interval_ms} ms",
+        False,
+    )
 
 
 def _name_stem(path: Path) -> str:
@@ -190,160 +188,33 @@ def _out_of_order(files: list[Path], stamps: list[int]) -> str | None:
     return None
 
 
-def read_scan_file(path: Path, sensor: SensorFile) -> ScanPoints:
-    """The valid points of one .pcd or .bin file (finite, not the no-return mark), in the
-    sensor frame."""
-    if path.suffix.lower() == ".bin":
-        names = sensor.fields_of_bin(path)
-        records = read_bin(path, names)
-        fields = {name: records[:, i].copy() for i, name in enumerate(names)}
-        viewpoint, width, height = None, 0, 1
-    else:
-        cloud = read_pcd(path)
-        fields, width, height = cloud.fields, cloud.width, cloud.height
-        viewpoint = cloud.viewpoint
-    missing = [axis for axis in "xyz" if axis not in fields]
-    if missing:
-        raise ConversionError(f"{path}: fields {list(fields)}; expected x, y and z")
-    columns = {name: fields[name] for name in (*"xyz",)}
-    for name, values in columns.items():
-        if values.ndim != 1:
-            raise ConversionError(f"{path}: field {name!r} has count {values.shape[1]}; expected 1")
-    xyz = np.column_stack([columns[a].astype(np.float64) for a in "xyz"])
-    intensity_name = first_field(INTENSITY_NAMES, list(fields))
-    laser_name = first_field(RING_NAMES, list(fields))
-    time_name = first_field(TIME_NAMES, list(fields))
-    intensity = (
-        fields[intensity_name].astype(np.float32)
-        if intensity_name
-        else np.zeros(len(xyz), np.float32)
-    )
-    # as read, before VIEWPOINT: a driver marks a beam without a return x = y = z = 0
-    finite = np.isfinite(xyz).all(axis=1) & np.isfinite(intensity) & ~no_return(xyz)
-    organised = height > 1
-    index = np.flatnonzero(finite)
-    if viewpoint is not None and not np.allclose(viewpoint, [0, 0, 0, 1, 0, 0, 0]):
-        sensor_in_cloud = np.eye(4)
-        sensor_in_cloud[:3, :3] = quaternion_to_matrix(np.roll(viewpoint[3:], -1))
-        sensor_in_cloud[:3, 3] = viewpoint[:3]
-        xyz[index] = transform_points(inverse(sensor_in_cloud), xyz[index])
-    laser = None
-    if laser_name is not None:
-        values = fields[laser_name]
-        if values.ndim != 1 or not np.array_equal(values[index], np.round(values[index])):
-            raise ConversionError(f"{path}: field {laser_name!r}: expected whole laser numbers")
-        laser = values[index].astype(np.int64)
-    units = (
-        intensity_units_of(
-            np.dtype([(intensity_name, fields[intensity_name].dtype)]), intensity_name
-        )
-        if intensity_name
-        else "unknown"
-    )
-    return ScanPoints(
-        xyz=xyz[index],
-        intensity=intensity[index],
-        laser=laser,
-        row=index // width if organised and laser_name is None else None,
-        column=index % width if organised else None,
-        times=None if time_name is None else fields[time_name][index],
-        dropped=int(len(xyz) - len(index)),
-        intensity_units=units,
-        intensity_field=intensity_name,
-    )
-
-
-class _LogRings:
-    """How one log's scans get rings: learnt on its first scan, then held for the log."""
-
-    def __init__(self, sensor: SensorFile) -> None:
-        self.sensor = sensor
-        self.order: LaserOrder | None = None
-        self.table: np.ndarray | None = (
-            None if sensor.beam_table is None else sensor.beam_table.sorted_elevations
-        )
-        self.recoveries: list[RingRecovery] = []
-        self.confidences: list[float] = []
-        self.model: RingModel | None = None  # the first scan's beams, for the later scans
-        self.not_spinning: str | None = None
-
-    def rings(self, points: ScanPoints, where: str) -> np.ndarray | None:
-        """(N,) int16 rings of one scan, or None where the cloud is not a spinning LiDAR's."""
-        x, y, z = points.xyz.T
-        laser = points.laser if points.laser is not None else points.row
-        if laser is not None:
-            if self.order is None:
-                table = self.sensor.beam_table
-                if table is not None and points.laser is not None:
-                    self.order = LaserOrder.from_table(
-                        table.ring_of_laser(), table.sorted_elevations
-                    )
-                else:
-                    self.order = LaserOrder.learn(x, y, z, laser)
-                self.table = self.order.elevations
-            return self.order.rings(laser, where)
-        if self.not_spinning is not None:
-            return None
-        if self.model is not None:
-            ring, confidence = self.model.rings(x, y, z)
-            self.confidences.append(confidence)
-            return ring
-        try:
-            recovered = recover_rings(x, y, z, self.table)
-        except NotSpinningLidarError as e:
-            self.not_spinning = str(e)
-            return None
-        if self.table is None:
-            self.table = recovered.elevations
-        self.recoveries.append(recovered)
-        self.confidences.append(recovered.confidence)
-        self.model = recovered.model
-        return recovered.ring
-
-    def note(self) -> str:
-        """How the rings were found, for the conversion's report."""
-        if self.order is not None:
-            field = "the beam table's laser ids" if self.order.source == "table" else "elevation"
-            return f"{len(self.order.elevations)} rings from the laser numbers" + (
-                f", renumbered by {field}" if self.order.renumbered else ""
-            )
-        if self.not_spinning is not None:
-            return f"no rings: {self.not_spinning}"
-        if not self.recoveries:
-            return "no rings (no points)"
-        methods = sorted({r.method for r in self.recoveries})
-        return (
-            f"{len(self.table) if self.table is not None else 0} rings recovered "
-            f"({', '.join(methods)}; lowest confidence {min(self.confidences):.3f} over "
-            f"{len(self.confidences)} scans)"
-        )
-
-
 def pcd_frames(
     path: Path, log_id: str, sensor: SensorFile, stats: dict[str, Any]
 ) -> Iterator[tuple[Frame, list[SensorCalibration]]]:
     """(frame, the log's calibration) for every scan at `path` (a file or a folder), in
     natural file-name order; stats["notes"] gets how times, rings and units were found."""
     files = scan_files(path)
-    stamps, how = timestamps_of(files, sensor)
-    rings = _LogRings(sensor)
+    times = timestamps_of(files, sensor)
+    rings = _learn_rings(files, sensor)
+    clock = _SweepClock(times)
     units: str | None = sensor.intensity_units
-    times_dropped = 0
-    points_dropped = 0
-    no_intensity = False
+    dropped, posed, times_dropped, no_intensity = 0, 0, 0, 0
     calibration: list[SensorCalibration] = []
-    for frame_id, (file, stamp) in enumerate(zip(files, stamps, strict=True)):
+    sensor_from_ego = inverse(sensor.pose())
+    for frame_id, file in enumerate(files):
         points = read_scan_file(file, sensor)
         try:
             ring = rings.rings(points, str(file))
         except GsfError as e:
             raise ConversionError(str(e)) from None
-        if units is None:
-            units = points.intensity_units
-        no_intensity |= points.intensity_field is None
+        units = units or points.intensity_units
+        no_intensity += points.intensity_field is None
+        stamp = clock.stamp(frame_id, file, points.times)
         offsets = sweep_time_offsets(points.times, stamp, points.xyz[:, 0], points.xyz[:, 1])
         times_dropped += offsets is None and points.times is not None
-        points_dropped += points.dropped
+        dropped += points.dropped
+        viewpoint = points.cloud_from_sensor
+        posed += viewpoint is not None and not np.array_equal(viewpoint, np.eye(4))
         scan = LidarScan(
             x=points.xyz[:, 0].astype(np.float32),
             y=points.xyz[:, 1].astype(np.float32),
@@ -355,25 +226,25 @@ def pcd_frames(
             num_invalid_dropped=points.dropped,
             time_offset_ns=offsets,
         )
-        if not calibration:
-            calibration = [
-                SensorCalibration(
-                    sensor=sensor.name,
-                    kind="lidar",
-                    ego_from_sensor=sensor.pose(),
-                    model=sensor.model,
-                    beam_elevations=rings.table,
-                    intensity_units=units,
-                    intensity_scale=sensor.intensity_scale,
-                )
-            ]
+        calibration = calibration or [
+            SensorCalibration(
+                sensor=sensor.name,
+                kind="lidar",
+                ego_from_sensor=sensor.pose(),
+                model=sensor.model,
+                beam_elevations=rings.table,
+                intensity_units=units,
+                intensity_scale=sensor.intensity_scale,
+            )
+        ]
+        world_from_ego = np.eye(4) if viewpoint is None else viewpoint @ sensor_from_ego
         yield (
             Frame(
                 log_id=log_id,
                 frame_id=frame_id,
                 timestamp_ns=stamp,
                 split=sensor.split or "train",
-                world_from_ego=np.eye(4),
+                world_from_ego=world_from_ego,
                 lidar={sensor.name: scan},
                 camera={},
                 boxes=None,
@@ -383,13 +254,21 @@ def pcd_frames(
         )
     notes = stats.setdefault("notes", [])
     notes.append(f"{sensor.name}: {rings.note()}")
-    if points_dropped:
+    if dropped:
         notes.append(
-            f"{sensor.name}: {points_dropped} points dropped (NaN/inf, or x = y = z = 0: no return)"
+            f"{sensor.name}: {dropped} points dropped (NaN/inf, or x = y = z = 0: no return)"
         )
-    notes.append(f"times {how}; no poses (identity world_from_ego)")
+    poses = (
+        f"poses from the files' VIEWPOINTs ({posed} of {len(files)} not the identity)"
+        if posed
+        else "no poses (identity world_from_ego)"
+    )
+    notes.append(f"times {clock.how}; {poses}")
     if no_intensity:
-        notes.append(f"{sensor.name}: no intensity field: intensities are 0")
+        notes.append(
+            f"{sensor.name}: no intensity field in {no_intensity} of {len(files)} scans: "
+            "their intensities are 0"
+        )
     elif units in (None, "unknown"):
         notes.append(
             f"{sensor.name}: intensity units unknown (say intensity_units in the sensor file, "
@@ -400,3 +279,47 @@ def pcd_frames(
             f"{sensor.name}: per-point time field not kept in {times_dropped} scans (it does not "
             "span a sweep, or fits no known unit)"
         )
+
+
+def _learn_rings(files: list[Path], sensor: SensorFile) -> LogRings:
+    """The log's rings, learnt on the first scan that can tell (`log_rings`)."""
+    rings = LogRings(sensor)
+    for file in files:
+        if rings.learn(read_scan_file(file, sensor), str(file)):
+            break
+    return rings
+
+
+class _SweepClock:
+    """Each frame's time: the file names' where they hold times; else, where the scans'
+    points carry times since the epoch, the sweep's earliest point; else the interval's."""
+
+    def __init__(self, times: NameTimes) -> None:
+        self.times = times
+        self.from_points: bool | None = None  # decided on the first scan
+        self.last: tuple[int, Path] | None = None
+        self.how = times.how
+
+    def stamp(self, frame_id: int, file: Path, point_times: np.ndarray | None) -> int:
+        stamp = self.times.stamps[frame_id]
+        if self.times.from_names:
+            return stamp
+        start = None if point_times is None else sweep_start_ns(point_times)
+        if self.from_points is None:
+            self.from_points = start is not None
+            if start is not None:
+                self.how = "from each sweep's earliest point time (times since the epoch)"
+        if not self.from_points:
+            return stamp
+        if start is None:
+            raise ConversionError(
+                f"{file}: no per-point times since the epoch, which the earlier scans' times "
+                "come from; expected them in every scan (or name the files by time)"
+            )
+        if self.last is not None and start <= self.last[0]:
+            raise ConversionError(
+                f"{file}: its earliest point time ({start} ns) is not later than "
+                f"{self.last[1].name}'s ({self.last[0]} ns); expected sweeps in time order"
+            )
+        self.last = (start, file)
+        return start
