@@ -455,11 +455,15 @@ def views_command(dataset: Path, out: Path | None) -> None:
     `duckdb -c ".read views.sql" -c "SELECT count(*) FROM boxes"`: a derived dataset's views
     read the files that hold each component wherever in the parent chain they are.
     """
+    from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs
     from gsf_data.store.atomic import atomic_write_bytes
     from gsf_data.store.dataset import Dataset
     from gsf_data.store.sql_views import duckdb_views
 
-    sql = duckdb_views(Dataset.open(dataset))
+    ds = Dataset.open(dataset)
+    if out is not None:
+        check_outside_inputs(out, dataset_inputs(ds))
+    sql = duckdb_views(ds)
     if out is None:
         click.echo(sql, nl=False)
     else:

@@ -13,6 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# more rings than this says little per ring and costs time and memory per class
+MAX_BUCKETS = 1000
+
 
 @dataclass(frozen=True)
 class DistanceBuckets:
@@ -36,6 +39,11 @@ class DistanceBuckets:
         if not (math.isfinite(max_range) and max_range > 0):
             raise ValueError(f"max range: expected metres > 0, got {max_range}")
         count = max(math.ceil(max_range / width - 1e-9), 1)
+        if count > MAX_BUCKETS:
+            raise ValueError(
+                f"bucket width: {width} m makes {count} rings to {max_range} m; expected at "
+                f"most {MAX_BUCKETS}"
+            )
         edges = [k * width for k in range(count)]
         edges.append(float(max_range))
         # a last edge a hair past the previous one from rounding would make an empty ring

@@ -60,15 +60,21 @@ def _evaluation_options(command: Callable[..., Any]) -> Callable[..., Any]:
             "--gt",
             type=click.Path(path_type=Path),
             help="Ground truth: a dataset, or a boxes Parquet (boxes columns, `valid` "
-            "optional); default: the dataset named in run.json.",
+            "optional; it has no splits: the frames scored are those the predictions cover); "
+            "default: the dataset named in run.json.",
         ),
-        click.option("--split", help="Split to evaluate (default: run.json's, else all frames)."),
+        click.option(
+            "--split",
+            help="Split of the dataset to evaluate (default: run.json's, else all frames); "
+            "refused with a boxes Parquet --gt.",
+        ),
         click.option(
             "--category",
             "category",
             default="car",
             show_default=True,
-            help="Headline class; per-class results cover every class present.",
+            help="Headline class (one of the ground truth's or the detections' classes); "
+            "per-class results cover every class present.",
         ),
         click.option(
             "--iou",
@@ -92,7 +98,8 @@ def _evaluation_options(command: Callable[..., Any]) -> Callable[..., Any]:
             default=5.0,
             show_default=True,
             type=POSITIVE_FLOAT,
-            help="Width of the radial distance rings, metres.",
+            help="Width of the radial distance rings, metres (at most 1000 rings out to "
+            "--max-range, else past the farthest ground truth).",
         ),
         click.option(
             "--max-range",
@@ -186,7 +193,9 @@ def report_command(run_dir: Path, out: Path | None, gallery: int, **options: Any
     Writes metrics.json, matches.parquet (what became of every box), report.md,
     ap_vs_distance.png, pr_curve.png, gallery/ (the frames with most misses and false
     positives, seen from above), loss_curve.png (from the run's metrics.jsonl), and
-    nuscenes.png, waymo.png with --protocol; prints a short table.
+    nuscenes.png, waymo.png with --protocol; prints a short table. The report replaces an
+    earlier one in that folder as a whole (its other files are left alone); while it is
+    written the folder is locked, and a second report into it fails at once.
     """
     from gsf_eval.figure_pool import FigurePool
 
@@ -221,18 +230,44 @@ def report_command(run_dir: Path, out: Path | None, gallery: int, **options: Any
     type=click.Path(path_type=Path),
     help="Directory for comparison.md, comparison.csv and ap_vs_distance.png.",
 )
+@click.option(
+    "--allow-different-frames",
+    is_flag=True,
+    help="Compare runs scored on different frames (another split or dataset) anyway, with a "
+    "warning in comparison.md; without it they are refused.",
+)
 @_evaluation_options
-def compare_command(run_dirs: tuple[Path, ...], out: Path, **options: Any) -> None:
-    """Evaluate every RUN_DIR the same way; one table (markdown, CSV) and one plot."""
-    from gsf_eval.compare import compare_runs, comparison_markdown, write_comparison
+def compare_command(
+    run_dirs: tuple[Path, ...], out: Path, allow_different_frames: bool, **options: Any
+) -> None:
+    """Evaluate every RUN_DIR the same way; one table (markdown, CSV) and one plot.
+
+    Every run must be scored on the same frames (its split of its dataset, or the --gt and
+    --split given); runs scored on different frames are refused, naming each run's frame
+    count and ground truth, unless --allow-different-frames.
+    """
+    from gsf_eval.compare import (
+        compare_runs,
+        comparison_markdown,
+        frames_warning,
+        write_comparison,
+    )
 
     gt, split, visibility = options.pop("gt"), options.pop("split"), options.pop("visibility")
     runs = compare_runs(
-        list(run_dirs), _settings(options), gt=gt, split=split, visibility=visibility
+        list(run_dirs),
+        _settings(options),
+        gt=gt,
+        split=split,
+        visibility=visibility,
+        allow_different_frames=allow_different_frames,
     )
     for run in runs:
         for warning in run.evaluation.warnings:
             click.echo(f"warning: {run.label}: {warning}", err=True)
+    different = frames_warning(runs)
+    if different is not None:
+        click.echo(f"warning: {different}", err=True)
     write_comparison(runs, out)
     click.echo(comparison_markdown(runs), nl=False)
     click.echo(f"wrote {out}")

@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from gsf_data.jobs.output_lock import output_lock
+from gsf_data.jobs.output_paths import InputPath, check_outside_inputs, dataset_inputs
 from gsf_data.store.atomic import atomic_write_bytes
 from gsf_eval.errors import EvaluationError
 from gsf_eval.evaluate import evaluate_run
@@ -44,8 +46,14 @@ def compare_runs(
     gt: Path | str | None = None,
     split: str | None = None,
     visibility: Path | str | None = None,
+    allow_different_frames: bool = False,
 ) -> list[ComparedRun]:
-    """Evaluate each run with the same settings; see evaluate_run for gt, split, visibility."""
+    """Evaluate each run with the same settings; see evaluate_run for gt, split, visibility.
+
+    Runs scored on different frames (another split, another dataset, a bare table's frames)
+    are refused unless allow_different_frames, which lets them through with the warning of
+    `frames_warning` in comparison.md.
+    """
     if not run_dirs:
         raise EvaluationError("compare: no run directories given; expected at least one")
     settings = settings or EvalSettings()
@@ -71,30 +79,61 @@ def compare_runs(
         )
         results.append((run, evaluation))
     labels = _unique_labels([run for run, _ in results])
-    return [
+    runs = [
         ComparedRun(label=label, run=run, evaluation=evaluation)
         for label, (run, evaluation) in zip(labels, results, strict=True)
     ]
+    different = frames_warning(runs)
+    if different is not None and not allow_different_frames:
+        raise EvaluationError(
+            f"{different}; expected every run scored on the same frames (the same dataset and "
+            "split), or different frames allowed explicitly",
+            field="allow_different_frames",
+        )
+    return runs
+
+
+def frames_warning(runs: Sequence[ComparedRun]) -> str | None:
+    """The line saying that the runs were scored on different frames, naming each run's frame
+    count and ground truth (with its split); None when they share their frames."""
+    if len({r.evaluation.frames_digest for r in runs}) <= 1:
+        return None
+    scored = "; ".join(
+        f"{r.label}: {r.evaluation.num_frames} frames of {r.evaluation.ground_truth}" for r in runs
+    )
+    return f"the runs were scored on different frames ({scored}): their figures do not compare"
 
 
 def write_comparison(runs: Sequence[ComparedRun], out_dir: Path) -> list[Path]:
     """comparison.md, comparison.csv and ap_vs_distance.png (a line per run) in `out_dir`."""
     if not runs:
         raise EvaluationError("compare: nothing to write; expected at least one run")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_outside_inputs(out_dir, _inputs(runs))
     settings = runs[0].evaluation.settings
-    markdown = out_dir / TABLE_MD
-    atomic_write_bytes(markdown, comparison_markdown(runs).encode())
-    table = out_dir / TABLE_CSV
-    atomic_write_bytes(table, comparison_csv(runs).encode())
-    plot = plot_ap_vs_distance(
-        [(r.label, r.evaluation.headline.ap_by_distance) for r in runs],
-        out_dir / PLOT,
-        title=f"{settings.category}: BEV AP by distance ({describe_settings(settings)})",
-        iou_threshold=settings.iou_threshold,
-        show_counts=False,
-    )
+    # one writer at a time (`gsf_data.jobs.output_lock`): a second comparison into the same
+    # folder fails at once, naming the process writing
+    with output_lock(out_dir):
+        markdown = out_dir / TABLE_MD
+        atomic_write_bytes(markdown, comparison_markdown(runs).encode())
+        table = out_dir / TABLE_CSV
+        atomic_write_bytes(table, comparison_csv(runs).encode())
+        plot = plot_ap_vs_distance(
+            [(r.label, r.evaluation.headline.ap_by_distance) for r in runs],
+            out_dir / PLOT,
+            title=f"{settings.category}: BEV AP by distance ({describe_settings(settings)})",
+            iou_threshold=settings.iou_threshold,
+            show_counts=False,
+        )
     return [markdown, table, plot]
+
+
+def _inputs(runs: Sequence[ComparedRun]) -> list[InputPath]:
+    """Every compared run directory and the datasets its ground truth came from."""
+    found: list[InputPath] = [("run directory", r.run.path) for r in runs]
+    for r in runs:
+        if r.evaluation.outcomes is not None:
+            found += dataset_inputs(r.evaluation.outcomes.dataset)
+    return found
 
 
 def comparison_markdown(runs: Sequence[ComparedRun]) -> str:
@@ -110,6 +149,9 @@ def comparison_markdown(runs: Sequence[ComparedRun]) -> str:
         + "".join(f" {label} (%) |" for label, _ in _protocol_figures(runs[0])),
         "|---|---:|---:|---:|---:|" + "---:|" * len(_protocol_figures(runs[0])),
     ]
+    different = frames_warning(runs)
+    if different is not None:
+        lines[1:1] = ["", f"**Warning**: {different}."]
     for r in runs:
         head = r.evaluation.headline
         latency = "n/a" if r.run.latency_ms_mean is None else f"{r.run.latency_ms_mean:.1f}"

@@ -20,11 +20,11 @@ import pyarrow as pa
 from gsf_data.store.dataset import Dataset
 from gsf_eval.average_precision import APStyle, average_precision, precision_recall
 from gsf_eval.bootstrap import FrameResamples, percentile_interval
-from gsf_eval.buckets import DistanceBuckets
+from gsf_eval.buckets import MAX_BUCKETS, DistanceBuckets
 from gsf_eval.camera_geometry import CameraModel
 from gsf_eval.depth_error import box_depth, ground_range, mean_absolute_error
 from gsf_eval.errors import EvaluationError
-from gsf_eval.ground_truth import GroundTruth, load_ground_truth
+from gsf_eval.ground_truth import GroundTruth, in_frames, load_ground_truth
 from gsf_eval.matches import FALSE_POSITIVE, IGNORED, OUTSIDE, TRUE_POSITIVE
 from gsf_eval.matching import match_detections
 from gsf_eval.metrics import BucketMetrics, ClassMetrics, Evaluation
@@ -73,15 +73,66 @@ def evaluate_run(
             with_camera_columns=settings is not None and settings.uses_cameras,
             with_protocol_columns=settings is not None and settings.uses_protocol_columns,
         )
+    if truth.dataset is None and split is not None:
+        raise EvaluationError(
+            f"ground truth {truth.source} is a bare boxes table, which has no splits to pick "
+            f"{split!r} from; expected no split (the frames scored are then those the "
+            "predictions cover), or a gsf dataset as ground truth to score one of its splits",
+            field="split",
+        )
     predictions = load_predictions(run.predictions, truth.frames, truth.source)
+    notes: list[str] = []
+    if truth.dataset is None:
+        truth, predictions, note = _predicted_frames(truth, predictions)
+        notes += [] if note is None else [note]
+    if settings is not None:
+        _check_category(settings.category, truth, predictions)
     table = None
     if visibility is not None:
         table = (read_visibility_table(visibility), str(visibility))
     evaluation = evaluate(truth, predictions, settings or EvalSettings(), visibility=table)
     selection = None if gt is not None else run.selection_warning(scored)
-    if selection is not None:
-        evaluation = dataclasses.replace(evaluation, warnings=(selection, *evaluation.warnings))
+    notes += [] if selection is None else [selection]
+    if notes:
+        evaluation = dataclasses.replace(evaluation, warnings=(*notes, *evaluation.warnings))
     return evaluation, run
+
+
+def _check_category(category: str, truth: GroundTruth, pred: Predictions) -> None:
+    """EvaluationError listing the ground truth's classes when the headline class is in
+    neither it nor the detections (a typo, not a class this split happens to lack: `evaluate`
+    itself only warns, for a class with no counted ground truth)."""
+    if len(truth) == 0:
+        return
+    present = np.unique(truth.boxes.category.astype(str))
+    if category in present or bool(np.any(pred.boxes.category == category)):
+        return
+    raise EvaluationError(
+        f"no class {category!r} in the ground truth ({truth.source}) nor in the detections; "
+        f"expected one of the ground truth's classes {[str(c) for c in present]}",
+        field="category",
+    )
+
+
+def _predicted_frames(
+    truth: GroundTruth, pred: Predictions
+) -> tuple[GroundTruth, Predictions, str | None]:
+    """A bare table's ground truth cut to the frames the detections are in (a bare table has
+    no splits, so its other frames are no more evaluated than training frames would be), the
+    detections renumbered to match, and the warning owed when frames were left out."""
+    covered = np.unique(pred.boxes.frame)
+    if len(covered) == len(truth.frames):
+        return truth, pred, None
+    renumber = np.full(len(truth.frames), -1, dtype=np.int64)
+    renumber[covered] = np.arange(len(covered))
+    boxes = dataclasses.replace(pred.boxes, frame=renumber[pred.boxes.frame])
+    note = (
+        f"{truth.source}: a bare boxes table has no splits: scoring the {len(covered)} frames "
+        f"the predictions cover, not its {len(truth.frames) - len(covered)} other frames (a "
+        "frame with no detection at all is not scored; give the dataset as ground truth to "
+        "score a whole split)"
+    )
+    return in_frames(truth, covered), dataclasses.replace(pred, boxes=boxes), note
 
 
 def evaluate(
@@ -116,12 +167,7 @@ def evaluate(
         settings.iou_threshold,
     )
 
-    if settings.max_range is not None:
-        buckets = DistanceBuckets.covering(settings.bucket_width, settings.max_range)
-    else:
-        farthest = float(gt_range[counted].max(initial=0.0))
-        rings = math.floor(farthest / settings.bucket_width) + 1
-        buckets = DistanceBuckets.covering(settings.bucket_width, rings * settings.bucket_width)
+    buckets = _buckets(settings, float(gt_range[counted].max(initial=0.0)))
 
     depth_camera = None
     if settings.depth_axis is not None:
@@ -179,6 +225,27 @@ def evaluate(
             gt.frames, gt.boxes, counted, pred.boxes, pred.score, matches, gt.dataset
         ),
     )
+
+
+def _buckets(settings: EvalSettings, farthest: float) -> DistanceBuckets:
+    """The distance rings: up to the maximum range, else past the farthest counted ground
+    truth (`farthest` metres); at most MAX_BUCKETS of them."""
+    width = settings.bucket_width
+    if settings.max_range is not None:
+        top = settings.max_range
+        reach = f"the maximum range, {top:g} m"
+    else:
+        top = (math.floor(farthest / width) + 1) * width
+        reach = f"the farthest counted ground truth, {farthest:g} m"
+    count = math.ceil(top / width - 1e-9)
+    if count > MAX_BUCKETS:
+        raise EvaluationError(
+            f"{width:g} m makes {count} distance rings out to {reach}; expected at most "
+            f"{MAX_BUCKETS} rings: a width of at least {top / MAX_BUCKETS:.3g} m (or a smaller "
+            "maximum range)",
+            field="bucket_width",
+        )
+    return DistanceBuckets.covering(width, top)
 
 
 def _protocols(gt: GroundTruth, pred: Predictions, settings: EvalSettings) -> dict[str, Any]:

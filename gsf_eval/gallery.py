@@ -20,10 +20,8 @@ from gsf_data.store.boxes import Boxes
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.frame_lookup import frame_positions
 from gsf_eval.box_table import BoxArrays
-from gsf_eval.gallery_index import GalleryEntry, GalleryFrame
+from gsf_eval.gallery_index import GALLERY, GalleryEntry, GalleryFrame
 from gsf_eval.outcomes import GT_STATUS, PRED_STATUS, BoxOutcomes
-
-GALLERY = "gallery"
 
 
 def write_gallery(

@@ -16,6 +16,9 @@ import numpy as np
 
 from gsf_eval.outcomes import BoxOutcomes
 
+# the report's folder of pictures (gsf_eval.gallery draws them)
+GALLERY = "gallery"
+
 
 @dataclass(frozen=True)
 class GalleryFrame:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from gsf_data.store import arrow
 from gsf_data.store.dataset import Dataset
@@ -82,7 +83,9 @@ def load_ground_truth(
 ) -> GroundTruth:
     """Ground truth from a dataset directory (frames of `split`, all for None) or a Parquet file.
 
-    A bare Parquet file has no splits; `split` is then ignored. with_camera_columns=False
+    A bare Parquet file has no splits; `split` is then ignored here (`evaluate_run` refuses a
+    split asked for explicitly, and scores only the frames its predictions cover). Exact
+    duplicate rows of a bare table are refused. with_camera_columns=False
     skips a dataset's z and track_id columns, which only camera filters and camera depth
     need (reading a column of a large dataset costs about as much as matching it);
     with_protocol_columns=True reads what the nuScenes and Waymo protocols need besides: z,
@@ -100,9 +103,14 @@ def load_ground_truth(
 
 
 def ground_truth_from_table(table: pa.Table, where: str) -> GroundTruth:
-    """Ground truth from a bare boxes table: its frames are the ones it has rows for."""
+    """Ground truth from a bare boxes table: its frames are the ones it has rows for.
+
+    A row repeated exactly (in every column read) is refused: it would count one object twice
+    (usually a table concatenated with itself, or shards read twice).
+    """
     table = checked_table(table, where, REQUIRED_COLUMNS)
     table = _checked_optional(table, where)
+    _refuse_duplicate_rows(table, where)
     frames = _distinct_frames(table, where)
     positions = locate_frames(table, frames, where, where, strict=True)
     return _with_boxes(table, frames, positions, where, source=where, dataset=None)
@@ -189,3 +197,41 @@ def _checked_optional(table: pa.Table, where: str) -> pa.Table:
 def _distinct_frames(table: pa.Table, where: str) -> FrameIndex:
     keys = table.select(["log_id", "frame_id"]).group_by(["log_id", "frame_id"]).aggregate([])
     return FrameIndex.of(keys.column("log_id"), arrow.to_numpy(keys.column("frame_id")), where)
+
+
+def in_frames(gt: GroundTruth, frames: np.ndarray) -> GroundTruth:
+    """`gt` cut to the frames at (K,) increasing positions `frames`: their boxes, renumbered."""
+    keep = np.zeros(len(gt.frames), dtype=bool)
+    keep[frames] = True
+    renumber = np.cumsum(keep) - 1
+    rows = keep[gt.boxes.frame]
+    boxes = gt.boxes.take(rows)
+    return dataclasses.replace(
+        gt,
+        frames=gt.frames.take(np.flatnonzero(keep)),
+        boxes=dataclasses.replace(boxes, frame=renumber[boxes.frame]),
+        valid=gt.valid[rows],
+        track_id=None if gt.track_id is None else gt.track_id[rows],
+        num_points=None if gt.num_points is None else gt.num_points[rows],
+        world_from_ego=None if gt.world_from_ego is None else gt.world_from_ego[keep],
+    )
+
+
+def _refuse_duplicate_rows(table: pa.Table, where: str) -> None:
+    """EvaluationError naming the first box whose row repeats another in every column read."""
+    columns = [c for c in (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS) if c in table.column_names]
+    if table.num_rows < 2:
+        return
+    counts = table.select(columns).group_by(columns).aggregate([("log_id", "count")])
+    repeated = counts.filter(pc.greater(counts.column("log_id_count"), 1))
+    if repeated.num_rows == 0:
+        return
+    first = repeated.slice(0, 1).to_pylist()[0]
+    track = f"track {first['track_id']!r}" if "track_id" in first else "no track_id column"
+    extra = int(pc.sum(repeated.column("log_id_count")).as_py()) - repeated.num_rows
+    raise EvaluationError(
+        f"{where}: {extra} duplicate rows (rows that repeat another row exactly), e.g. frame "
+        f"({first['log_id']!r}, {first['frame_id']}), {track}, {first['category']} at "
+        f"x={first['x']:g}, y={first['y']:g} (appearing {first['log_id_count']} times); "
+        "expected each box once (was the table concatenated twice?)"
+    )

@@ -2,21 +2,27 @@
 
 from __future__ import annotations
 
+import os
+import re
+import shutil
 from concurrent.futures import Future
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
+from gsf_data.jobs.output_lock import output_lock
+from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs
 from gsf_data.store.atomic import atomic_path, atomic_write_bytes, write_json
 from gsf_data.store.dataset import Dataset
 from gsf_eval.evaluate import evaluate_run
 from gsf_eval.figure_pool import FigurePool
-from gsf_eval.gallery_index import GalleryEntry, choose_frames, gallery_markdown
+from gsf_eval.gallery_index import GALLERY, GalleryEntry, choose_frames, gallery_markdown
 from gsf_eval.ground_truth import GroundTruth
 from gsf_eval.metrics import ClassMetrics, Evaluation
 from gsf_eval.outcomes import BoxOutcomes
+from gsf_eval.protocols import PROTOCOLS
 from gsf_eval.run_dir import METRICS as TRAINING_LOG
-from gsf_eval.run_dir import RunInfo
+from gsf_eval.run_dir import RunInfo, read_run
 from gsf_eval.settings import EvalSettings
 from gsf_eval.training_log import read_training_log
 
@@ -27,6 +33,20 @@ GALLERY_FRAMES = 3  # per reason: most misses, most false positives
 REPORT = "report.md"
 AP_VS_DISTANCE = "ap_vs_distance.png"
 PR_CURVE = "pr_curve.png"
+# where a report is written before it replaces the earlier one (inside the output: same disk)
+STAGING = ".report-staging"
+# every file a report may write at its top level: a new report removes an earlier one's
+REPORT_FILES = (
+    METRICS,
+    MATCHES,
+    REPORT,
+    AP_VS_DISTANCE,
+    PR_CURVE,
+    LOSS_CURVE,
+    *(f"{name}.png" for name in PROTOCOLS if name != "gsf"),  # protocols.sections.figure_name
+)
+# the gallery's pictures (gsf_eval.gallery): RANK_REASON_LOG_FRAME.png
+GALLERY_PICTURE = re.compile(r"^\d{2}_(misses|false_positives)_.+_\d{6,}\.png$")
 
 
 def report_run(
@@ -45,21 +65,33 @@ def report_run(
     gallery: frames per reason (most misses, most false positives) drawn for the report's
     gallery when the ground truth is a dataset (0: none). figures: where the figures are
     drawn (default: in this process); the command passes one whose helper process started
-    before the evaluation, so the drawing runs beside it.
+    before the evaluation, so the drawing runs beside it. The output's lock is held from
+    before the evaluation (a second report into it fails at once) until the report is in
+    place; see write_report.
     """
-    evaluation, run = evaluate_run(run_dir, settings, gt=gt, split=split, visibility=visibility)
-    out_dir = Path(out) if out is not None else run.eval_dir
-    # the reader the evaluation read the ground truth through (frame keys cached)
-    dataset = evaluation.outcomes.dataset if evaluation.outcomes is not None else None
-    write_report(
-        evaluation,
+    info = read_run(run_dir)
+    out_dir = Path(out) if out is not None else info.eval_dir
+    # the default is RUN/eval: the ground truth is the input a report must stay out of
+    truth = gt if gt is not None else info.dataset
+    check_outside_inputs(
         out_dir,
-        title=run.name,
-        run=run,
-        dataset=dataset,
-        gallery=gallery,
-        figures=figures,
+        dataset_inputs(truth.dataset)
+        if isinstance(truth, GroundTruth)
+        else [("ground truth", truth)],
     )
+    with output_lock(out_dir):
+        evaluation, run = evaluate_run(run_dir, settings, gt=gt, split=split, visibility=visibility)
+        # the reader the evaluation read the ground truth through (frame keys cached)
+        dataset = evaluation.outcomes.dataset if evaluation.outcomes is not None else None
+        _write_locked(
+            evaluation,
+            out_dir,
+            title=run.name,
+            run=run,
+            dataset=dataset,
+            gallery=gallery,
+            figures=figures,
+        )
     return evaluation, run, out_dir
 
 
@@ -77,10 +109,60 @@ def write_report(
     `out_dir`; each benchmark protocol's figure (nuscenes.png, waymo.png); with the run, its
     loss curve (loss_curve.png, from metrics.jsonl); with the dataset, the gallery.
 
+    The report is written as a whole: into `out_dir/.report-staging/` first, then moved into
+    place, an earlier report's files that this one does not write (a protocol's figure, the
+    gallery's pictures; REPORT_FILES, GALLERY_PICTURE) removed; other files in `out_dir` are
+    left alone. The whole write holds `out_dir`'s lock (`gsf_data.jobs.output_lock`): a
+    second report into it meanwhile fails at once, naming the process writing. Should
+    anything fail, the earlier report stays as it was.
+
     The figures are handed to `figures` first (default: drawn here), so a helper process draws
     them while this one writes the tables; report.md waits only for the gallery's entries.
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with output_lock(out_dir):
+        return _write_locked(
+            evaluation,
+            out_dir,
+            title=title,
+            run=run,
+            dataset=dataset,
+            gallery=gallery,
+            figures=figures,
+        )
+
+
+def _write_locked(
+    evaluation: Evaluation,
+    out_dir: Path,
+    *,
+    title: str,
+    run: RunInfo | None,
+    dataset: Dataset | None,
+    gallery: int,
+    figures: FigurePool | None,
+) -> list[Path]:
+    """write_report's work, `out_dir`'s lock held."""
+    stage = out_dir / STAGING
+    # what a report that died under the lock left half written
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.mkdir(parents=True)
+    try:
+        staged = _write_files(evaluation, stage, title, run, dataset, gallery, figures)
+        return _move_into_place(stage, staged, out_dir)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _write_files(
+    evaluation: Evaluation,
+    out_dir: Path,
+    title: str,
+    run: RunInfo | None,
+    dataset: Dataset | None,
+    gallery: int,
+    figures: FigurePool | None,
+) -> list[Path]:
+    """Every file of the report, written into `out_dir`; their paths."""
     with FigurePool(background=False) if figures is None else nullcontext(figures) as pool:
         drawn = _submit_figures(evaluation, out_dir, title, run, dataset, gallery, pool)
         metrics = out_dir / METRICS
@@ -99,6 +181,41 @@ def write_report(
         plots = [future.result() for future in drawn.plots]
         loss_curve = [] if drawn.loss_curve is None else [drawn.loss_curve.result()]
     return [*written, *loss_curve, report, *plots, *(out_dir / e.path for e in entries)]
+
+
+def _move_into_place(stage: Path, staged: list[Path], out_dir: Path) -> list[Path]:
+    """The staged report's files moved from `stage` into `out_dir`, replacing the earlier
+    report's (each rename atomic); the earlier report's files the new one lacks removed
+    first. report.md and metrics.json go last: once they are new, so is everything else."""
+    relative = [path.relative_to(stage) for path in staged]
+    new = {str(r) for r in relative}
+    for name in _earlier_report(out_dir):
+        if name not in new:
+            (out_dir / name).unlink(missing_ok=True)
+    last = {REPORT, METRICS}
+    ordered = [r for r in relative if str(r) not in last] + [r for r in relative if str(r) in last]
+    if any(r.parent != Path(".") for r in ordered):
+        (out_dir / GALLERY).mkdir(exist_ok=True)
+    for r in ordered:
+        os.replace(stage / r, out_dir / r)
+    gallery_dir = out_dir / GALLERY
+    if gallery_dir.is_dir() and not any(gallery_dir.iterdir()):
+        gallery_dir.rmdir()
+    return [out_dir / r for r in relative]
+
+
+def _earlier_report(out_dir: Path) -> list[str]:
+    """The files of a report in `out_dir` (relative names): REPORT_FILES and the gallery's
+    pictures, nothing else."""
+    names = [name for name in REPORT_FILES if (out_dir / name).is_file()]
+    gallery_dir = out_dir / GALLERY
+    if gallery_dir.is_dir():
+        names += [
+            f"{GALLERY}/{p.name}"
+            for p in sorted(gallery_dir.iterdir())
+            if p.is_file() and GALLERY_PICTURE.match(p.name)
+        ]
+    return names
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,7 @@ def visible_in_all(
         raise EvaluationError(
             f"{where}: no rows for cameras {missing}; expected cameras among {sorted(present)}"
         )
+    _refuse_uncovered_frames(gt, table, where)
     import pandas as pd  # its MultiIndex joins boxes to rows; only --visible-in needs it
 
     visible = np.ones(len(gt), dtype=bool)
@@ -130,6 +131,32 @@ def visible_in_all(
         fraction = float_column(rows, "fraction")
         at = keys.get_indexer(boxes)
         seen = at >= 0
+        looked_up = np.full(len(gt), np.nan)
+        looked_up[seen] = fraction[at[seen]]
         # NaN (undefined) compares False: such a box does not count as visible
-        visible &= seen & (np.where(seen, fraction[np.maximum(at, 0)], np.nan) > min_fraction)
+        visible &= seen & (looked_up > min_fraction)
     return visible
+
+
+def _refuse_uncovered_frames(gt: GroundTruth, table: pa.Table, where: str) -> None:
+    """EvaluationError naming the evaluated frames with ground truth that `table` has no row
+    for (any camera): their boxes would all count as invisible while the detections there
+    still count, which scores a table covering only some logs as if the detector failed."""
+    with_boxes = np.zeros(len(gt.frames), dtype=bool)
+    with_boxes[gt.boxes.frame] = True
+    covered = np.zeros(len(gt.frames), dtype=bool)
+    frames = locate_frames(table, gt.frames, where, gt.source, strict=False)
+    covered[frames[frames >= 0]] = True
+    missing = np.flatnonzero(with_boxes & ~covered)
+    if len(missing) == 0:
+        return
+    logs = sorted({str(gt.frames.logs[c]) for c in gt.frames.log_code[missing]})
+    shown = ", ".join(repr(log) for log in logs[:5]) + (
+        f" and {len(logs) - 5} more" if len(logs) > 5 else ""
+    )
+    raise EvaluationError(
+        f"{where}: no rows for {len(missing)} of the {int(with_boxes.sum())} evaluated frames "
+        f"with ground truth (first {gt.frames.key(int(missing[0]))}; logs {shown}); expected "
+        f"the visibility of every evaluated frame of {gt.source} (a table covering every log "
+        "evaluated, e.g. all shards of `gsf-data visibility`'s component)"
+    )

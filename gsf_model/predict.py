@@ -25,7 +25,12 @@ from gsf_model.config import TrainSettings, from_dict
 from gsf_model.data import EpochSampler, FrameSamples, make_loader, to_device
 from gsf_model.heads import Detections
 from gsf_model.model import GSFModel
-from gsf_model.run_dir import predictions_table, write_predictions, write_run_json
+from gsf_model.run_dir import (
+    check_predict_output,
+    predictions_table,
+    write_predictions,
+    write_run_json,
+)
 
 # untimed forward passes on the first frame before latency is measured (see run_inference)
 WARMUP_PASSES = 3
@@ -145,6 +150,7 @@ def predict(
     undefined (NaN in run.json), and scoring them would silently give AP 0.
     """
     dataset = Dataset.open(data)
+    check_predict_output(Path(out), Path(run), dataset)
     if len(dataset.frame_indices(split)) == 0:
         what = "the dataset" if split is None else f"split {split!r}"
         raise GsfError(f"{dataset.root}: no frames in {what} to predict on", field="split")

@@ -8,12 +8,14 @@ temporary name and renamed into place.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import platform
 from collections.abc import Mapping, Sequence
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -22,9 +24,14 @@ import torch
 
 from gsf_data.errors import GsfError
 from gsf_data.jobs.job_output import as_json, differences
+from gsf_data.jobs.output_lock import LOCK_FILE
+from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs
 from gsf_data.store.atomic import atomic_path, write_json
+from gsf_data.store.manifest import MANIFEST_FILE
 from gsf_eval.run_dir import (
+    CHECKPOINTS_DIR,
     LATENCY,
+    METRICS,
     PREDICTION_SCHEMA,
     PREDICTIONS,
     RUN_FORMAT,
@@ -34,14 +41,32 @@ from gsf_eval.run_dir import (
 )
 from gsf_model.heads import Detections
 
+if TYPE_CHECKING:
+    from gsf_data.store.dataset import Dataset
+
 __all__ = [
+    "DATASET_SHA256",
     "atomic_torch_save",
+    "check_predict_output",
     "check_same_run",
+    "check_train_output",
+    "dataset_sha256",
     "predictions_table",
     "versions",
     "write_predictions",
     "write_run_json",
 ]
+
+
+DATASET_SHA256 = "dataset_manifest_sha256"
+"""The checkpoint key of the dataset's identity when its run started (`dataset_sha256`)."""
+
+
+def dataset_sha256(dataset: Path) -> str:
+    """Hex sha256 of the dataset's manifest.json bytes: its identity. The manifest lists every
+    shard's size and sha256 (and its splits, sensors and provenance), so a dataset converted
+    again, replaced or edited in place has another."""
+    return hashlib.sha256((Path(dataset) / MANIFEST_FILE).read_bytes()).hexdigest()
 
 
 def atomic_torch_save(obj: Any, path: Path) -> None:
@@ -115,12 +140,19 @@ def write_run_json(run: Path, content: Mapping[str, Any]) -> Path:
 
 
 def check_same_run(
-    saved: Mapping[str, Any], config: Mapping[str, Any], dataset: Path, path: Path
+    saved: Mapping[str, Any],
+    config: Mapping[str, Any],
+    dataset: Path,
+    path: Path,
+    manifest_sha256: str | None = None,
 ) -> None:
-    """GsfError (field "resume") unless the checkpoint `saved` (read from `path`) was trained
-    with `config` (a config's raw table) on `dataset`: a resume continues the same run, and
+    """GsfError (field "resume") unless the checkpoint `saved` (read from `path`, i.e.
+    RUN/checkpoints/NAME) was trained with `config` (a config's raw table) on `dataset` as it
+    is now (`manifest_sha256`, its `dataset_sha256` now): a resume continues the same run, and
     weights of another config or dataset would go on silently under this run's name.
-    Checkpoints written before the dataset was recorded are judged by their config alone."""
+    Checkpoints written before the dataset was recorded are judged by their config alone, and
+    those written before its identity was (DATASET_SHA256) by their config and dataset path:
+    old run directories resume as before."""
 
     def comparable(raw: Mapping[str, Any]) -> Any:
         # loader workers change no result, so a resume may use others
@@ -134,4 +166,42 @@ def check_same_run(
             f"{path}: is a checkpoint of another run ({'; '.join(changed)}); expected the "
             "config and dataset it was trained with, or a new run directory",
             field="resume",
+        )
+    # run directories from before the identity was recorded hold none: they resume as before
+    recorded = saved.get(DATASET_SHA256)
+    if recorded is not None and manifest_sha256 is not None and recorded != manifest_sha256:
+        raise GsfError(
+            f"{path.parent.parent} was trained on {dataset} as it was (manifest sha256 "
+            f"{str(recorded)[:12]}...), which has changed since; expected the same dataset",
+            field="resume",
+        )
+
+
+def check_train_output(out: Path, dataset: Dataset) -> None:
+    """GsfError unless `out` may become (or is) this training's run directory: outside the
+    dataset and its parents (`check_outside_inputs`), and new, empty or a run directory (one
+    with run.json, checkpoints/ or metrics.jsonl) rather than a folder of other files."""
+    check_outside_inputs(out, dataset_inputs(dataset))
+    entries = {p.name for p in out.iterdir()} - {LOCK_FILE} if out.is_dir() else set()
+    if entries and not entries & {RUN_JSON, CHECKPOINTS_DIR, METRICS}:
+        raise GsfError(
+            f"{out}: exists and is not empty, and is no gsf run directory (no {RUN_JSON}, "
+            f"{CHECKPOINTS_DIR}/ or {METRICS}); expected a new or empty directory, or a run "
+            "to resume"
+        )
+
+
+def check_predict_output(out: Path, run: Path, dataset: Dataset) -> None:
+    """GsfError unless `out` may take a prediction run's files: outside the training run and
+    the dataset (`check_outside_inputs`), and no training run directory, whose run.json and
+    predictions it would replace."""
+    check_outside_inputs(out, [("run directory", run), *dataset_inputs(dataset)])
+    try:
+        kind = json.loads((out / RUN_JSON).read_text()).get("kind")
+    except (OSError, ValueError, AttributeError):
+        kind = None
+    if kind == "train" or (out / CHECKPOINTS_DIR).exists():
+        raise GsfError(
+            f"{out}: is a training run directory ({RUN_JSON} of kind 'train' or "
+            f"{CHECKPOINTS_DIR}/); expected a new directory or one `gsf-model predict` wrote"
         )

@@ -49,7 +49,15 @@ from gsf_model.data import EpochSampler, FrameSamples, make_loader, to_device
 from gsf_model.distributed import Distributed, end_distributed, start_distributed
 from gsf_model.model import GSFModel
 from gsf_model.predict import run_inference
-from gsf_model.run_dir import atomic_torch_save, check_same_run, write_predictions, write_run_json
+from gsf_model.run_dir import (
+    DATASET_SHA256,
+    atomic_torch_save,
+    check_same_run,
+    check_train_output,
+    dataset_sha256,
+    write_predictions,
+    write_run_json,
+)
 from gsf_model.train_checks import (
     check_finite_loss,
     check_training_inputs,
@@ -102,7 +110,8 @@ class _Job:
     """Everything one `train` call works with.
 
     network: the GSFModel itself (losses, state dicts, parameters, inference); trainable:
-    what training forward passes go through, the network or its DDP wrapper.
+    what training forward passes go through, the network or its DDP wrapper; dataset_sha256:
+    the dataset's identity at the start (`run_dir.dataset_sha256`), saved in every checkpoint.
     """
 
     config: ModelConfig
@@ -119,6 +128,7 @@ class _Job:
     total_steps: int
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.OneCycleLR
+    dataset_sha256: str
     state: TrainState = field(default_factory=TrainState)
     log: TrainingLog = field(init=False)
 
@@ -155,11 +165,11 @@ def train(
     if config.train.threads > 0:
         torch.set_num_threads(config.train.threads)
     place = start_distributed()
+    dataset = Dataset.open(data)
+    check_train_output(Path(out), dataset)
     # one writer per run directory, as per dataset: a second train into `out` fails at once
     with output_lock(out) if place.writes else contextlib.nullcontext():
-        return _train(
-            config, Dataset.open(data), Path(out), place, resume, max_steps, progress, predict
-        )
+        return _train(config, dataset, Path(out), place, resume, max_steps, progress, predict)
 
 
 def _train(
@@ -233,6 +243,7 @@ def _prepare(config: ModelConfig, dataset: Dataset, run: Path, place: Distribute
         total_steps=total_steps,
         optimizer=optimizer,
         scheduler=scheduler,
+        dataset_sha256=dataset_sha256(dataset.root),
     )
 
 
@@ -261,7 +272,7 @@ def _resume(job: _Job, resume: bool) -> None:
 def _load_checkpoint(job: _Job, path: Path) -> None:
     """Weights, optimizer, schedule and TrainState from a checkpoint of the same schedule."""
     saved = torch.load(path, map_location=job.place.device, weights_only=True)
-    check_same_run(saved, job.config.raw, job.dataset.root, path)
+    check_same_run(saved, job.config.raw, job.dataset.root, path, job.dataset_sha256)
     if saved["total_steps"] != job.total_steps:
         raise GsfError(
             f"{path}: trained for a {saved['total_steps']}-step schedule; this run asks for "
@@ -288,6 +299,7 @@ def _save_checkpoint(job: _Job, name: str) -> None:
         "total_steps": job.total_steps,
         "config": job.config.raw,
         "dataset": str(job.dataset.root),
+        DATASET_SHA256: job.dataset_sha256,
     }
     atomic_torch_save(checkpoint, job.checkpoints / name)
 

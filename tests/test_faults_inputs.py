@@ -286,13 +286,13 @@ def test_an_output_inside_around_or_at_an_input_is_refused(log, ros2_bags, tmp_p
     changes with every run), and one holding an input would be written over it."""
     folder, _ = _bag_copy(ros2_bags, "mcap", tmp_path)
     before = sorted(p.name for p in folder.iterdir())
-    _one_error(_convert(folder, "--out", folder / "out"), "the output lies inside the input")
+    _one_error(_convert(folder, "--out", folder / "out"), "inside the input")
     assert sorted(p.name for p in folder.iterdir()) == before
     holder = tmp_path / "holder"
     holder.mkdir()
     inside = shutil.copy(log, holder / "log.mcap")
-    _one_error(_convert(inside, "--out", holder), f"the output holds the input {inside}")
-    _one_error(_convert(log, "--out", log), "the output is the input")
+    _one_error(_convert(inside, "--out", holder), f"holds the input {inside}")
+    _one_error(_convert(log, "--out", log), "is the input")
     assert sorted(p.name for p in holder.iterdir()) == ["log.mcap"]
 
 

@@ -376,7 +376,7 @@ def test_an_unfinished_output_of_another_input_list_is_refused_naming_the_differ
     logs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     out, a2 = tmp_path / "X", tmp_path / "a2.mcap"
-    shutil.copy(logs["a"], a2)
+    shutil.copy(logs["c"], a2)  # another log (a copy of a would be refused as a duplicate)
     _interrupted_convert(monkeypatch, [logs["a"], a2], out)
     staged = _listing(out)
     job = out / "_staging" / "job.json"

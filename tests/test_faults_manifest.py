@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -147,3 +148,45 @@ def _validate_errors(root: Path) -> tuple[str, ...]:
     from gsf_data.store.validate import validate
 
     return validate(root).errors
+
+
+def test_a_replaced_parent_is_an_error_naming_both(
+    dataset_path: Path, tmp_path: Path, logs: list[Log]
+) -> None:
+    """A derived dataset records its parent's manifest sha256: a parent replaced (or
+    rewritten) at the same path afterwards is an error on open, in validate and in `info`,
+    never the new parent's frames under the old child's boxes."""
+    child = tmp_path / "child"
+    for i, log in enumerate(logs):
+        write_shard(child, f"part-0000{i}", {"boxes": log_components(log)["boxes"]})
+    finalize(child, ["part-00000", "part-00001"], sensors={}, provenance={}, parent=dataset_path)
+    assert len(Dataset.open(child)) == 10
+    _edit_manifest(dataset_path, lambda m: m["provenance"].update(command="another"))
+    with pytest.raises(DatasetError, match="has changed since this dataset was derived from it"):
+        Dataset.open(child)
+    assert any("has changed since" in e for e in _validate_errors(child))
+    result = CliRunner().invoke(main, ["info", str(child)])
+    assert result.exit_code == 1 and "the parent" in result.output and "changed" in result.output
+    # a manifest written before gsf recorded the parent's identity opens as before
+    _edit_manifest(child, lambda m: m.pop("parent_sha256"))
+    assert len(Dataset.open(child)) == 10
+
+
+def test_a_rerun_onto_a_replaced_parent_is_refused(tmp_path: Path) -> None:
+    """`simulate-lidar P --out D` again after P was made anew at the same path: D is not the
+    same job's output, and the rerun says what differs (it used to exit 0 with D stale)."""
+    runner = CliRunner()
+    parent, child = tmp_path / "p", tmp_path / "d"
+
+    def run(*args: object) -> Any:
+        return runner.invoke(main, ["--quiet", *map(str, args)])
+
+    synth = ("synth", "--out", parent, "--logs", "1", "--frames", "2", "--rig", "none")
+    assert run(*synth).exit_code == 0
+    assert run("simulate-lidar", parent, "--out", child).exit_code == 0
+    shutil.rmtree(parent)
+    assert run(*synth, "--lanes", "3").exit_code == 0
+    again = run("simulate-lidar", parent, "--out", child)
+    assert again.exit_code == 1, again.output
+    assert "already holds a dataset made with other settings" in again.output
+    assert "parent manifest sha256" in again.output

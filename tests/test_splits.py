@@ -4,7 +4,6 @@ training that chooses its checkpoint on one split and is scored on another (issu
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -106,14 +105,15 @@ def test_synth_deals_whole_logs_to_the_splits_it_is_given(tmp_path: Path) -> Non
 
 
 def _mcap_logs(tmp_path: Path) -> list[Path]:
-    """Three MCAP logs a, b and c (copies of one synthetic log)."""
+    """Three MCAP logs a, b and c (synthetic logs of different seeds: convert refuses a log
+    given twice)."""
     from gsf_data.convert.export_mcap import export_mcap
     from gsf_data.sim.synth_job import SynthSpec, synthesize
 
-    synthesize(tmp_path / "synth", SynthSpec(logs=1, frames=2, rig="none"), progress=False)
-    export_mcap(tmp_path / "synth", tmp_path / "a.mcap", progress=False)
-    for name in "bc":
-        shutil.copy(tmp_path / "a.mcap", tmp_path / f"{name}.mcap")
+    for seed, name in enumerate("abc"):
+        spec = SynthSpec(logs=1, frames=2, rig="none", seed=seed)
+        synthesize(tmp_path / f"synth_{name}", spec, progress=False)
+        export_mcap(tmp_path / f"synth_{name}", tmp_path / f"{name}.mcap", progress=False)
     return [tmp_path / f"{name}.mcap" for name in "abc"]
 
 

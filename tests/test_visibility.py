@@ -14,7 +14,7 @@ from dataset_factory import LIDAR, Log, all_frames, log_components
 
 from gsf_data.cli import main
 from gsf_data.counter_rng import stream_key
-from gsf_data.errors import DatasetError
+from gsf_data.errors import DatasetError, GsfError
 from gsf_data.sim import meshes
 from gsf_data.sim.camera import camera_rig
 from gsf_data.sim.lidar import simulate_scan
@@ -489,7 +489,7 @@ def test_cli(synthetic: Path, tmp_path: Path) -> None:
 def test_job_without_cameras_uses_the_lidar_fraction(tmp_path: Path) -> None:
     root = tmp_path / "lidar_only"
     synthesize(root, SynthSpec(logs=1, frames=1, rig="none"), progress=False)
-    with pytest.raises(DatasetError, match="is the input dataset"):
+    with pytest.raises(GsfError, match="is the input dataset"):
         run_visibility(root, root, progress=False)
     run_visibility(root, progress=False)
     ds = Dataset.open(default_output(root))

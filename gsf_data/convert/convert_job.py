@@ -3,7 +3,8 @@
 Each input is one log (KITTI: one log per frame, as its frames are unrelated) written as
 shards `part-IIIII-CCCC` of at most `frames_per_shard` frames, so memory stays bounded
 whatever the log size. Before anything is written the inputs' sensors are compared
-(`input_plan.check_same_sensors`). The job holds the output's lock for its whole run
+(`input_plan.check_same_sensors`) and a log given twice, by path or content, is refused
+(`input_plan.check_distinct`). The job holds the output's lock for its whole run
 (`jobs.output_lock`: a second job on the same output fails at once) and claims the output
 for its input list and settings (`jobs.job_output`: an unfinished output of another input
 list is refused, naming what differs; a non-empty folder that is no gsf job's is refused).
@@ -30,10 +31,16 @@ import pyarrow as pa
 
 from gsf_data.convert.errors import ConversionError, CorruptInputError
 from gsf_data.convert.frame_sources import frames_of
-from gsf_data.convert.input_plan import InputPlan, check_same_sensors, fingerprint
+from gsf_data.convert.input_plan import (
+    InputPlan,
+    check_distinct,
+    check_same_sensors,
+    fingerprint,
+)
 from gsf_data.convert.input_records import InputResult, load_result, prepare_input, write_result
 from gsf_data.jobs.job_output import claim_output, differences
 from gsf_data.jobs.output_lock import LOCK_FILE, output_lock
+from gsf_data.jobs.output_paths import InputPath, check_outside_inputs
 from gsf_data.jobs.shard_jobs import Executor, run_shard_jobs
 from gsf_data.store.finalize import finalize
 from gsf_data.store.frame import Frame
@@ -274,17 +281,19 @@ def convert(
 ) -> ConvertReport:
     """Convert every planned input into the dataset at `out` (resuming, see module docstring).
 
-    Raises ConversionError, before anything is written, for inputs of different sensors or
-    a finished dataset of other inputs (naming what differs), and for input that cannot be
-    converted at all (missing calibration, no frames, with `strict` any corrupt input) after
-    removing a partial output it created. DatasetError, with nothing written, while another
-    job writes `out`, for an unfinished output of another input list or settings (naming what
-    differs), and for a non-empty folder that is no gsf job's output.
+    Raises ConversionError, before anything is written, for inputs of different sensors, a
+    log given twice (by path or content) or a finished dataset of other inputs (naming what
+    differs), and for input that cannot be converted at all (missing calibration, no frames,
+    with `strict` any corrupt input) after removing a partial output it created.
+    DatasetError, with nothing written, while another job writes `out`, for an unfinished
+    output of another input list or settings (naming what differs), and for a non-empty
+    folder that is no gsf job's output.
     """
     root = Path(out)
     _check_outside_inputs(root, plans)
     check_same_sensors(plans)
     prints = fingerprint(plans)
+    check_distinct(plans, prints)
     claim = _claim(plans, frames_per_shard)
     if (root / MANIFEST_FILE).exists():
         return _finished(root, prints, claim)
@@ -368,24 +377,11 @@ def _publish(
 
 
 def _check_outside_inputs(root: Path, plans: Sequence[InputPlan]) -> None:
-    """ConversionError unless `root` lies outside every input (and holds none): an output
-    inside an input folder would become part of that input, whose identity would then
-    change with every run, and an input inside the output would be written over."""
-    out = root.resolve()
-    for plan in plans:
-        source = Path(plan.path).resolve()
-        if out == source:
-            problem = "is the input"
-        elif out.is_relative_to(source):
-            problem = "lies inside the input"
-        elif source.is_relative_to(out):
-            problem = "holds the input"
-        else:
-            continue
-        raise ConversionError(
-            f"{root}: the output {problem} {plan.path}; expected an output directory outside "
-            "every input"
-        )
+    """GsfError unless `root` lies outside every input and its labels (and holds none):
+    an output inside an input folder would become part of that input, whose identity would
+    then change with every run, and an input inside the output would be written over."""
+    inputs: list[InputPath] = [("", plan.path) for plan in plans]
+    check_outside_inputs(root, [*inputs, *(("labels", p.labels) for p in plans)])
 
 
 def _claim(plans: Sequence[InputPlan], frames_per_shard: int) -> dict[str, Any]:

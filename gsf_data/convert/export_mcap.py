@@ -28,6 +28,7 @@ from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.pointcloud2 import encode_points
 from gsf_data.convert.ros2_schemas import definition, schema_name
 from gsf_data.geometry.quaternion import matrix_to_quaternion, yaw_quaternions
+from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs
 from gsf_data.progress import progress_bar
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.frame import Boxes, CameraImage, Frame, LidarScan, SensorCalibration
@@ -227,6 +228,7 @@ def export_mcap(
     from gsf_data.store.atomic import atomic_path
 
     ds = Dataset.open(dataset)
+    check_outside_inputs(out, [*dataset_inputs(ds), ("run directory", predictions)])
     log_id = export_log(ds, dataset, log_id)
     indices = list(log_frame_indices(ds, log_id, frames))
     if not indices:

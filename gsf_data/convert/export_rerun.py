@@ -20,6 +20,7 @@ import numpy as np
 from gsf_data.convert.errors import ConversionError
 from gsf_data.geometry.quaternion import yaw_quaternions
 from gsf_data.geometry.se3 import transform_points
+from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs
 from gsf_data.progress import progress_bar
 from gsf_data.render.render_job import RunBoxes, frame_layers, run_boxes
 from gsf_data.render.styles import STYLES, point_colours
@@ -50,6 +51,7 @@ def export_rerun(
     from gsf_data.convert.export_mcap import export_log
 
     ds = Dataset.open(dataset)
+    check_outside_inputs(out, [*dataset_inputs(ds), ("run directory", predictions)])
     log = export_log(ds, dataset, log_id)
     indices = log_frame_indices(ds, log, frames)
     if not indices:

@@ -2,7 +2,7 @@
 file (`plan_inputs`), the sensors each input gives (`input_sensors`, checked alike for all
 inputs before anything is written: `check_same_sensors`), and the fingerprint of those inputs
 that decides whether a rerun may resume (`fingerprint`, each input's identity as
-`jobs.input_identity` defines it).
+`jobs.input_identity` defines it), by which no log may be given twice (`check_distinct`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.labels import check_labels
 from gsf_data.convert.messages import TopicInfo
 from gsf_data.convert.sensor_file import SensorFile, find_sensor_file
-from gsf_data.convert.topic_map import TopicMap, default_topic_map
+from gsf_data.convert.topic_map import TopicMap, check_topic_map, default_topic_map
 from gsf_data.jobs.input_identity import file_identity
 from gsf_data.store.splits import check_split_name
 
@@ -120,6 +120,8 @@ def plan_inputs(
         if not path.exists():
             raise ConversionError(f"{path}: no such file or folder")
         topics: list[TopicInfo] = open_source(path, kind).topics()
+        if topic_map is not None:  # its topics checked against the log's before converting
+            check_topic_map(topic_map, topics, str(path))
         chosen = topic_map if topic_map is not None else default_topic_map(topics, str(path))
         used = chosen.topics()
         skipped = tuple(
@@ -202,6 +204,24 @@ def fingerprint(plans: Sequence[InputPlan]) -> list[dict[str, Any]]:
             entry["sensor_file"] = p.sensor_file.fingerprint()
         out.append(entry)
     return out
+
+
+def check_distinct(plans: Sequence[InputPlan], prints: Sequence[dict[str, Any]]) -> None:
+    """ConversionError, before anything is written, when two inputs are the same log: the same
+    resolved path (a symlink, a path given twice) or the same content fingerprint (a copy),
+    by their identities in `prints` (`fingerprint(plans)`). Converted twice, a log's frames
+    would be in the dataset twice, and, given different splits, in train and test alike."""
+    seen: dict[str, InputPlan] = {}
+    for plan, identity in zip(plans, prints, strict=True):
+        for key, reason in (("path", "same file"), ("content", "same content")):
+            earlier = seen.get(f"{key}\0{identity[key]}")
+            if earlier is not None:
+                raise ConversionError(
+                    f"{plan.path}: the same log as {earlier.path} ({reason}); expected each "
+                    "log once"
+                )
+        for key in ("path", "content"):
+            seen[f"{key}\0{identity[key]}"] = plan
 
 
 def _identity(path: Path) -> dict[str, Any]:

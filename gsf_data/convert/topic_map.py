@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +73,7 @@ class TopicMap:
     odometry_topic: str | None = None
     boxes_topic: str | None = None
     split: str = "train"
+    source: str | None = field(default=None, compare=False)  # the file it was read from
 
     @property
     def reference(self) -> LidarTopic:
@@ -195,7 +196,7 @@ def load_topic_map(path: Path) -> TopicMap:
         data = tomllib.loads(Path(path).read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise ConversionError(f"{path}: cannot read topic map ({e})") from None
-    return parse_topic_map(data, str(path))
+    return replace(parse_topic_map(data, str(path)), source=str(path))
 
 
 def parse_topic_map(data: dict[str, Any], where: str) -> TopicMap:
@@ -219,15 +220,26 @@ def parse_topic_map(data: dict[str, Any], where: str) -> TopicMap:
     for name, table in lidar_tables.items():
         _known_keys(table, {"topic", "reference", "tolerance_ms"}, f"{where}: [lidar.{name}]")
         topic = _string(table, "topic", f"{where}: [lidar.{name}]")
-        lidar = LidarTopic(name, topic, float(table.get("tolerance_ms", DEFAULT_TOLERANCE_MS)))
-        (reference if table.get("reference") else lidars).append(lidar)
+        context = f"{where}: [lidar.{name}]"
+        lidar = LidarTopic(name, topic, _tolerance(table, context))
+        is_reference = table.get("reference", False)
+        if not isinstance(is_reference, bool):
+            raise ConversionError(
+                f"{context} key 'reference': expected true or false, got {is_reference!r}"
+            )
+        (reference if is_reference else lidars).append(lidar)
     if len(reference) > 1:
         raise ConversionError(
             f"{where}: LiDARs {[r.name for r in reference]} are all marked reference = true; "
             "expected one"
         )
     cameras = []
-    for name, table in data.get("camera", {}).items():
+    camera_tables = data.get("camera", {})
+    if not isinstance(camera_tables, dict):
+        raise ConversionError(
+            f"{where}: key 'camera': expected [camera.NAME] tables, got {camera_tables!r}"
+        )
+    for name, table in camera_tables.items():
         context = f"{where}: [camera.{name}]"
         _known_keys(table, {"topic", "info_topic", "tolerance_ms"}, context)
         cameras.append(
@@ -235,10 +247,13 @@ def parse_topic_map(data: dict[str, Any], where: str) -> TopicMap:
                 name,
                 _string(table, "topic", context),
                 _string(table, "info_topic", context),
-                float(table.get("tolerance_ms", DEFAULT_TOLERANCE_MS)),
+                _tolerance(table, context),
             )
         )
-    return TopicMap(
+    for key in ("ego_frame", "world_frame", "odometry_topic", "boxes_topic", "split"):
+        if key in data:
+            _string(data, key, where)
+    topic_map = TopicMap(
         lidars=tuple(reference + lidars),
         cameras=tuple(cameras),
         ego_frame=data.get("ego_frame"),
@@ -247,6 +262,83 @@ def parse_topic_map(data: dict[str, Any], where: str) -> TopicMap:
         boxes_topic=data.get("boxes_topic"),
         split=str(data.get("split", "train")),
     )
+    _check_distinct_topics(topic_map, where)
+    return topic_map
+
+
+MAX_TOLERANCE_MS = 10_000.0  # messages this far from a sweep are buffered while it waits
+
+
+def _tolerance(table: dict[str, Any], where: str) -> float:
+    """A table's tolerance_ms: a finite number of milliseconds, 0 to MAX_TOLERANCE_MS."""
+    value = table.get("tolerance_ms", DEFAULT_TOLERANCE_MS)
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not 0 <= value <= MAX_TOLERANCE_MS  # False for NaN
+    ):
+        raise ConversionError(
+            f"{where} key 'tolerance_ms': expected a finite number >= 0 and <= "
+            f"{MAX_TOLERANCE_MS:g} (ms), got {value!r}"
+        )
+    return float(value)
+
+
+def _sensor_topics(topic_map: TopicMap) -> list[tuple[str, str, str, tuple[str, ...]]]:
+    """(table, key, topic, accepted message types) of every topic the map names."""
+    named: list[tuple[str, str, str, tuple[str, ...]]] = []
+    for lidar in topic_map.lidars:
+        named.append((f"[lidar.{lidar.name}]", "topic", lidar.topic, (POINTCLOUD2,)))
+    for cam in topic_map.cameras:
+        table = f"[camera.{cam.name}]"
+        named.append((table, "topic", cam.topic, (IMAGE, COMPRESSED_IMAGE)))
+        named.append((table, "info_topic", cam.info_topic, (CAMERA_INFO,)))
+    if topic_map.odometry_topic:
+        named.append(("", "odometry_topic", topic_map.odometry_topic, (ODOMETRY,)))
+    if topic_map.boxes_topic:
+        named.append(("", "boxes_topic", topic_map.boxes_topic, (MARKER_ARRAY,)))
+    return named
+
+
+def _check_distinct_topics(topic_map: TopicMap, where: str) -> None:
+    """No topic is two sensors' (a camera's info_topic may not be a sensor's topic either)."""
+    seen: dict[str, str] = {}
+    for table, key, topic, _ in _sensor_topics(topic_map):
+        here = f"{table} {key}".strip()
+        if topic in seen:
+            raise ConversionError(
+                f"{where}: {here} {topic!r} is also {seen[topic]}; expected each topic once"
+            )
+        seen[topic] = here
+
+
+def check_topic_map(topic_map: TopicMap, topics: Sequence[TopicInfo], log: str) -> None:
+    """ConversionError, before anything is converted, where a given topic map names a topic
+    that log `log` lacks, or one of another message type than its key takes: the message
+    names the map's file and table, the topic, and the log's topics of the expected type.
+
+    A listing that ended at damage (`TopicList.damage`) may lack topics that come after it:
+    only the types of the topics it has are checked then. A missing info_topic is left to
+    the assembler, whose error names the camera whose calibration is missing.
+    """
+    where = topic_map.source or "the topic map"
+    types = {t.topic: t.msgtype for t in topics}
+    damaged = getattr(topics, "damage", None) is not None
+    for table, key, topic, accepted in _sensor_topics(topic_map):
+        here = f"{where}: {f'{table} ' if table else ''}{key} {topic!r}"
+        expected = " or ".join(accepted)
+        if topic not in types:
+            if damaged or key == "info_topic":
+                # beyond the damage, maybe; a camera without CameraInfo is reported by the
+                # assembler as the calibration it lacks, before anything is written
+                continue
+            kind = "/".join(a.rsplit("/", 1)[-1] for a in accepted)
+            alike = sorted(t for t, m in types.items() if m in accepted)
+            raise ConversionError(
+                f"{here} is not in {log} (its {kind} topics: {', '.join(alike) or 'none'})"
+            )
+        if types[topic] not in accepted:
+            raise ConversionError(f"{here} has type {types[topic]}; expected {expected}")
 
 
 def _known_keys(table: Any, known: set[str], where: str) -> None:

@@ -21,7 +21,8 @@ from gsf_data.errors import DatasetError
 from gsf_data.jobs.input_identity import file_identity
 from gsf_data.jobs.output_lock import LOCK_FILE
 from gsf_data.store.atomic import write_json
-from gsf_data.store.manifest import MANIFEST_FILE, Manifest
+from gsf_data.store.manifest import MANIFEST_FILE, Manifest, manifest_sha256
+from gsf_data.store.manifest_checks import parent_changed
 from gsf_data.store.staging import STAGING_DIR
 
 JOB_FILE = "job.json"
@@ -138,18 +139,22 @@ def _finished(
         None if manifest.parent is None else os.path.normpath(root.absolute() / manifest.parent)
     )
     wanted_parent = None if parent is None else os.path.normpath(Path(parent).absolute())
-    same_parent = parent is None or recorded_parent == wanted_parent
+    # the same parent path holding another dataset than the one this output was made from
+    changed = None if parent is None else parent_changed(root, manifest, Path(parent))
+    same_parent = parent is None or (recorded_parent == wanted_parent and changed is None)
     if provenance.get("command") == command and provenance.get("spec") == spec and same_parent:
         return manifest
     recorded = {
         "command": provenance.get("command"),
         "spec": provenance.get("spec"),
         **({"parent": recorded_parent} if parent is not None else {}),
+        **({"parent manifest sha256": manifest.parent_sha256} if changed else {}),
     }
     wanted = {
         "command": command,
         "spec": spec,
         **({"parent": wanted_parent} if parent is not None else {}),
+        **({"parent manifest sha256": manifest_sha256(Path(parent))} if changed and parent else {}),
     }
     raise DatasetError(
         f"{root}: already holds a dataset made with other settings (command "

@@ -23,6 +23,7 @@ from gsf_data.errors import DatasetError
 from gsf_data.geometry.points_in_boxes import count_points_in_boxes
 from gsf_data.geometry.se3 import transform_points
 from gsf_data.jobs.job_output import as_json
+from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs
 from gsf_data.jobs.shard_jobs import Executor
 from gsf_data.jobs.writing_job import OutputClaim, OutputDescription, run_writing_job
 from gsf_data.lidar.ld_simulation import LdScanSimulator, LdSpec, scan_key
@@ -149,6 +150,7 @@ def simulate_lidar(
     """Write the LD simulation of `src` as a derived dataset at `dst` (resumable)."""
     src, dst = Path(src), Path(dst)
     ds = Dataset.open(src)
+    check_outside_inputs(dst, dataset_inputs(ds))
     sensor = resolve_sensor(ds, spec.sensor)
     spec = dataclasses.replace(spec, sensor=sensor)
     pd_map = load_pd_map(spec.pd_map)  # a bad map fails here, before any work

@@ -17,6 +17,7 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from gsf_data.errors import DatasetError
+from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs, output_directory
 from gsf_data.progress import progress_bar
 from gsf_data.render.animation import write_gif
 from gsf_data.render.bev import BevGrid, BoxLayer
@@ -98,36 +99,47 @@ def render_dataset(
             field="frames",
         )
     other = Dataset.open(compare) if compare is not None else None
+    check_outside_inputs(
+        out, [*dataset_inputs(ds), *dataset_inputs(other), ("run directory", predictions)]
+    )
     twins = frame_positions(other) if other is not None else {}
     run = run_boxes(Path(predictions)) if predictions is not None else None
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     grid = BevGrid(extent_m=extent_m)
     written, pictures = [], []
-    for index in progress_bar(indices, desc="render", unit="frame", enabled=progress):
-        frame = ds.frame(index)
-        views = [View(frame, frame_layers(frame, run), str(dataset), lidar)]
-        if other is not None:
-            if (frame.log_id, frame.frame_id) not in twins:
-                raise DatasetError(
-                    f"{compare}: no frame ({frame.log_id!r}, {frame.frame_id}) to compare with; "
-                    "expected the dataset the rendered one was derived from (or one with the "
-                    "same frames)",
-                    field="compare",
-                )
-            twin = other.frame(twins[(frame.log_id, frame.frame_id)])
-            views.insert(0, View(twin, frame_layers(twin, None), str(compare), lidar))
-        title = f"{dataset}  log {log}  frame {frame.frame_id}"
-        picture = render_frame(views, title=title, colour_by=colour_by, grid=grid)
-        path = out / f"{log}_{frame.frame_id:06d}.png"
-        with atomic_path(path) as tmp:
-            picture.save(tmp, format="png")
-        written.append(path)
-        pictures.append(picture)
-    if gif and pictures:
-        first, last = ds.frame(indices[0], components=[]), ds.frame(indices[-1], components=[])
-        written.append(write_gif(pictures, out / f"{log}_{first.frame_id}-{last.frame_id}.gif"))
+    with output_directory(out) as folder:
+        for index in progress_bar(indices, desc="render", unit="frame", enabled=progress):
+            frame = ds.frame(index)
+            views = [View(frame, frame_layers(frame, run), str(dataset), lidar)]
+            if other is not None:
+                views.insert(0, _twin_view(other, twins, frame, str(compare), lidar))
+            title = f"{dataset}  log {log}  frame {frame.frame_id}"
+            picture = render_frame(views, title=title, colour_by=colour_by, grid=grid)
+            path = folder / f"{log}_{frame.frame_id:06d}.png"
+            with atomic_path(path) as tmp:
+                picture.save(tmp, format="png")
+            written.append(path)
+            pictures.append(picture)
+        if gif and pictures:
+            first = ds.frame(indices[0], components=[])
+            last = ds.frame(indices[-1], components=[])
+            gif_path = folder / f"{log}_{first.frame_id}-{last.frame_id}.gif"
+            written.append(write_gif(pictures, gif_path))
     return written
+
+
+def _twin_view(
+    other: Dataset, twins: dict[tuple[str, int], int], frame: Frame, name: str, lidar: str | None
+) -> View:
+    """The view of `frame`'s twin in the compared dataset `other` (named `name`)."""
+    if (frame.log_id, frame.frame_id) not in twins:
+        raise DatasetError(
+            f"{name}: no frame ({frame.log_id!r}, {frame.frame_id}) to compare with; "
+            "expected the dataset the rendered one was derived from (or one with the "
+            "same frames)",
+            field="compare",
+        )
+    twin = other.frame(twins[(frame.log_id, frame.frame_id)])
+    return View(twin, frame_layers(twin, None), name, lidar)
 
 
 def frame_layers(frame: Frame, run: RunBoxes | None) -> list[BoxLayer]:

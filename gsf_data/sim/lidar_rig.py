@@ -10,7 +10,11 @@ file says where its numbers come from. `gsf-data synth --lidar PRESET` picks one
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
+import re
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -43,6 +47,9 @@ _UNIT_KEYS = {
     "intensity_noise_std",
 }
 _REQUIRED = ("name", "azimuth_step_deg", "max_range", "beam_elevations_deg")
+MAX_POINTS_PER_SCAN = 2_000_000  # beams x columns of one scan: a step finer is refused
+MAX_RANGE_M = 1000.0
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # a sensor name (store.component)
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,12 +83,17 @@ def preset_names() -> list[str]:
 
 def load_lidar_rig(name: str) -> LidarRig:
     """A shipped preset by name, or a rig TOML file by path; GsfError naming the preset or
-    file and the key that is wrong."""
+    file, the key and its value, and what was expected."""
     if name in preset_names():
         source = resources.files("gsf_data.sim") / "lidar_presets" / f"{name}.toml"
         text, where = source.read_text(), f"LiDAR preset {name!r}"
-    elif name.endswith(".toml") and Path(name).is_file():
-        text, where = Path(name).read_text(), name
+    elif name.endswith(".toml"):
+        if not Path(name).is_file():
+            raise GsfError(f"{name}: no such LiDAR rig file", field="lidar_model")
+        try:
+            text, where = Path(name).read_text(encoding="utf-8"), name
+        except (OSError, UnicodeDecodeError) as e:
+            raise GsfError(f"{name}: cannot read the LiDAR rig file ({e})") from None
     else:
         raise GsfError(
             f"unknown LiDAR preset {name!r}: expected one of {preset_names()} or a rig .toml file",
@@ -94,11 +106,31 @@ def load_lidar_rig(name: str) -> LidarRig:
     units = data.get("lidar")
     if not isinstance(units, list) or not units:
         raise GsfError(f"{where}: no [[lidar]] unit; expected at least one")
-    built = tuple(_unit(u, f"{where}: [[lidar]] {i}") for i, u in enumerate(units))
+    built = tuple(
+        _unit(u, where if len(units) == 1 else f"{where}: [[lidar]] {i}")
+        for i, u in enumerate(units)
+    )
     names = [u.name for u in built]
     if len(set(names)) != len(names):
         raise GsfError(f"{where}: unit names {names} repeat; expected distinct names")
     return LidarRig(Path(name).stem, str(data.get("description", "")), built)
+
+
+def rig_file_path(name: str) -> Path | None:
+    """The resolved path of a rig file `name` (None for a shipped preset's name)."""
+    return None if name in preset_names() else Path(name).resolve()
+
+
+def rig_values(rig: LidarRig) -> list[dict[str, Any]]:
+    """Every unit's validated settings (all defaults filled in), as JSON: what a rig file
+    contributes to a dataset, so a changed file is a changed spec."""
+    out = []
+    for unit in rig.units:
+        values = dataclasses.asdict(unit.model)
+        values["model"] = values.pop("name")
+        values["beam_elevations_deg"] = list(values["beam_elevations_deg"])
+        out.append({"name": unit.name, "ego_from_sensor": unit.ego_from_sensor.tolist(), **values})
+    return out
 
 
 def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -114,47 +146,135 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 
 def _unit(table: Any, where: str) -> LidarUnit:
+    """One [[lidar]] table, each key checked on its own: GsfError "where: key 'k': expected
+    ..., got v" for the first that is wrong."""
     if not isinstance(table, dict):
         raise GsfError(f"{where}: expected a table")
     unknown = sorted(set(table) - _UNIT_KEYS)
     missing = [k for k in _REQUIRED if k not in table]
     if unknown or missing:
-        raise GsfError(f"{where}: unknown keys {unknown}, missing keys {missing}")
-    elevations = np.sort(np.asarray(table["beam_elevations_deg"], np.float64))
-    translation = np.asarray(table.get("translation", [0.0, 0.0, 0.0]), np.float64)
-    rpy = np.asarray(table.get("rpy_deg", [0.0, 0.0, 0.0]), np.float64)
-    numbers = [
-        table.get(k, 0.0)
-        for k in ("azimuth_step_deg", "max_range", "range_noise_std", "dropout", "min_return")
-    ]
-    if (
-        elevations.ndim != 1
-        or not len(elevations)
-        or not np.isfinite(elevations).all()
-        or np.abs(elevations).max() > 90
-        or translation.shape != (3,)
-        or rpy.shape != (3,)
-        or not np.isfinite([*translation, *rpy, *numbers]).all()
-        or not 0 < float(table["azimuth_step_deg"]) <= 180
-        or not 0 <= float(table.get("dropout", 0.0)) < 1
-    ):
         raise GsfError(
-            f"{where}: expected beam_elevations_deg in +-90, translation and rpy_deg of 3 "
-            "finite numbers, 0 < azimuth_step_deg <= 180 and 0 <= dropout < 1"
+            f"{where}: unknown keys {unknown}, missing keys {missing}; expected the keys "
+            f"{sorted(_UNIT_KEYS)} with {list(_REQUIRED)} among them"
         )
+    check = _Checker(table, where)
+    name = check.string("name")
+    model_name = check.string("model", name)
+    translation = check.vector("translation", "a list of 3 finite numbers (m)", 1e4)
+    rpy = check.vector("rpy_deg", "a list of 3 finite numbers in [-360, 360] (deg)", 360.0)
+    elevations = check.elevations()
+    step = check.number("azimuth_step_deg", "a number > 0 and <= 180 (deg)", lambda v: 0 < v <= 180)
+    columns = 360.0 / step  # float: may be inf for a denormal step
+    points = columns * len(elevations)
+    if not points <= MAX_POINTS_PER_SCAN:
+        shown = f"{round(points)}" if np.isfinite(points) else "inf"
+        raise check.bad(
+            "azimuth_step_deg",
+            f"a step that keeps a scan to <= {MAX_POINTS_PER_SCAN} points (360 / step columns "
+            f"x {len(elevations)} beams; here {shown} points)",
+        )
+    min_range = check.number(
+        "min_range",
+        f"a finite number >= 0 and < {MAX_RANGE_M:g} m",
+        lambda v: 0 <= v < MAX_RANGE_M,
+        1.0,
+    )
+    max_range = check.number(
+        "max_range",
+        f"a number > min_range ({min_range}) and <= {MAX_RANGE_M:g} m",
+        lambda v: min_range < v <= MAX_RANGE_M,
+    )
+    model = LidarModel(
+        name=model_name,
+        beam_elevations_deg=elevations,
+        azimuth_step_deg=step,
+        min_range=min_range,
+        max_range=max_range,
+        range_noise_std=check.number(
+            "range_noise_std", "a finite number >= 0 and <= 10 m", lambda v: 0 <= v <= 10, 0.02
+        ),
+        dropout=check.number("dropout", "a number >= 0 and < 1", lambda v: 0 <= v < 1, 0.0),
+        min_return=check.number(
+            "min_return", "a finite number >= 0", lambda v: 0 <= v < np.inf, 0.004
+        ),
+        reference_range=check.number(
+            "reference_range",
+            f"a number > 0 and <= {MAX_RANGE_M:g} m",
+            lambda v: 0 < v <= MAX_RANGE_M,
+            40.0,
+        ),
+        intensity_noise_std=check.number(
+            "intensity_noise_std", "a number >= 0 and <= 1", lambda v: 0 <= v <= 1, 0.02
+        ),
+    )
     pose = np.eye(4)
     pose[:3, :3] = rotation_from_rpy(*np.deg2rad(rpy))
     pose[:3, 3] = translation
-    model = LidarModel(
-        name=str(table.get("model", table["name"])),
-        beam_elevations_deg=tuple(float(e) for e in elevations),
-        azimuth_step_deg=float(table["azimuth_step_deg"]),
-        min_range=float(table.get("min_range", 1.0)),
-        max_range=float(table["max_range"]),
-        range_noise_std=float(table.get("range_noise_std", 0.02)),
-        dropout=float(table.get("dropout", 0.0)),
-        min_return=float(table.get("min_return", 0.004)),
-        reference_range=float(table.get("reference_range", 40.0)),
-        intensity_noise_std=float(table.get("intensity_noise_std", 0.02)),
-    )
-    return LidarUnit(str(table["name"]), model, pose)
+    return LidarUnit(name, model, pose)
+
+
+class _Checker:
+    """The keys of one [[lidar]] table, each read and checked on its own."""
+
+    def __init__(self, table: dict[str, Any], where: str) -> None:
+        self.table = table
+        self.where = where
+
+    def bad(self, key: str, expected: str) -> GsfError:
+        return GsfError(f"{self.where}: key {key!r}: expected {expected}, got {self.table[key]!r}")
+
+    def string(self, key: str, default: str | None = None) -> str:
+        value = self.table.get(key, default)
+        if key == "name":
+            if not isinstance(value, str) or not _NAME.fullmatch(value):
+                raise self.bad(
+                    key,
+                    "a sensor name: letters, digits, '.', '_' or '-', starting with a letter or "
+                    "digit",
+                )
+        elif not isinstance(value, str) or not value.strip():
+            raise self.bad(key, "a non-empty string")
+        return value
+
+    def number(
+        self, key: str, expected: str, ok: Callable[[float], bool], default: float | None = None
+    ) -> float:
+        if key not in self.table:
+            assert default is not None
+            return default
+        value = self.table[key]
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.bad(key, expected)
+        number = float(value)
+        if not ok(number):
+            raise self.bad(key, expected)
+        return number
+
+    def vector(self, key: str, expected: str, limit: float) -> np.ndarray:
+        value = self.table.get(key, [0.0, 0.0, 0.0])
+        if (
+            not isinstance(value, list)
+            or len(value) != 3
+            or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)
+            or not all(abs(float(v)) <= limit for v in value)  # False for NaN
+        ):
+            raise self.bad(key, expected)
+        return np.asarray(value, np.float64)
+
+    def elevations(self) -> tuple[float, ...]:
+        key = "beam_elevations_deg"
+        value = self.table[key]
+        expected = "a non-empty list of distinct numbers in [-90, 90] (deg)"
+        if (
+            not isinstance(value, list)
+            or not value
+            or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)
+            or not all(abs(float(v)) <= 90 for v in value)  # False for NaN
+        ):
+            raise self.bad(key, expected)
+        elevations = sorted(float(v) for v in value)
+        repeats = sorted({a for a, b in itertools.pairwise(elevations) if a == b})
+        if repeats:
+            twice = ", ".join(f"{r:g}" for r in repeats)
+            raise self.bad(key, f"{expected} (here {twice} more than once)")
+        return tuple(elevations)

@@ -24,7 +24,13 @@ from gsf_data.jobs.shard_jobs import Executor, Tick
 from gsf_data.jobs.writing_job import OutputClaim, OutputDescription, run_writing_job
 from gsf_data.sim.camera import CameraModel, camera_rig, render
 from gsf_data.sim.lidar import simulate_scan
-from gsf_data.sim.lidar_rig import DEFAULT_RIG, LidarRig, load_lidar_rig
+from gsf_data.sim.lidar_rig import (
+    DEFAULT_RIG,
+    LidarRig,
+    load_lidar_rig,
+    rig_file_path,
+    rig_values,
+)
 from gsf_data.sim.scene import Scene, SceneParams, SurfaceSet, generate_scene
 from gsf_data.sim.world import FrameWorld
 from gsf_data.store.boxes import Boxes
@@ -59,7 +65,8 @@ class SynthSpec:
     image_width: int | None = None  # None: the rig's default
     image_height: int | None = None
     image_encoding: str = "jpeg"
-    lidar_model: str = DEFAULT_RIG  # a LiDAR preset's name (sim.lidar_rig) or a rig .toml
+    # a LiDAR preset's name (sim.lidar_rig) or a rig .toml file (made its resolved path)
+    lidar_model: str = DEFAULT_RIG
     frame_interval_s: float = 0.1
     splits: SplitRatios = DEFAULT_SPLIT_RATIOS  # whole logs dealt by `assign_log_splits`
     box_range: float = 120.0  # boxes for actors within this ground distance of the ego (m)
@@ -72,7 +79,13 @@ class SynthSpec:
             )
         if self.rig not in DEFAULT_IMAGE_SIZE:
             raise ValueError(f"synth: unknown rig {self.rig!r}: expected panoramic, stereo or none")
-        load_lidar_rig(self.lidar_model)  # a GsfError naming the preset or the file's key
+        # a GsfError naming the preset, or the file, key and value; a file is read once, here,
+        # so every log is made from the content the spec records (`recorded_spec`)
+        rig = load_lidar_rig(self.lidar_model)
+        path = rig_file_path(self.lidar_model)
+        if path is not None:  # the same file, whatever the working directory of a rerun
+            object.__setattr__(self, "lidar_model", str(path))
+        object.__setattr__(self, "_lidar_rig", rig)
         if self.image_encoding not in ("png", "jpeg"):
             raise ValueError(
                 f"synth: image encoding must be png or jpeg, got {self.image_encoding!r}"
@@ -89,7 +102,9 @@ class SynthSpec:
 
     @property
     def lidar_rig(self) -> LidarRig:
-        return load_lidar_rig(self.lidar_model)
+        """The rig `lidar_model` names, as read when the spec was made."""
+        rig: LidarRig = self.__dict__["_lidar_rig"]
+        return rig
 
     @property
     def cameras(self) -> list[CameraModel]:
@@ -278,8 +293,12 @@ def sensor_info(spec: SynthSpec) -> dict[str, dict[str, dict[str, Any]]]:
 
 def recorded_spec(spec: SynthSpec) -> dict[str, Any]:
     """The spec as the output's claim and provenance record it: the default scene is left
-    out, so datasets made before the scene could be set (the same world) still match."""
+    out, so datasets made before the scene could be set (the same world) still match. A rig
+    file's content is recorded beside its path (`lidar_rig`: each unit's validated settings by
+    name), so a rerun after the file changed is refused like any other change of settings."""
     recorded: dict[str, Any] = as_json(dataclasses.asdict(spec))
+    if rig_file_path(spec.lidar_model) is not None:
+        recorded["lidar_rig"] = {v.pop("name"): v for v in rig_values(spec.lidar_rig)}
     if spec.scene == SceneParams():
         del recorded["scene"]
     return recorded

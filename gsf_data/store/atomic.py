@@ -4,12 +4,24 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from gsf_data.errors import GsfError
 from gsf_data.store import strict_json
+
+# what an existing path other than a regular file is, by its lstat mode, for the message
+_KINDS = (
+    (stat.S_ISLNK, "symlink"),
+    (stat.S_ISDIR, "directory"),
+    (stat.S_ISFIFO, "FIFO"),
+    (stat.S_ISCHR, "device"),
+    (stat.S_ISBLK, "device"),
+    (stat.S_ISSOCK, "socket"),
+)
 
 
 def temporary_sibling(path: Path) -> Path:
@@ -44,13 +56,28 @@ def fsync_directory(path: Path) -> None:
         os.close(fd)
 
 
+def check_replaceable(path: Path) -> None:
+    """GsfError unless `path` is a regular file or absent: a rename would replace a symlink,
+    a FIFO, a device or a directory itself rather than write through it."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    if stat.S_ISREG(mode):
+        return
+    kind = next((name for test, name in _KINDS if test(mode)), "special file")
+    raise GsfError(f"{path}: is a {kind}; expected a regular file or a new path")
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """Yield a temporary path to write; on success it replaces `path`, on error it is removed.
 
     The temporary file is fsynced before the rename and the directory after it, so after a
-    crash `path` holds either its previous content or the complete new one.
+    crash `path` holds either its previous content or the complete new one. GsfError, before
+    anything is written, where `path` exists and is no regular file (`check_replaceable`).
     """
+    check_replaceable(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_sibling(path)
     try:

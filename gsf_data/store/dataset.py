@@ -42,7 +42,11 @@ from gsf_data.store.keys import (
 from gsf_data.store.lidar_points import check_point_lists
 from gsf_data.store.lidar_scan import LidarScan
 from gsf_data.store.manifest import MANIFEST_FILE, FileRecord, Manifest
-from gsf_data.store.manifest_checks import check_manifest_counts, check_manifest_files
+from gsf_data.store.manifest_checks import (
+    check_manifest_counts,
+    check_manifest_files,
+    parent_changed,
+)
 from gsf_data.store.parquet_read import (
     MappedParquetFile,
     check_footer_hash,
@@ -121,6 +125,9 @@ class Dataset:
                     "not exist; expected the parent dataset there"
                 )
             parent = Dataset._open(parent_root, (*children, root))
+            changed = parent_changed(root, manifest, parent_root)
+            if changed:
+                raise DatasetError(changed)
             if parent.manifest.shard_names != manifest.shard_names:
                 raise DatasetError(
                     f"{root / 'manifest.json'}: shards {list(manifest.shard_names)} differ from "

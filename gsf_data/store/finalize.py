@@ -30,7 +30,13 @@ from gsf_data.store.keys import (
     check_unique,
     frame_positions,
 )
-from gsf_data.store.manifest import MANIFEST_FILE, FileRecord, Manifest, ShardEntry
+from gsf_data.store.manifest import (
+    MANIFEST_FILE,
+    FileRecord,
+    Manifest,
+    ShardEntry,
+    manifest_sha256,
+)
 from gsf_data.store.parquet_file import read_parquet, write_parquet
 from gsf_data.store.parquet_read import read_table
 from gsf_data.store.shard import ShardRecord, committed_shard
@@ -120,6 +126,7 @@ def finalize(
     manifest = Manifest(
         resolved=_resolved_files(root, components, parent_ds),
         parent=None if parent_path is None else parent_path.as_posix(),
+        parent_sha256=None if parent_ds is None else manifest_sha256(parent_ds.root),
         sensors=_merged_sensors(root, sensors, names, parent_ds),
         splits=splits,
         num_frames=sum(splits.values()),

@@ -116,6 +116,9 @@ class Manifest:
     """The contents of `manifest.json`.
 
     parent: path of the parent dataset relative to this dataset's root, or None.
+    parent_sha256: hex sha256 of the parent's manifest.json as it was when this dataset was
+        derived from it (a replaced or rewritten parent is then an error on open, not a mix of
+        two datasets); None without a parent, and in manifests written before gsf recorded it.
     sensors: {"lidar": {name: info}, "camera": {name: info}}, info free-form JSON.
     splits: {split: number of frames}; num_frames: their sum.
     shards: in dataset order; global frame index i runs through them in this order.
@@ -137,6 +140,7 @@ class Manifest:
     components: dict[str, tuple[FileRecord, ...]]
     provenance: dict[str, Any] = field(default_factory=dict)
     resolved: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    parent_sha256: str | None = None
     format: str = FORMAT_NAME
     version: int = FORMAT_VERSION
 
@@ -153,6 +157,7 @@ class Manifest:
             "format": self.format,
             "version": self.version,
             "parent": self.parent,
+            **({"parent_sha256": self.parent_sha256} if self.parent_sha256 else {}),
             "num_frames": self.num_frames,
             "splits": dict(self.splits),
             "sensors": {kind: dict(self.sensors.get(kind, {})) for kind in SENSOR_KINDS},
@@ -184,6 +189,11 @@ class Manifest:
         parent = obj.get("parent")
         if parent is not None and not isinstance(parent, str):
             raise DatasetError(f"{source}: 'parent' must be a path string or null")
+        parent_sha256 = obj.get("parent_sha256")
+        if parent_sha256 is not None and not _is_sha256(parent_sha256):
+            raise DatasetError(
+                f"{source}: 'parent_sha256' is {parent_sha256!r}; expected 64 hex digits"
+            )
 
         sensors_obj = _object(obj.get("sensors", {}), f"{source}: sensors")
         sensors: dict[str, dict[str, dict[str, Any]]] = {}
@@ -221,6 +231,7 @@ class Manifest:
             )
         return Manifest(
             parent=parent,
+            parent_sha256=parent_sha256,
             sensors=sensors,
             splits=splits,
             num_frames=_count(obj, "num_frames", source),
@@ -262,6 +273,17 @@ class Manifest:
     def save(self, root: Path) -> None:
         """Write `root/manifest.json` atomically."""
         write_json(Path(root) / MANIFEST_FILE, self.to_json())
+
+
+def manifest_sha256(root: Path) -> str:
+    """Hex sha256 of `root/manifest.json` (a dataset's identity as a derived one records it)."""
+    return file_sha256(Path(root) / MANIFEST_FILE)
+
+
+def _is_sha256(value: Any) -> bool:
+    return (
+        isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value)
+    )
 
 
 def _resolved(value: Any, where: str) -> dict[str, tuple[str, ...]]:

@@ -1,6 +1,7 @@
 """The cheap checks `Dataset.open` makes of a manifest before trusting it: no file is read.
 
-`check_manifest_files`: every listed file exists with its recorded size. `check_manifest_counts`:
+`check_manifest_files`: every listed file exists with its recorded size. `parent_changed`: a
+derived dataset's parent is still the one it was made from. `check_manifest_counts`:
 the manifest's frame counts agree with each other, so a hand-edited `num_frames` (or shard
 rows) cannot make a reader index frames that are not there. The Parquet files' own row counts
 are compared with the records when each file is first opened (`parquet_read.check_footer_rows`),
@@ -13,7 +14,7 @@ from pathlib import Path
 
 from gsf_data.errors import DatasetError
 from gsf_data.store import component as comp
-from gsf_data.store.manifest import MANIFEST_FILE, Manifest
+from gsf_data.store.manifest import MANIFEST_FILE, Manifest, manifest_sha256
 
 
 def check_manifest_files(root: Path, manifest: Manifest) -> None:
@@ -68,3 +69,20 @@ def check_manifest_counts(root: Path, manifest: Manifest) -> None:
                     f"{source}: components.{name} lists {f.rows} rows for {f.path} but shard "
                     f"{shard.name!r} holds {shard.rows} frames; expected one row per frame"
                 )
+
+
+def parent_changed(root: Path, manifest: Manifest, parent_root: Path) -> str | None:
+    """The problem, naming both, where the parent's manifest is not the one this dataset
+    was derived from (its recorded sha256), else None; manifests written before gsf recorded
+    it are not checked."""
+    if manifest.parent_sha256 is None:
+        return None
+    actual = manifest_sha256(parent_root)
+    if actual == manifest.parent_sha256:
+        return None
+    return (
+        f"{root / MANIFEST_FILE}: the parent {parent_root} has changed since this dataset was "
+        f"derived from it (its manifest's sha256 is {actual[:12]}..., recorded "
+        f"{manifest.parent_sha256[:12]}...); expected the parent it was made from (make this "
+        "dataset again from the new parent)"
+    )

@@ -30,6 +30,7 @@ from gsf_data.store.keys import (
     frame_positions,
 )
 from gsf_data.store.manifest import MANIFEST_FILE, Manifest, file_sha256
+from gsf_data.store.manifest_checks import parent_changed
 from gsf_data.store.parquet_read import open_parquet, read_table
 from gsf_data.store.schema import CALIBRATION, FRAME_KEY, component_schema
 
@@ -115,6 +116,9 @@ def _load_chain(root: Path, errors: list[str]) -> list[_Level]:
                 "exist; expected the parent dataset there"
             )
             return chain
+        changed = parent_changed(current, manifest, parent)
+        if changed:
+            errors.append(changed)
         current = parent
 
 

@@ -17,7 +17,6 @@ rather than a mix.
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
@@ -27,6 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from gsf_data.errors import DatasetError
+from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs
 from gsf_data.jobs.shard_jobs import Executor
 from gsf_data.jobs.writing_job import OutputClaim, OutputDescription, run_writing_job
 from gsf_data.store import component as comp
@@ -96,15 +96,7 @@ def run_visibility(
     if comp.BOXES not in ds.components:
         raise DatasetError(f"{ds.root}: no 'boxes' component; there is nothing to judge")
     root = Path(out).absolute() if out is not None else default_output(ds.root)
-    chain = []
-    level: Dataset | None = ds
-    while level is not None:
-        chain.append(level.root)
-        level = level.parent
-    if any(os.path.normpath(root) == os.path.normpath(r) for r in chain):
-        raise DatasetError(
-            f"{root}: is the input dataset or one of its parents; expected a new output directory"
-        )
+    check_outside_inputs(root, dataset_inputs(ds))
     spec = {
         "lidar": lidar,
         "threshold": float(threshold),

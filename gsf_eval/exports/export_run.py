@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs, output_directory
 from gsf_data.store.atomic import atomic_write_bytes
 from gsf_eval.exports.av2_detections import write_av2_detections
 from gsf_eval.exports.inputs import export_inputs
@@ -30,9 +31,18 @@ def export_run(
         raise ValueError(f"format: expected one of {EXPORT_FORMATS}, got {fmt!r}")
     inputs = export_inputs(run_dir, dataset=dataset, split=split)
     out = Path(out)
+    check_outside_inputs(
+        out,
+        [
+            ("run directory", run_dir),
+            *dataset_inputs(inputs.dataset),
+            ("calib folder", kitti_calib if fmt == "kitti" else None),
+        ],
+    )
     if fmt == "kitti":
         calib = None if kitti_calib is None else Path(kitti_calib)
-        return write_kitti_labels(inputs, out, camera, calib)
+        with output_directory(out):
+            return write_kitti_labels(inputs, out, camera, calib)
     if fmt == "av2":
         return write_av2_detections(inputs, out)
     import json  # the one format that needs it
