@@ -259,3 +259,33 @@ def test_a_bad_detection_map_names_the_file_the_cell_and_the_value(
     result = invoke("gsf-data", "simulate-lidar", dataset_path, "--out", out, "--pd-map", table)
     one_error_line(result, 1, "--pd-map", str(table), *needles)
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "status", "needles"),
+    [
+        # a class the dataset has no box of reads as "no points", not as the typo it is
+        (("--category", "nosuch"), 1, ("--category", "no boxes of category 'nosuch'")),
+        (("--by-range", "--category", "nosuch"), 1, ("no boxes of category 'nosuch'",)),
+        # 8 million range bins took minutes
+        (("--by-range", "--bin", "0.00001"), 1, ("--bin", "expected at most 1000")),
+    ],
+)
+def test_lidar_stats_refuses_an_unknown_class_and_too_many_bins(
+    dataset_path: Path, args, status: int, needles: tuple[str, ...]
+) -> None:
+    one_error_line(invoke("gsf-data", "lidar-stats", dataset_path, *args), status, *needles)
+
+
+def test_render_and_synth_refuse_sizes_that_cannot_be_drawn(
+    dataset_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "pictures"
+    result = invoke("gsf-data", "render", dataset_path, "--lidar", "nosuch", "--out", out)
+    one_error_line(result, 1, "--lidar", "no LiDAR 'nosuch'; it has")
+    result = invoke("gsf-data", "render", dataset_path, "--extent", "1e30", "--out", out)
+    one_error_line(result, 2, "'--extent'", "<=1000")
+    assert not out.exists()
+    result = invoke("gsf-data", "synth", "--out", out, "--image-size", "100000x100000")
+    one_error_line(result, 2, "'--image-size'", "at most 8192 pixels a side")
+    assert not out.exists()

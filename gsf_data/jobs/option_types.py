@@ -132,12 +132,15 @@ NAMES = CommaList(click.STRING, min_items=0, unique=True)
 
 
 class ImageSize(_ParamType):
-    """Pixels as "WxH" -> (width, height), each at least `min_pixels`."""
+    """Pixels as "WxH" -> (width, height), each at least `min_pixels` and at most
+    `max_pixels` (an 8K frame's side by default: a larger image is a typo, and its
+    buffers would not fit in memory)."""
 
     name = "WxH"
 
-    def __init__(self, min_pixels: int = 1) -> None:
+    def __init__(self, min_pixels: int = 1, max_pixels: int = 8192) -> None:
         self.min_pixels = min_pixels
+        self.max_pixels = max_pixels
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
         if isinstance(value, tuple):
@@ -149,6 +152,10 @@ class ImageSize(_ParamType):
         if min(width, height) < self.min_pixels:
             least = f"{self.min_pixels}x{self.min_pixels}"
             self.fail(f"expected at least {least} pixels, got {value!r}", param, ctx)
+        if max(width, height) > self.max_pixels:
+            self.fail(
+                f"expected at most {self.max_pixels} pixels a side, got {value!r}", param, ctx
+            )
         return width, height
 
 

@@ -15,8 +15,12 @@ from typing import Any
 
 import numpy as np
 
+from gsf_data.errors import DatasetError
+from gsf_data.lidar.stats import check_categories
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.tables import boxes_from_table
+
+MAX_BINS = 1000  # range bins a table may have: a finer one is a typo, and slow
 
 ALL_LIDARS = "all"
 
@@ -60,9 +64,18 @@ def points_by_range(
     at least this many points (in the row's LiDAR; real datasets label few objects no
     return reached, a synthetic world boxes every actor).
     """
+    bins_wanted = max_range / bin_m
+    if bins_wanted > MAX_BINS:
+        raise DatasetError(
+            f"{bin_m:g} m bins to {max_range:g} m make {bins_wanted:.0f} range bins; expected "
+            f"at most {MAX_BINS} (a bin of at least {max_range / MAX_BINS:g} m)",
+            field="bin_m",
+        )
     if "boxes" not in ds.components:
+        check_categories(ds, None, categories)
         return []
     boxes = boxes_from_table(ds.read_component("boxes"))
+    check_categories(ds, boxes, categories)
     keep = np.ones(len(boxes), bool)
     if valid_only and boxes.valid is not None:
         keep &= boxes.valid

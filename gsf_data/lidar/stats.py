@@ -18,7 +18,9 @@ from typing import Any
 import numpy as np
 import pyarrow.compute as pc
 
+from gsf_data.errors import DatasetError
 from gsf_data.geometry.spherical import estimate_azimuth_step
+from gsf_data.store.boxes import Boxes
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.tables import boxes_from_table
 
@@ -54,6 +56,21 @@ class LidarStats:
         }
 
 
+def check_categories(ds: Dataset, boxes: Boxes | None, categories: tuple[str, ...] | None) -> None:
+    """DatasetError (field "categories") naming the classes present where one of
+    `categories` has no box in the dataset (a typo would otherwise read as no points)."""
+    if not categories:
+        return
+    present = sorted({str(c) for c in boxes.category}) if boxes is not None else []
+    unknown = [c for c in categories if c not in present]
+    if unknown:
+        raise DatasetError(
+            f"{ds.root}: no boxes of category {', '.join(map(repr, unknown))}; expected one of "
+            f"the dataset's: {present}",
+            field="categories",
+        )
+
+
 def lidar_stats(ds: Dataset, sensor: str, categories: tuple[str, ...] | None = None) -> LidarStats:
     """Statistics of LiDAR `sensor` over the whole dataset."""
     component = f"lidar/{sensor}"
@@ -82,8 +99,9 @@ def lidar_stats(ds: Dataset, sensor: str, categories: tuple[str, ...] | None = N
         if elevations is None and first.ring is not None:
             beams = len(np.unique(first.ring))
     per_object = np.zeros(0)
-    if "boxes" in ds.components:
-        boxes = boxes_from_table(ds.read_component("boxes"))
+    boxes = boxes_from_table(ds.read_component("boxes")) if "boxes" in ds.components else None
+    check_categories(ds, boxes, categories)
+    if boxes is not None:
         keep = np.ones(len(boxes), bool) if boxes.valid is None else boxes.valid.copy()
         if categories:
             keep &= np.isin(boxes.category, list(categories))

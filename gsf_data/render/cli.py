@@ -6,7 +6,11 @@ from pathlib import Path
 
 import click
 
-from gsf_data.jobs.option_types import POSITIVE_FLOAT, FrameRange
+from gsf_data.jobs.option_types import FrameRange, finite_float
+
+# 1 km each way at the view's 6 px/m is a 12,000-pixel square (~430 MB of RGB): beyond it a
+# picture is no longer a frame's view
+MAX_EXTENT_M = 1000.0
 
 
 @click.command("render")
@@ -50,10 +54,10 @@ from gsf_data.jobs.option_types import POSITIVE_FLOAT, FrameRange
 @click.option(
     "--extent",
     "extent_m",
-    type=POSITIVE_FLOAT,
+    type=finite_float(0.0, MAX_EXTENT_M, low_open=True),
     default=60.0,
     show_default=True,
-    help="Metres from the ego to each edge of the bird's-eye view.",
+    help=f"Metres from the ego to each edge of the bird's-eye view (at most {MAX_EXTENT_M:g}).",
 )
 @click.option("--gif", is_flag=True, help="Also write the frames as one animated GIF.")
 def render_command(

@@ -98,6 +98,10 @@ def render_dataset(
             f"{min(have)} to {max(have)}",
             field="frames",
         )
+    if lidar is not None and lidar not in ds.lidar_sensors:
+        raise DatasetError(
+            f"{dataset}: no LiDAR {lidar!r}; it has {list(ds.lidar_sensors)}", field="lidar"
+        )
     other = Dataset.open(compare) if compare is not None else None
     check_outside_inputs(
         out, [*dataset_inputs(ds), *dataset_inputs(other), ("run directory", predictions)]
