@@ -8,7 +8,9 @@ matching nothing). The names are `gsf_data.render.styles`' roles, so `gsf-data r
 
 matches.parquet: one row per ground-truth box and per detection: log_id, frame_id, kind
 ("ground_truth" | "detection"), index (a ground-truth box's position among its frame's boxes
-in the dataset; a detection's row in predictions.parquet) and status.
+in the dataset; a detection's row in predictions.parquet) and status. Its schema metadata
+holds the sha256 of the predictions.parquet it scored (PREDICTIONS_SHA256), so that a run
+predicted again is not drawn with another prediction file's statuses.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from gsf_eval.box_table import BoxArrays
 from gsf_eval.frame_index import FrameIndex
 from gsf_eval.matches import FALSE_POSITIVE, TRUE_POSITIVE, Matches
 
+# matches.parquet's schema metadata key: hex sha256 of the predictions.parquet it scored
+PREDICTIONS_SHA256 = b"gsf.predictions_sha256"
 GT_STATUS = ("found", "missed", "ignored")
 PRED_STATUS = ("true_positive", "false_positive", "dropped")
 KINDS = ("ground_truth", "detection")

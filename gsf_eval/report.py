@@ -14,12 +14,13 @@ from gsf_data.jobs.output_lock import output_lock
 from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs
 from gsf_data.store.atomic import atomic_path, atomic_write_bytes, write_json
 from gsf_data.store.dataset import Dataset
+from gsf_data.store.manifest import file_sha256
 from gsf_eval.evaluate import evaluate_run
 from gsf_eval.figure_pool import FigurePool
 from gsf_eval.gallery_index import GALLERY, GalleryEntry, choose_frames, gallery_markdown
 from gsf_eval.ground_truth import GroundTruth
 from gsf_eval.metrics import ClassMetrics, Evaluation
-from gsf_eval.outcomes import BoxOutcomes
+from gsf_eval.outcomes import PREDICTIONS_SHA256, BoxOutcomes
 from gsf_eval.protocols import PROTOCOLS
 from gsf_eval.run_dir import METRICS as TRAINING_LOG
 from gsf_eval.run_dir import RunInfo, read_run
@@ -169,7 +170,8 @@ def _write_files(
         write_json(metrics, evaluation.to_json())
         written = [metrics]
         if evaluation.outcomes is not None:
-            written.append(_write_matches(evaluation.outcomes, out_dir / MATCHES))
+            predictions = None if run is None else run.path / "predictions.parquet"
+            written.append(_write_matches(evaluation.outcomes, out_dir / MATCHES, predictions))
         entries: list[GalleryEntry] = [] if drawn.gallery is None else drawn.gallery.result()
         text = markdown_report(evaluation, title)
         if entries:
@@ -282,12 +284,17 @@ def _submit_figures(
     return _Drawing(gallery=drawn_gallery, loss_curve=loss_curve, plots=plots)
 
 
-def _write_matches(outcomes: BoxOutcomes, path: Path) -> Path:
-    """matches.parquet (gsf_eval/outcomes.py), written whole or not at all."""
+def _write_matches(outcomes: BoxOutcomes, path: Path, predictions: Path | None) -> Path:
+    """matches.parquet (gsf_eval/outcomes.py), written whole or not at all, with the sha256
+    of the `predictions` file it scored in its metadata (where there is one)."""
     import pyarrow.parquet as pq
 
+    table = outcomes.table()
+    if predictions is not None and predictions.is_file():
+        metadata = {**(table.schema.metadata or {}), PREDICTIONS_SHA256: file_sha256(predictions)}
+        table = table.replace_schema_metadata(metadata)
     with atomic_path(path) as tmp:
-        pq.write_table(outcomes.table(), tmp, write_page_checksum=True)
+        pq.write_table(table, tmp, write_page_checksum=True)
     return path
 
 

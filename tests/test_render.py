@@ -174,3 +174,10 @@ def test_render_a_scored_run_by_role(synth: Path, tmp_path: Path) -> None:
     present = {(int(v) >> 16, (int(v) >> 8) & 255, int(v) & 255) for v in packed}
     assert STYLES["false_positive"].rgb in present and STYLES["missed"].rgb in present
     assert STYLES["prediction"].rgb not in present  # scored: no plain prediction colour
+    # predicted again (another file at the same path): the report's statuses no longer
+    # belong to these detections, and drawing them would colour the wrong boxes
+    shifted["score"] = 0.25
+    pq.write_table(pa.Table.from_pandas(shifted, preserve_index=False), run / "predictions.parquet")
+    result = invoke("render", synth, "--predictions", run, "--out", tmp_path / "stale")
+    assert result.exit_code == 1 and "scored another predictions.parquet" in result.output
+    assert "run gsf-eval report" in result.output

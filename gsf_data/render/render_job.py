@@ -28,8 +28,12 @@ from gsf_data.store.boxes import Boxes
 from gsf_data.store.dataset import Dataset
 from gsf_data.store.frame import Frame
 from gsf_data.store.frame_lookup import frame_positions, log_frame_indices
+from gsf_data.store.manifest import file_sha256
 
 MATCHES = Path("eval") / "matches.parquet"
+# its schema metadata key: the sha256 of the predictions.parquet it scored (gsf_eval.outcomes
+# writes it; gsf_data does not import gsf_eval)
+PREDICTIONS_SHA256 = b"gsf.predictions_sha256"
 PREDICTION_COLUMNS = [
     "log_id", "frame_id", "category", "x", "y", "z", "length", "width", "height", "yaw", "score",
 ]  # fmt: skip
@@ -206,5 +210,14 @@ def run_boxes(run_dir: Path) -> RunBoxes:
         ) from None
     matches = None
     if (run_dir / MATCHES).is_file():
-        matches = pq.read_table(run_dir / MATCHES, page_checksum_verification=True).to_pandas()
+        scored = pq.read_table(run_dir / MATCHES, page_checksum_verification=True)
+        recorded = (scored.schema.metadata or {}).get(PREDICTIONS_SHA256)
+        if recorded is not None and recorded.decode() != file_sha256(path):
+            raise DatasetError(
+                f"{run_dir / MATCHES}: scored another {path.name} than {path} holds now (the "
+                "run was predicted again since); expected the report of these detections "
+                f"(run gsf-eval report {run_dir} again, or remove {run_dir / 'eval'})",
+                field="run_dir",
+            )
+        matches = scored.to_pandas()
     return RunBoxes(detections=table.to_pandas(), matches=matches)
