@@ -178,6 +178,17 @@ def test_kitti_labels_name_every_frame_and_a_camera(synth: Path, tmp_path: Path)
     lines = [read_kitti_labels(tmp_path / "labels" / f) for f in files]
     assert sum(len(f) for f in lines) > 0
     assert all(-math.pi <= row["rotation_y"] <= math.pi for f in lines for row in f)  # type: ignore[operator]
+    # an export into an earlier one replaces it whole: a KITTI evaluator scores every file
+    stale = tmp_path / "labels" / "999999.txt"
+    stale.write_text("")
+    export(run, "kitti", tmp_path / "labels", "--camera", camera)
+    assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == files
+    (tmp_path / "labels" / "notes.md").write_text("mine")
+    kept = CliRunner().invoke(
+        main, ["export", str(run), "--format", "kitti", "--out", str(tmp_path / "labels")]
+    )
+    assert kept.exit_code == 1 and "holds ['notes.md'] besides label files" in kept.output
+    assert (tmp_path / "labels" / "notes.md").read_text() == "mine"
 
 
 def test_av2_detections_feather(synth: Path, tmp_path: Path) -> None:

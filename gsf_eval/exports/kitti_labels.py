@@ -17,6 +17,7 @@ converted log), else <log_id>_<frame_id>; every evaluated frame gets one, empty 
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -87,9 +88,22 @@ def write_kitti_labels(
             offsets = _camera0_offsets(inputs, rows, kitti_calib, chosen)
         for row, line in _log_lines(inputs, rows, calibration, left_out, offsets):
             lines[pred.boxes.frame[row]].append(line)
-    out.mkdir(parents=True, exist_ok=True)
-    for name, frame_lines in zip(inputs.frame_names(), lines, strict=True):
-        atomic_write_bytes(out / f"{name}.txt", "".join(frame_lines).encode())
+    _check_label_folder(out)
+    # written beside it and swapped in whole: a KITTI evaluator scores every file of the
+    # folder, so an earlier export's frames must not survive in it
+    staged = out.parent / f".{out.name}.staging"
+    shutil.rmtree(staged, ignore_errors=True)
+    staged.mkdir(parents=True)
+    try:
+        for name, frame_lines in zip(inputs.frame_names(), lines, strict=True):
+            atomic_write_bytes(staged / f"{name}.txt", "".join(frame_lines).encode())
+        old = out.parent / f".{out.name}.replaced"
+        if out.exists():
+            out.rename(old)
+        staged.rename(out)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(staged, ignore_errors=True)
     frame_text = (
         f"KITTI's rectified camera-0 frame (baselines from {kitti_calib})"
         if kitti_calib is not None
@@ -101,6 +115,21 @@ def write_kitti_labels(
     if left_out["view"]:
         notes.append(f"{left_out['view']} detections outside camera {chosen!r}'s image left out")
     return notes
+
+
+def _check_label_folder(out: Path) -> None:
+    """EvaluationError unless `out` is new, empty, or an earlier label export (.txt files
+    only), which the export then replaces whole."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise EvaluationError(f"{out}: is not a folder; expected a folder for KITTI label files")
+    other = sorted(p.name for p in out.iterdir() if p.suffix != ".txt" or not p.is_file())
+    if other:
+        raise EvaluationError(
+            f"{out}: holds {other[:3]} besides label files; expected a new folder or an "
+            "earlier KITTI label export (which is replaced whole)"
+        )
 
 
 def _log_lines(
