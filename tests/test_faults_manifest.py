@@ -190,3 +190,22 @@ def test_a_rerun_onto_a_replaced_parent_is_refused(tmp_path: Path) -> None:
     assert again.exit_code == 1, again.output
     assert "already holds a dataset made with other settings" in again.output
     assert "parent manifest sha256" in again.output
+
+
+def test_a_hand_edited_resolved_list_is_an_error_naming_both(
+    dataset_path: Path, tmp_path: Path, logs: list[Log]
+) -> None:
+    """Plain tools (and `gsf-data views`) read the manifest's resolved files: a path edited
+    to point elsewhere is an error on open and in validate, not a view of another file."""
+    child = tmp_path / "child"
+    for i, log in enumerate(logs):
+        write_shard(child, f"part-0000{i}", {"boxes": log_components(log)["boxes"]})
+    finalize(child, ["part-00000", "part-00001"], sensors={}, provenance={}, parent=dataset_path)
+    _edit_manifest(child, lambda m: m["resolved"]["frames"].__setitem__(0, "../../etc/passwd"))
+    with pytest.raises(DatasetError, match=r"resolved\.frames lists \['\.\./\.\./etc/passwd'"):
+        Dataset.open(child)
+    assert any("resolved.frames lists" in e for e in _validate_errors(child))
+    views = CliRunner().invoke(main, ["views", str(child)])
+    assert views.exit_code == 1 and "expected the files its components and parents hold" in (
+        views.output
+    )

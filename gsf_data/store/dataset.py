@@ -45,7 +45,9 @@ from gsf_data.store.manifest import MANIFEST_FILE, FileRecord, Manifest
 from gsf_data.store.manifest_checks import (
     check_manifest_counts,
     check_manifest_files,
+    levels,
     parent_changed,
+    resolved_problem,
 )
 from gsf_data.store.parquet_read import (
     MappedParquetFile,
@@ -137,6 +139,9 @@ class Dataset:
             raise DatasetError(
                 f"{root / 'manifest.json'}: no 'frames' component and no parent; expected one"
             )
+        misplaced = resolved_problem(levels(root, manifest.components, parent), manifest)
+        if misplaced:
+            raise DatasetError(misplaced)
         check_manifest_counts(root, manifest)
         return Dataset(root, manifest, parent)
 

@@ -37,6 +37,7 @@ from gsf_data.store.manifest import (
     ShardEntry,
     manifest_sha256,
 )
+from gsf_data.store.manifest_checks import expected_resolved, levels
 from gsf_data.store.parquet_file import read_parquet, write_parquet
 from gsf_data.store.parquet_read import read_table
 from gsf_data.store.shard import ShardRecord, committed_shard
@@ -124,7 +125,7 @@ def finalize(
         None if parent_ds is None else Path(os.path.relpath(parent_ds.root, root.absolute()))
     )
     manifest = Manifest(
-        resolved=_resolved_files(root, components, parent_ds),
+        resolved=expected_resolved(levels(root, components, parent_ds)),
         parent=None if parent_path is None else parent_path.as_posix(),
         parent_sha256=None if parent_ds is None else manifest_sha256(parent_ds.root),
         sensors=_merged_sensors(root, sensors, names, parent_ds),
@@ -137,29 +138,6 @@ def finalize(
     manifest.save(root)
     shutil.rmtree(root / STAGING_DIR, ignore_errors=True)
     return manifest
-
-
-def _resolved_files(
-    root: Path, components: Mapping[str, Sequence[FileRecord]], parent: Dataset | None
-) -> dict[str, tuple[str, ...]]:
-    """Every component's files relative to `root`: its own, or the nearest ancestor's;
-    calibration's at every level, nearest first."""
-    here = root.absolute()
-
-    def relative(level: Path, path: str) -> str:
-        return Path(os.path.relpath(level.absolute() / path, here)).as_posix()
-
-    resolved = {name: tuple(f.path for f in files) for name, files in components.items()}
-    level = parent
-    while level is not None:
-        for name, files in level.manifest.components.items():
-            paths = tuple(relative(level.root, f.path) for f in files)
-            if name == comp.CALIBRATION:
-                resolved[name] = resolved.get(name, ()) + paths
-            elif name not in resolved:
-                resolved[name] = paths
-        level = level.parent
-    return resolved
 
 
 def _frames_summary(

@@ -1,7 +1,9 @@
 """The cheap checks `Dataset.open` makes of a manifest before trusting it: no file is read.
 
 `check_manifest_files`: every listed file exists with its recorded size. `parent_changed`: a
-derived dataset's parent is still the one it was made from. `check_manifest_counts`:
+derived dataset's parent is still the one it was made from. `resolved_problem`: the manifest's
+`resolved` files are those its components and parents hold (plain tools read that list, so a
+hand-edited path must not point them elsewhere). `check_manifest_counts`:
 the manifest's frame counts agree with each other, so a hand-edited `num_frames` (or shard
 rows) cannot make a reader index frames that are not there. The Parquet files' own row counts
 are compared with the records when each file is first opened (`parquet_read.check_footer_rows`),
@@ -10,11 +12,14 @@ and `validate` compares everything with the files' contents.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Protocol
 
 from gsf_data.errors import DatasetError
 from gsf_data.store import component as comp
-from gsf_data.store.manifest import MANIFEST_FILE, Manifest, manifest_sha256
+from gsf_data.store.manifest import MANIFEST_FILE, FileRecord, Manifest, manifest_sha256
 
 
 def check_manifest_files(root: Path, manifest: Manifest) -> None:
@@ -86,3 +91,65 @@ def parent_changed(root: Path, manifest: Manifest, parent_root: Path) -> str | N
         f"{manifest.parent_sha256[:12]}...); expected the parent it was made from (make this "
         "dataset again from the new parent)"
     )
+
+
+Level = tuple[Path, Mapping[str, Sequence[FileRecord]]]
+
+
+class _Chained(Protocol):
+    """What `levels` needs of a parent (a `Dataset`: manifest_checks cannot import it)."""
+
+    @property
+    def root(self) -> Path: ...
+
+    @property
+    def manifest(self) -> Manifest: ...
+
+    @property
+    def parent(self) -> _Chained | None: ...
+
+
+def levels(
+    root: Path, components: Mapping[str, Sequence[FileRecord]], parent: _Chained | None
+) -> list[Level]:
+    """(root, components) of a dataset and then of each of its parents, nearest first."""
+    found: list[Level] = [(root, components)]
+    while parent is not None:
+        found.append((parent.root, parent.manifest.components))
+        parent = parent.parent
+    return found
+
+
+def expected_resolved(levels: Sequence[Level]) -> dict[str, tuple[str, ...]]:
+    """Every component's files relative to the first level's root (POSIX): the nearest
+    level's that holds it; calibration's at every level, nearest first. levels: (root,
+    components) of a dataset and then of each of its parents, nearest first."""
+    here = levels[0][0].absolute()
+    resolved: dict[str, tuple[str, ...]] = {}
+    for root, components in levels:
+        for name, files in components.items():
+            paths = tuple(
+                Path(os.path.relpath(root.absolute() / f.path, here)).as_posix() for f in files
+            )
+            if name == comp.CALIBRATION:
+                resolved[name] = resolved.get(name, ()) + paths
+            elif name not in resolved:
+                resolved[name] = paths
+    return resolved
+
+
+def resolved_problem(levels: Sequence[Level], manifest: Manifest) -> str | None:
+    """The first component whose `resolved` files in the first level's manifest differ from
+    `expected_resolved`, as a message naming both lists; None where they agree (or the
+    manifest predates the list)."""
+    if not manifest.resolved:
+        return None
+    expected = expected_resolved(levels)
+    for name in sorted(set(expected) | set(manifest.resolved)):
+        got, want = manifest.resolved.get(name, ()), expected.get(name, ())
+        if tuple(got) != tuple(want):
+            return (
+                f"{levels[0][0] / MANIFEST_FILE}: resolved.{name} lists {list(got)[:3]}; "
+                f"expected the files its components and parents hold: {list(want)[:3]}"
+            )
+    return None

@@ -24,8 +24,9 @@ def view_name(component: str) -> str:
 
 def component_files(ds: Dataset, component: str) -> list[Path]:
     """The absolute paths of the files that hold `component` for `ds` (its own or an
-    ancestor's), in shard order: the manifest's resolved files, or for a manifest written
-    before gsf recorded them, the owner's in the parent chain."""
+    ancestor's), in shard order: the manifest's resolved files (`Dataset.open` checked them
+    against the parent chain), or for a manifest written before gsf recorded them, the
+    owner's in the parent chain."""
     resolved = ds.manifest.resolved.get(component)
     if resolved is not None:
         return [(ds.root / path).resolve() for path in resolved]

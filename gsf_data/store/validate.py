@@ -30,7 +30,7 @@ from gsf_data.store.keys import (
     frame_positions,
 )
 from gsf_data.store.manifest import MANIFEST_FILE, Manifest, file_sha256
-from gsf_data.store.manifest_checks import parent_changed
+from gsf_data.store.manifest_checks import parent_changed, resolved_problem
 from gsf_data.store.parquet_read import open_parquet, read_table
 from gsf_data.store.schema import CALIBRATION, FRAME_KEY, component_schema
 
@@ -87,6 +87,11 @@ def validate(path: Path | str, *, progress: bool = False) -> ValidationReport:
     if frames is not None:
         _check_calibration(chain, frames, errors, readable)
     _check_sensors(chain, errors)
+    misplaced = resolved_problem(
+        [(level.root, level.manifest.components) for level in chain], chain[0].manifest
+    )
+    if misplaced:
+        errors.append(misplaced)
     return ValidationReport(root, tuple(errors), chain[0].manifest.num_frames, num_files, num_bytes)
 
 
