@@ -20,6 +20,7 @@ from gsf_data.jobs.option_types import (
     ImageSize,
     exclusive,
     finite_float,
+    ignored_with,
     requires,
 )
 from gsf_data.jobs.scheduling_options import executor_options
@@ -164,6 +165,8 @@ def _echo_summary(dataset: Path, *, as_json: bool) -> None:
     help="Height range of cars, metres.",
 )
 @executor_options
+@ignored_with("image_size", "rig", "none")
+@ignored_with("image_format", "rig", "none")
 def synth_command(
     out: Path,
     logs: int,

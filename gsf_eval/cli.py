@@ -16,6 +16,7 @@ from gsf_data.jobs.option_types import (
     NON_NEGATIVE_INT,
     POSITIVE_FLOAT,
     finite_float,
+    ignored_with,
     requires,
 )
 from gsf_eval.average_precision import AP_STYLES
@@ -305,6 +306,8 @@ def compare_command(
     help="kitti: the KITTI calib/ folder of a converted KITTI dataset; labels then go to "
     "KITTI's rectified camera-0 frame, as its label files are.",
 )
+@ignored_with("camera", "fmt", "nuscenes", "av2")
+@ignored_with("kitti_calib", "fmt", "nuscenes", "av2")
 def export_command(
     run_dir: Path,
     fmt: str,

@@ -15,6 +15,7 @@ from gsf_data.jobs.option_types import (
     POSITIVE_FLOAT,
     POSITIVE_INT,
     NameValue,
+    ignored_with,
 )
 from gsf_data.store import strict_json
 from gsf_model.config import load_config, shipped_configs
@@ -72,6 +73,7 @@ def main() -> None:
     is_flag=True,
     help="Also log to RUN_DIR/tensorboard/ (train.tensorboard; needs gsf[tensorboard]).",
 )
+@ignored_with("eval_split", "no_predict", True)
 def train_command(
     config_path: str,
     data: Path,

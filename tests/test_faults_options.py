@@ -289,3 +289,26 @@ def test_render_and_synth_refuse_sizes_that_cannot_be_drawn(
     result = invoke("gsf-data", "synth", "--out", out, "--image-size", "100000x100000")
     one_error_line(result, 2, "'--image-size'", "at most 8192 pixels a side")
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("program", "args", "needles"),
+    [
+        ("gsf-data", ("synth", "--rig", "none", "--image-size", "64x32"), ("--image-size",)),
+        ("gsf-data", ("synth", "--rig", "none", "--image-format", "png"), ("--image-format",)),
+        ("gsf-eval", ("export", "RUN", "--format", "nuscenes", "--camera", "c"), ("--camera",)),
+        ("gsf-eval", ("export", "RUN", "--format", "av2", "--kitti-calib", "k"),
+         ("--kitti-calib",)),
+        ("gsf-model", ("train", "--config", "hd_lidar_tiny", "--data", "D", "--no-predict",
+                       "--eval-split", "val"), ("--eval-split", "--no-predict")),
+    ],
+)  # fmt: skip
+def test_options_that_would_be_ignored_are_usage_errors(
+    tmp_path: Path, program: str, args: tuple[str, ...], needles: tuple[str, ...]
+) -> None:
+    if program not in PROGRAMS:
+        pytest.skip("gsf-model needs torch (the model extra)")
+    out = tmp_path / "out"
+    result = invoke(program, *args, "--out", out)
+    one_error_line(result, 2, *needles, "means nothing with")
+    assert not out.exists()

@@ -277,6 +277,38 @@ def check_requires(ctx: click.Context, name: str, needed: str) -> None:
         )
 
 
+def check_ignored_with(ctx: click.Context, name: str, other: str, values: Sequence[Any]) -> None:
+    """A usage error when the user gave parameter `name` while `other`'s value is one of
+    `values`, with which `name` means nothing (it would be silently ignored)."""
+    value = ctx.params.get(other)
+    if explicit(ctx, name) and value in values:
+        shown = str(value).lower() if isinstance(value, bool) else value
+        setting = (
+            f"{option_flag(ctx, other)}"
+            if isinstance(value, bool)
+            else (f"{option_flag(ctx, other)} {shown}")
+        )
+        raise click.UsageError(
+            f"{option_flag(ctx, name)} means nothing with {setting}; expected one or the other",
+            ctx,
+        )
+
+
+def ignored_with(name: str, other: str, *values: Any) -> Callable[[F], F]:
+    """Decorate a command (below its options) so that giving parameter `name` while `other`
+    has one of `values` is a usage error (`check_ignored_with`), checked before it runs."""
+
+    def decorate(command: F) -> F:
+        @functools.wraps(command)
+        def checked(*args: Any, **kwargs: Any) -> Any:
+            check_ignored_with(click.get_current_context(), name, other, values)
+            return command(*args, **kwargs)
+
+        return checked  # type: ignore[return-value]
+
+    return decorate
+
+
 def requires(name: str, needed: str) -> Callable[[F], F]:
     """Decorate a command (below its options) so that giving parameter `name` without a value
     for `needed` is a usage error, checked before the command runs."""
