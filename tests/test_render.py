@@ -181,3 +181,31 @@ def test_render_a_scored_run_by_role(synth: Path, tmp_path: Path) -> None:
     result = invoke("render", synth, "--predictions", run, "--out", tmp_path / "stale")
     assert result.exit_code == 1 and "scored another predictions.parquet" in result.output
     assert "run gsf-eval report" in result.output
+
+
+def test_a_run_of_other_logs_is_an_error_not_an_empty_picture(synth: Path, tmp_path: Path) -> None:
+    """`--predictions` of a run that has detections, none of them of the drawn log: render,
+    export-mcap and export-rerun say so instead of drawing no detection."""
+    boxes = Dataset.open(synth).read_component("boxes").to_pandas()
+    columns = ["log_id", "frame_id", "category", "x", "y", "z", "length", "width", "height", "yaw"]
+    other = boxes[columns].copy()
+    other["log_id"] = "another-log"
+    other["score"] = 0.5
+    run = tmp_path / "run"
+    run.mkdir()
+    pq.write_table(pa.Table.from_pandas(other, preserve_index=False), run / "predictions.parquet")
+    log = Dataset.open(synth).log_ids[0]
+    for command, out in (
+        ("render", tmp_path / "r"),
+        ("export-mcap", tmp_path / "x.mcap"),
+        ("export-rerun", tmp_path / "x.rrd"),
+    ):
+        args = [command, synth, "--log", log, "--predictions", run, "--out", out]
+        if command == "export-rerun":
+            pytest.importorskip("rerun")
+        result = invoke(*args)
+        assert result.exit_code == 1, (command, result.output)
+        assert f"no detections of log {log!r} (it has detections of ['another-log'])" in (
+            result.output
+        )
+        assert not out.exists()

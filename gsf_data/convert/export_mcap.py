@@ -195,6 +195,13 @@ def _predictions(run_dir: Path, log_id: str) -> dict[int, tuple[Boxes, np.ndarra
         table = pq.read_table(path).to_pandas()
     except (OSError, ValueError) as e:
         raise ConversionError(f"{path}: cannot read predictions ({e})") from None
+    logs = sorted(set(table["log_id"].astype(str)))
+    if len(table) and log_id not in logs:  # another dataset's or split's run: nothing to draw
+        raise ConversionError(
+            f"{path}: no detections of log {log_id!r} (it has detections of {logs[:4]}"
+            f"{' ...' if len(logs) > 4 else ''}); expected the run of this dataset's log",
+            field="run_dir",
+        )
     table = table[table["log_id"] == log_id]
     out = {}
     for frame_id, rows in table.groupby("frame_id"):

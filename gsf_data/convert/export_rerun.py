@@ -57,6 +57,8 @@ def export_rerun(
     if not indices:
         raise ConversionError(f"{dataset}: log {log!r} has no frames in {frames}", field="frames")
     run = run_boxes(Path(predictions)) if predictions is not None else None
+    if run is not None and predictions is not None:
+        run.check_covers(log, Path(predictions) / "predictions.parquet")
     with atomic_path(Path(out)) as tmp:
         recording = rr.RecordingStream(APPLICATION, recording_id=f"{Path(dataset).name}/{log}")
         recording.save(tmp)

@@ -54,6 +54,18 @@ class RunBoxes:
         self._rows = _rows_by_frame(self.detections)
         self._match_rows = None if self.matches is None else _rows_by_frame(self.matches)
 
+    def check_covers(self, log_id: str, where: Path) -> None:
+        """DatasetError naming the run's logs where it has detections but none of `log_id`
+        (a run of another dataset or split would draw nothing, silently)."""
+        if len(self.detections) and not any(key[0] == log_id for key in self._rows):
+            logs = sorted({key[0] for key in self._rows})
+            raise DatasetError(
+                f"{where}: no detections of log {log_id!r} (it has detections of "
+                f"{logs[:4]}{' ...' if len(logs) > 4 else ''}); expected the run of this "
+                "dataset's log",
+                field="run_dir",
+            )
+
     def detections_of(self, key: tuple[str, int]) -> pd.DataFrame:
         rows: pd.DataFrame = self.detections.iloc[self._rows.get(key, [])]
         return rows
@@ -112,6 +124,8 @@ def render_dataset(
     )
     twins = frame_positions(other) if other is not None else {}
     run = run_boxes(Path(predictions)) if predictions is not None else None
+    if run is not None and predictions is not None:
+        run.check_covers(log, Path(predictions) / "predictions.parquet")
     grid = BevGrid(extent_m=extent_m)
     written, pictures = [], []
     with output_directory(out) as folder:
