@@ -35,3 +35,21 @@ run()
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 1
     assert "error:" in out.stderr and "absent" in out.stderr
+
+
+def test_a_full_disk_names_the_output_being_written() -> None:
+    """pyarrow's and zlib's writers report a full disk without a file name: the error line
+    names the command's --out instead of leaving the user to guess which write failed."""
+    import errno
+
+    from gsf_data.jobs.entry_point import describe_os_error
+
+    pyarrows = OSError("Error writing bytes to file. Detail: [errno 28] No space left on device")
+    line = describe_os_error(pyarrows, "out/ds")
+    assert line.startswith("out/ds: no space left on its device while writing it")
+    plain = OSError(errno.ENOSPC, "No space left on device")
+    assert describe_os_error(plain, "x.mcap").startswith("x.mcap: no space left")
+    # an error that names its file keeps naming it; without an --out the reason stands alone
+    named = OSError(errno.ENOSPC, "No space left on device", "out/ds/_staging/a.parquet")
+    assert describe_os_error(named, "out/ds").startswith("out/ds/_staging/a.parquet: ")
+    assert describe_os_error(plain, None) == "No space left on device"

@@ -16,6 +16,7 @@ Every program is a `Program` (a click group) and follows one convention:
 
 from __future__ import annotations
 
+import errno
 import gc
 import os
 import sys
@@ -77,7 +78,9 @@ class Program(click.Group):
         try:
             status = super().main(rest, prog_name, complete_var, standalone_mode=False, **extra)
         except BaseException as error:  # the one place where errors end
-            status = report(error, debug=debug, options=self.option_flags(rest))
+            status = report(
+                error, debug=debug, options=self.option_flags(rest), out=_out_argument(rest)
+            )
         finally:
             progress.set_quiet(was_quiet)
         sys.exit(status if isinstance(status, int) else 0)
@@ -96,6 +99,19 @@ class Program(click.Group):
         }
 
 
+_FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _out_argument(args: Sequence[str]) -> str | None:
+    """The value of an `--out` among a command's arguments (--out X or --out=X), or None."""
+    for i, arg in enumerate(args):
+        if arg == "--out" and i + 1 < len(args):
+            return args[i + 1]
+        if arg.startswith("--out="):
+            return arg.removeprefix("--out=")
+    return None
+
+
 def split_global_flags(args: Sequence[str]) -> tuple[list[str], set[str]]:
     """`args` without the global flags (those before a lone "--"), and the flags found."""
     rest: list[str] = []
@@ -111,11 +127,18 @@ def split_global_flags(args: Sequence[str]) -> tuple[list[str], set[str]]:
     return rest, flags
 
 
-def report(error: BaseException, *, debug: bool, options: Mapping[str, str] | None = None) -> int:
+def report(
+    error: BaseException,
+    *,
+    debug: bool,
+    options: Mapping[str, str] | None = None,
+    out: str | None = None,
+) -> int:
     """Print `error` by the convention (one `error:` line on stderr); its exit status.
 
     options: the command's option flag of each parameter name, to name a `GsfError`'s field
-    by the flag that sets it.
+    by the flag that sets it. out: the command's --out, named by an OS error of a full disk
+    that names no file (pyarrow's and zlib's writers give none).
     """
     if isinstance(error, SystemExit):
         # a command that printed its own errors and chose its status
@@ -144,17 +167,24 @@ def report(error: BaseException, *, debug: bool, options: Mapping[str, str] | No
         _error_line(missing)
         return 1
     if isinstance(error, OSError):
-        _error_line(describe_os_error(error))
+        _error_line(describe_os_error(error, out))
         return 1
     suffix = "" if debug else "; run with --debug for the traceback"
     _error_line(f"unexpected {type(error).__name__}: {error}{suffix}")
     return 1
 
 
-def describe_os_error(error: OSError) -> str:
-    """'PATH: reason' for an OS error on a path (permission denied, not a directory, ...)."""
+def describe_os_error(error: OSError, out: str | None = None) -> str:
+    """'PATH: reason' for an OS error on a path (permission denied, not a directory, ...); a
+    full disk that names no path names the output `out` being written."""
     reason = error.strerror or str(error)
     paths = [p for p in (error.filename, error.filename2) if p is not None]
+    full = error.errno in _FULL_DISK or any(f"errno {n}]" in str(error) for n in _FULL_DISK)
+    if not paths and full and out is not None:
+        return (
+            f"{out}: no space left on its device while writing it ({reason}); expected room "
+            "for the output (nothing half-written is in place: free space and rerun)"
+        )
     if not paths:
         return reason
     return f"{' -> '.join(os.fsdecode(p) for p in paths)}: {reason}"
