@@ -263,9 +263,8 @@ def _resume(job: _Job, resume: bool) -> None:
         print(labelled(f"no checkpoint in {job.checkpoints}; starting from scratch"))
     elif any(job.checkpoints.glob("*.pt")):
         raise GsfError(
-            f"{job.checkpoints}: holds checkpoints of an earlier run; expected to resume it or "
-            "a new run directory",
-            field="resume",
+            f"{job.checkpoints}: holds checkpoints of an earlier run; expected a new run "
+            "directory, or --resume (train.resume) to go on with that run"
         )
 
 

@@ -63,6 +63,11 @@ def test_resume_refuses_a_dataset_changed_at_the_same_path(tmp_path: Path) -> No
     last = run / "checkpoints" / "last.pt"
     recorded = torch.load(last, weights_only=True)[DATASET_SHA256]
     assert recorded == dataset_sha256(data)
+    # into the same run again without --resume: refused, and not worded as if --resume was
+    # given
+    again = invoke("gsf-model", "train", *tiny, "--max-steps", "1")
+    line = one_error_line(again, 1, "holds checkpoints of an earlier run", "or --resume")
+    assert not line.startswith("error: --resume:")
 
     shutil.rmtree(data)  # another dataset, same path, same frame count (same schedule)
     write_dataset(data, make_logs(seed=1, num_frames=2, splits=("train", "val", "test")))
