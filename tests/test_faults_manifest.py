@@ -209,3 +209,18 @@ def test_a_hand_edited_resolved_list_is_an_error_naming_both(
     assert views.exit_code == 1 and "expected the files its components and parents hold" in (
         views.output
     )
+
+
+def test_a_parent_that_is_no_dataset_names_the_child_manifest(
+    dataset_path: Path, tmp_path: Path, logs: list[Log]
+) -> None:
+    child = tmp_path / "child"
+    for i, log in enumerate(logs):
+        write_shard(child, f"part-0000{i}", {"boxes": log_components(log)["boxes"]})
+    finalize(child, ["part-00000", "part-00001"], sensors={}, provenance={}, parent=dataset_path)
+    (tmp_path / "plain").mkdir()
+    _edit_manifest(child, lambda m: m.update(parent="../plain"))
+    with pytest.raises(DatasetError) as caught:
+        Dataset.open(child)
+    assert str(caught.value).startswith(f"{child / 'manifest.json'}: parent '../plain'")
+    assert "holds no manifest.json; expected the parent dataset there" in str(caught.value)

@@ -58,6 +58,10 @@ def test_bad_field_type(tmp_path: Path) -> None:
     (tmp_path / "manifest.json").write_text(json.dumps(data))
     with pytest.raises(DatasetError, match="'num_frames' must be an integer, got a string \"abc\""):
         Manifest.load(tmp_path)
+    data["num_frames"] = None
+    (tmp_path / "manifest.json").write_text(json.dumps(data))
+    with pytest.raises(DatasetError, match=r"'num_frames' must be an integer, got null$"):
+        Manifest.load(tmp_path)
 
 
 def test_missing_manifest(tmp_path: Path) -> None:

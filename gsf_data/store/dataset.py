@@ -121,10 +121,11 @@ class Dataset:
             parent_root = Path(os.path.normpath(root / manifest.parent))
             if parent_root in (root, *children):
                 raise DatasetError(f"{root / 'manifest.json'}: parent chain loops at {parent_root}")
-            if not parent_root.is_dir():
+            if not (parent_root / MANIFEST_FILE).is_file():
+                problem = "holds no manifest.json" if parent_root.is_dir() else "does not exist"
                 raise DatasetError(
-                    f"{root / 'manifest.json'}: parent {manifest.parent!r} ({parent_root}) does "
-                    "not exist; expected the parent dataset there"
+                    f"{root / 'manifest.json'}: parent {manifest.parent!r} ({parent_root}) "
+                    f"{problem}; expected the parent dataset there"
                 )
             parent = Dataset._open(parent_root, (*children, root))
             changed = parent_changed(root, manifest, parent_root)

@@ -322,10 +322,8 @@ def _typed(obj: Mapping[str, Any], key: str, kind: type, where: str) -> Any:
         raise DatasetError(f"{where}: missing field {key!r}")
     value = obj[key]
     if not isinstance(value, kind):
-        raise DatasetError(
-            f"{where}: field {key!r} must be {_json_name(kind)}, got "
-            f"{_json_name(type(value))} {json.dumps(value)[:40]}"
-        )
+        shown = "null" if value is None else f"{_json_name(type(value))} {json.dumps(value)[:40]}"
+        raise DatasetError(f"{where}: field {key!r} must be {_json_name(kind)}, got {shown}")
     return value
 
 
