@@ -53,8 +53,10 @@ def load_predictions(path: Path | str, frames: FrameIndex, against: str) -> Pred
     """Read and check a predictions Parquet against the frames of the ground truth `against`."""
     path = Path(path)
     if not path.is_file():
+        problem = "is a directory" if path.is_dir() else "not found"
         raise EvaluationError(
-            f"{path}: not found; expected the run's detections (columns {list(REQUIRED_COLUMNS)})"
+            f"{path}: {problem}; expected the run's detections, a Parquet file (columns "
+            f"{list(REQUIRED_COLUMNS)})"
         )
     table = read_parquet(path)
     return predictions_from_table(table, frames, str(path), against)

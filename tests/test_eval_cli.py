@@ -402,6 +402,9 @@ def test_missing_inputs_fail_cleanly(dataset: Path, tmp_path: Path) -> None:
     assert result.exit_code == 1 and "no 'dataset'" in result.output and "--gt" in result.output
     result = invoke("report", bare, "--gt", dataset)
     assert result.exit_code == 1 and "predictions.parquet: not found" in result.output
+    (bare / "predictions.parquet").mkdir()  # a folder where the file should be
+    result = invoke("report", bare, "--gt", dataset)
+    assert result.exit_code == 1 and "predictions.parquet: is a directory" in result.output
     result = invoke("report", tmp_path / "nowhere")
     assert result.exit_code == 1 and "nowhere: does not exist" in result.output
     run = make_run(dataset, "typo", dataset="../no-such-dataset")

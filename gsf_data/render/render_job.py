@@ -215,7 +215,10 @@ def _layers(boxes: Boxes, roles: np.ndarray, labels: np.ndarray) -> list[BoxLaye
 def run_boxes(run_dir: Path) -> RunBoxes:
     path = run_dir / "predictions.parquet"
     if not path.is_file():
-        raise DatasetError(f"{path}: not found; expected the run's detections", field="run_dir")
+        problem = "is a directory" if path.is_dir() else "not found"
+        raise DatasetError(
+            f"{path}: {problem}; expected the run's detections, a Parquet file", field="run_dir"
+        )
     try:
         table = pq.read_table(path, columns=PREDICTION_COLUMNS, page_checksum_verification=True)
     except (OSError, ValueError) as e:
