@@ -171,6 +171,14 @@ def test_kitti_labels_name_every_frame_and_a_camera(synth: Path, tmp_path: Path)
         ["export", str(run), "--format", "kitti", "--out", str(tmp_path / "x"), "--camera", "nope"],
     )
     assert bad.exit_code == 1 and bad.output.startswith("error: ") and "nope" in bad.output
+    calib = tmp_path / "no-calib"
+    missing = CliRunner().invoke(
+        main,
+        ["export", str(run), "--format", "kitti", "--out", str(tmp_path / "y"),
+         "--kitti-calib", str(calib)],
+    )  # fmt: skip
+    assert missing.exit_code == 1 and f"--kitti-calib: {calib}: does not exist" in missing.output
+    assert not (tmp_path / "y").exists()
     camera = Dataset.open(synth).camera_sensors[0]
     export(run, "kitti", tmp_path / "labels", "--camera", camera)
     files = sorted(p.name for p in (tmp_path / "labels").iterdir())

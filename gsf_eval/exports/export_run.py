@@ -7,6 +7,7 @@ from pathlib import Path
 
 from gsf_data.jobs.output_paths import check_outside_inputs, dataset_inputs, output_directory
 from gsf_data.store.atomic import atomic_write_bytes
+from gsf_eval.errors import EvaluationError
 from gsf_eval.exports.av2_detections import write_av2_detections
 from gsf_eval.exports.inputs import export_inputs
 from gsf_eval.exports.kitti_labels import write_kitti_labels
@@ -41,6 +42,12 @@ def export_run(
     )
     if fmt == "kitti":
         calib = None if kitti_calib is None else Path(kitti_calib)
+        if calib is not None and not calib.is_dir():
+            raise EvaluationError(
+                f"{calib}: {'is not a folder' if calib.exists() else 'does not exist'}; "
+                "expected the KITTI calib/ folder of the converted frames",
+                field="kitti_calib",
+            )
         with output_directory(out):
             return write_kitti_labels(inputs, out, camera, calib)
     if fmt == "av2":
