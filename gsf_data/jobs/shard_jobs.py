@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import queue as queue_module
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -220,7 +221,17 @@ def _run_on_ray(
             field="executor",
         ) from None
     if not ray.is_initialized():
-        ray.init(address=executor.ray_address, log_to_driver=False, include_dashboard=False)
+        try:
+            with warnings.catch_warnings():  # its client's own retries warn; the error says it
+                warnings.simplefilter("ignore")
+                ray.init(address=executor.ray_address, log_to_driver=False, include_dashboard=False)
+        except (ConnectionError, RuntimeError, TimeoutError, ValueError) as e:
+            where = executor.ray_address or "a local cluster"
+            raise DatasetError(
+                f"{where}: cannot start or reach the Ray cluster ({e}); expected a running "
+                "cluster at that address (ray start --head), or none for a local one",
+                field="ray_address",
+            ) from None
     # Any: ray.remote of a generic function leaves its type variable unsolved
     task: Any = ray.remote(num_cpus=1, max_retries=executor.retries, retry_exceptions=True)(
         _ray_task
