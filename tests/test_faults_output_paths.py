@@ -275,3 +275,20 @@ def test_predict_onto_another_training_run(
     result = _predict(model_main, run, dataset_path, other)
     _refused(result, f"{other}: is a training run directory")
     assert _state(other) == before
+
+
+def test_convert_counts_its_topic_map_and_sensor_file_as_inputs(tmp_path: Path) -> None:
+    """A conversion into the folder that holds its sensor file would write the dataset
+    around that file: refused naming it, the file left as it was."""
+    scans, config = tmp_path / "scans", tmp_path / "config"
+    scans.mkdir()
+    config.mkdir()
+    points = np.zeros((100, 4), np.float32)
+    points[:, 0] = np.linspace(1, 50, 100)
+    points.tofile(scans / "000000.bin")
+    sensor = config / "sensor.toml"
+    sensor.write_text('bin_fields = ["x", "y", "z", "intensity"]\n')
+    before = _state(tmp_path)
+    args = ("convert", scans, "--from", "pcd", "--sensor-file", sensor, "--out", config)
+    _refused(_data(*args), OUTSIDE, f"holds the input sensor file {sensor}")
+    assert _state(tmp_path) == before

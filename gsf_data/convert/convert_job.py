@@ -377,11 +377,15 @@ def _publish(
 
 
 def _check_outside_inputs(root: Path, plans: Sequence[InputPlan]) -> None:
-    """GsfError unless `root` lies outside every input and its labels (and holds none):
-    an output inside an input folder would become part of that input, whose identity would
-    then change with every run, and an input inside the output would be written over."""
+    """GsfError unless `root` lies outside every input, its labels, topic map and sensor
+    file (and holds none): an output inside an input folder would become part of that input,
+    whose identity would then change with every run, and an input inside the output would be
+    written over."""
     inputs: list[InputPath] = [("", plan.path) for plan in plans]
-    check_outside_inputs(root, [*inputs, *(("labels", p.labels) for p in plans)])
+    inputs += [("labels", p.labels) for p in plans]
+    inputs += [("topic map", p.topic_map.source) for p in plans if p.topic_map is not None]
+    inputs += [("sensor file", p.sensor_file.source) for p in plans if p.sensor_file is not None]
+    check_outside_inputs(root, inputs)
 
 
 def _claim(plans: Sequence[InputPlan], frames_per_shard: int) -> dict[str, Any]:
