@@ -38,6 +38,7 @@ else:  # the same parser, before it joined the standard library
     import tomli as tomllib
 
 from gsf_data.jobs.output_lock import output_lock
+from gsf_data.jobs.output_paths import check_outside_inputs
 from gsf_data.store.atomic import write_json
 from gsf_data.store.dataset import Dataset
 from gsf_eval.compare import ComparedRun, compare_runs, write_comparison
@@ -265,6 +266,8 @@ def run_sweep(
     for problem in unequal:
         log(f"warning: {sweep.source}: {problem}; its gaps are not the sensors' alone")
     chosen = tuple(seeds) if seeds else (configs[sweep.runs[0].name].train.seed,)
+    # its runs train from these datasets: none may lie in, be or hold the sweep's folder
+    check_outside_inputs(out, [("dataset", path) for path in sorted(set(paths.values()))])
     if not finished_only:
         _check_inputs(sweep, configs, paths)
 

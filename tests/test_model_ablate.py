@@ -242,6 +242,9 @@ def test_a_run_failing_in_its_process_is_one_error_line(
         assert result.exit_code == 1 and "Traceback" not in result.output, result.output
         return [x for x in result.output.splitlines() if x.startswith("error:")], result.output
 
+    # an --out that holds a dataset the runs read fails before any run trains
+    (line,), _ = ablate("--data", f"ld={datasets['ld']}", "--out", str(datasets["ld"].parent))
+    assert "holds the input dataset" in line and "expected an output outside every input" in line
     # a dataset that is not there fails before any run trains
     missing = tmp_path / "no_such_dataset"
     (line,), _ = ablate("--data", f"ld={missing}", "--eval-split", "train")
