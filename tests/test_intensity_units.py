@@ -34,7 +34,9 @@ def simulate(*args: object):
 
 def test_nuscenes_intensities_are_bytes_read_as_reflectance(tmp_path: Path) -> None:
     """The issue's own numbers: builtin:ld keeps about 93 % of the shared nuScenes sweep read
-    as reflectance, 99.6 % when its 0-255 bytes pass for reflectance."""
+    as reflectance (99.6 % when its 0-255 bytes passed for reflectance: a factor of 1 on
+    bytes is now refused, naming the option, since most returns would read as reflectance
+    far above 1)."""
     convert(plan_inputs([real_file("nuscenes")], "nuscenes", None), tmp_path / "hd", progress=False)
     hd = Dataset.open(tmp_path / "hd")
     assert hd.calibration(hd.log_ids[0])["lidar_top"].intensity_units == "uint8"
@@ -43,11 +45,12 @@ def test_nuscenes_intensities_are_bytes_read_as_reflectance(tmp_path: Path) -> N
     as_bytes = simulate(
         tmp_path / "hd", "--out", tmp_path / "raw", *common, "--intensity-scale", "1"
     )
-    assert as_bytes.exit_code == 0
+    assert as_bytes.exit_code == 1
+    assert as_bytes.output.startswith("error: --intensity-scale: LiDAR 'lidar_top': with ")
+    assert "read as reflectance above 1.5" in as_bytes.output
     total = points(hd, "lidar_top")
     kept = points(Dataset.open(tmp_path / "ld"), "lidar_top") / total
-    naive = points(Dataset.open(tmp_path / "raw"), "lidar_top") / total
-    assert 0.90 < kept < 0.96 and naive > 0.99
+    assert 0.90 < kept < 0.96
     stats = lidar_stats(hd, "lidar_top")
     assert stats.intensity_units == "uint8" and stats.median_reflectance is not None
     assert 0 <= stats.median_reflectance <= stats.p90_reflectance <= 1  # type: ignore[operator]

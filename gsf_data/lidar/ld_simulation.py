@@ -22,7 +22,12 @@ from gsf_data.geometry.spherical import azimuth_columns, estimate_azimuth_step
 from gsf_data.lidar.beams import select_beams
 from gsf_data.lidar.column_subsample import column_flags, divisibility_multiple
 from gsf_data.lidar.incidence import incidence_deg
-from gsf_data.lidar.pd_map import DetectionProbabilityMap, blend, locate_centre
+from gsf_data.lidar.pd_map import (
+    DetectionProbabilityMap,
+    blend,
+    check_reflectance,
+    locate_centre,
+)
 from gsf_data.lidar.ring_recovery import NotSpinningLidarError, RingRecovery, recover_rings
 from gsf_data.store.lidar_scan import LidarScan
 from gsf_data.store.sensor_calibration import SensorCalibration
@@ -123,6 +128,7 @@ class LdScanSimulator:
                 field="intensity_scale",
             )
         self.reflectance = float(factor or 1.0)
+        self._reflectance_checked = pd_map is None  # on the log's first scan with points
         # an empty beam table (what a log of empty scans may leave) says nothing either
         table = calibration.beam_elevations
         self.table = table if table is not None and len(table) else None
@@ -140,6 +146,15 @@ class LdScanSimulator:
         self._tables: tuple[np.ndarray, np.ndarray] | None = None
         # _target_columns' cache: (width, source step) and its lookup
         self._targets: tuple[tuple[int, float], np.ndarray, int] | None = None
+
+    def _check_reflectance(self, scan: LidarScan) -> None:
+        self._reflectance_checked = True
+        given = (
+            f"--intensity-scale {self.spec.intensity_scale:g}"
+            if self.spec.intensity_scale
+            else f"the factor of its units, {self.calibration.intensity_units}"
+        )
+        check_reflectance(scan.intensity * self.reflectance, self.calibration.sensor, given)
 
     def _select(self, elevations: np.ndarray) -> np.ndarray:
         s = self.spec
@@ -167,6 +182,8 @@ class LdScanSimulator:
             scan, invalid = _finite_points(scan)
         if len(scan.x) == 0:
             return self._empty(scan, invalid)
+        if not self._reflectance_checked:
+            self._check_reflectance(scan)
         if scan.ring is not None:
             ring, source, confidence = scan.ring, "field", 1.0
             # self.kept is None exactly when self.table is

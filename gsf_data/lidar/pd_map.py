@@ -399,3 +399,23 @@ def _cell(range_edges: np.ndarray, intensity_edges: np.ndarray, i: int, j: int) 
     """'range [0, 5) x intensity [0.1, 0.2)'."""
     r0, r1, i0, i1 = range_edges[i], range_edges[i + 1], intensity_edges[j], intensity_edges[j + 1]
     return f"range [{r0:g}, {r1:g}) x intensity [{i0:g}, {i1:g})"
+
+
+# a share of a scan's returns above this reflectance means the factor is not the sensor's
+OVER_REFLECTANCE = 1.5
+MAX_OVER_SHARE = 0.05
+
+
+def check_reflectance(reflectance: np.ndarray, sensor: str, given: str) -> None:
+    """GsfError (field intensity_scale) where more than MAX_OVER_SHARE of a scan's (N,)
+    intensities, as reflectance by the factor `given` (for the message), lie above
+    OVER_REFLECTANCE: a map would read every return as a perfect reflector (a 0-255 sensor
+    given a factor of 1, say)."""
+    over = float(np.mean(reflectance > OVER_REFLECTANCE)) if len(reflectance) else 0.0
+    if over > MAX_OVER_SHARE:
+        raise GsfError(
+            f"LiDAR {sensor!r}: with {given}, {over:.0%} of the first scan's intensities read "
+            f"as reflectance above {OVER_REFLECTANCE:g} (up to {float(reflectance.max()):.4g});"
+            " expected reflectance in [0, 1] (a 0-255 sensor takes --intensity-scale 0.00392)",
+            field="intensity_scale",
+        )
