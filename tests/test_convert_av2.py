@@ -133,17 +133,29 @@ def test_av2_ld_simulation_reads_reflectance(tmp_path: Path) -> None:
         main, ["simulate-lidar", str(tmp_path / "hd"), "--out", str(tmp_path / "ld"), *common]
     )
     assert ld.exit_code == 0, ld.output
+    # the bytes read as reflectance would pass most returns for perfect reflectors: refused
     raw = runner.invoke(
         main,
         ["simulate-lidar", hd, "--out", str(tmp_path / "raw"), *common, "--intensity-scale", "1"],
     )
-    assert raw.exit_code == 0, raw.output
+    assert raw.exit_code == 1 and "--intensity-scale: LiDAR 'up_lidar'" in raw.output
+    # bytes scaled to reflectance drop returns that the brightest reading the check allows
+    # keeps (96 % of the returns at reflectance 1.5 or less)
+    scan = Dataset.open(tmp_path / "hd").read_component("lidar/up_lidar", columns=["intensity"])
+    bytes_ = pc.list_flatten(scan.column("intensity")).to_numpy()
+    brightest = 1.5 / float(np.percentile(bytes_, 96))
+    bright = runner.invoke(
+        main,
+        ["simulate-lidar", hd, "--out", str(tmp_path / "bright"), *common, "--intensity-scale",
+         str(brightest)],
+    )  # fmt: skip
+    assert bright.exit_code == 0, bright.output
 
     def count(name: str) -> int:
         table = Dataset.open(tmp_path / name).read_component("lidar/up_lidar", columns=["x"])
         return int(pc.sum(pc.list_value_length(table.column("x"))).as_py())
 
-    assert count("ld") < 0.97 * count("raw")
+    assert count("ld") < 0.97 * count("bright")
 
 
 # --- logs written here in AV2's layout ------------------------------------------------------
