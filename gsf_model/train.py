@@ -264,7 +264,7 @@ def _resume(job: _Job, resume: bool) -> None:
     elif any(job.checkpoints.glob("*.pt")):
         raise GsfError(
             f"{job.checkpoints}: holds checkpoints of an earlier run; expected a new run "
-            "directory, or --resume (train.resume) to go on with that run"
+            "directory, or to resume that run (train.resume)"
         )
 
 

@@ -66,7 +66,7 @@ def test_resume_refuses_a_dataset_changed_at_the_same_path(tmp_path: Path) -> No
     # into the same run again without --resume: refused, and not worded as if --resume was
     # given
     again = invoke("gsf-model", "train", *tiny, "--max-steps", "1")
-    line = one_error_line(again, 1, "holds checkpoints of an earlier run", "or --resume")
+    line = one_error_line(again, 1, "holds checkpoints of an earlier run", "or to resume that run")
     assert not line.startswith("error: --resume:")
 
     shutil.rmtree(data)  # another dataset, same path, same frame count (same schedule)

@@ -229,7 +229,7 @@ def _run_on_ray(
             where = executor.ray_address or "a local cluster"
             raise DatasetError(
                 f"{where}: cannot start or reach the Ray cluster ({e}); expected a running "
-                "cluster at that address (ray start --head), or none for a local one",
+                "cluster at that address (`ray start` on its head node), or none for a local one",
                 field="ray_address",
             ) from None
     # Any: ray.remote of a generic function leaves its type variable unsolved

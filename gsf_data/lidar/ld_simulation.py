@@ -150,7 +150,7 @@ class LdScanSimulator:
     def _check_reflectance(self, scan: LidarScan) -> None:
         self._reflectance_checked = True
         given = (
-            f"--intensity-scale {self.spec.intensity_scale:g}"
+            f"the factor {self.spec.intensity_scale:g} given"
             if self.spec.intensity_scale
             else f"the factor of its units, {self.calibration.intensity_units}"
         )

@@ -416,6 +416,6 @@ def check_reflectance(reflectance: np.ndarray, sensor: str, given: str) -> None:
         raise GsfError(
             f"LiDAR {sensor!r}: with {given}, {over:.0%} of the first scan's intensities read "
             f"as reflectance above {OVER_REFLECTANCE:g} (up to {float(reflectance.max()):.4g});"
-            " expected reflectance in [0, 1] (a 0-255 sensor takes --intensity-scale 0.00392)",
+            " expected reflectance in [0, 1] (a 0-255 sensor takes a factor of 0.00392)",
             field="intensity_scale",
         )
