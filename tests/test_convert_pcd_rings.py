@@ -218,3 +218,17 @@ def test_a_field_read_per_point_must_have_count_one(tmp_path: Path) -> None:
     (tmp_path / "two.pcd").write_bytes(header + b"DATA binary\n" + wide.tobytes())
     code, output = cli("convert", tmp_path / "two.pcd", "--out", tmp_path / "ds")
     assert code == 1 and "'intensity' has COUNT 2; expected 1" in output, output
+
+
+def test_rows_in_firing_order_are_ranked_by_elevation(tmp_path: Path) -> None:
+    """An organised cloud whose rows are lasers in a VLP-16's firing order (-15, +1, -13,
+    +3 ... deg): each row is a ring, ranked by its elevation, as a laser field would be."""
+    firing = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15.0])
+    points = spinning_scan(firing, columns=512)
+    write_pcd(tmp_path / "vlp16.pcd", points, width=512, height=16)
+    ds, output = convert(tmp_path / "vlp16.pcd", "--out", tmp_path / "ds")
+    assert "16 rings from the rows of the organised cloud, rows renumbered by elevation" in output
+    rank = np.argsort(np.argsort(firing))
+    np.testing.assert_array_equal(ds.frame(0).lidar["lidar"].ring, np.repeat(rank, 512))
+    cal = ds.calibration(ds.log_ids[0])["lidar"]
+    np.testing.assert_allclose(np.rad2deg(cal.beam_elevations), np.sort(firing), atol=0.01)

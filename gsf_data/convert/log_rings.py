@@ -9,11 +9,12 @@ decide the log), from the first source that applies:
   sensor file gives one (each laser's far returns checked against its table elevation), else
   the lasers ranked by their measured elevations (`lidar.laser_order`);
 - an organised cloud's rows (HEIGHT > 1), where they are beams: at most MAX_BEAMS rows,
-  their elevations monotonic in the row index, and the rows explaining their returns as rings
-  do (`ring_recovery.ring_confidence` at least MIN_ROW_CONFIDENCE). A row is then its ring
-  in every scan (a row without returns keeps its number, its elevation interpolated); rows
-  that are not beams (a cloud of one column, a transposed one) are said so, and the rings are
-  recovered from the points instead;
+  explaining their returns as rings once ranked by elevation (`ring_recovery.ring_confidence`
+  at least MIN_ROW_CONFIDENCE). Rows in elevation order are then each their ring in every
+  scan (a row without returns keeps its number, its elevation interpolated); rows in another
+  order (firing order) are ranked by elevation, as lasers are; rows that are not beams (a
+  cloud of one column, a transposed one) are said so, and the rings are recovered from the
+  points instead;
 - the points (`lidar.ring_recovery`), through the beam table where one is given (refused
   where it does not fit the scan); the beams found (`lidar.ring_model`) then give the later
   scans their rings. A later scan the model explains poorly (confidence under
@@ -135,52 +136,39 @@ class LogRings:
         assert points.row is not None
         height = points.height
         if height > MAX_BEAMS:
-            self.rows_are_beams = False
-            self.rows_note = (
-                f"the organised cloud's {height} rows are not beams (more than {MAX_BEAMS})"
-            )
+            self._rows_not_beams(f"more than {MAX_BEAMS}", height)
             return
         x, y, z = points.xyz.T
-        elev = elevation(x, y, z)
-        far = np.hypot(x, y) > FAR_RANGE_M
-        rows = np.unique(points.row)
-        medians = np.array(
-            [
-                np.median(
-                    elev[(points.row == r) & far]
-                    if far[points.row == r].any()
-                    else elev[points.row == r]
-                )
-                for r in rows
-            ]
-        )
-        steps = np.diff(medians)
-        ascending = bool(np.all(steps > 0))
-        monotonic = ascending or bool(np.all(steps < 0))
-        ranked = (
-            np.searchsorted(rows, points.row)
-            if ascending
-            else len(rows) - 1 - np.searchsorted(rows, points.row)
-        )
-        confidence = ring_confidence(x, y, z, ranked) if monotonic and len(rows) > 1 else 0.0
-        if len(rows) < 2 or not monotonic or confidence < MIN_ROW_CONFIDENCE:
-            self.rows_are_beams = False
-            self.rows_note = (
-                "the organised cloud's rows are not beams (their elevations "
-                + (
-                    "are not monotonic in the row"
-                    if not monotonic
-                    else f"explain {confidence:.0%} of the returns as rings"
-                )
-                + ")"
-            )
+        rows, medians = _row_elevations(points)
+        rank = np.empty(len(rows), np.int64)
+        rank[np.argsort(medians, kind="stable")] = np.arange(len(rows))
+        labels = rank[np.searchsorted(rows, points.row)]
+        confidence = ring_confidence(x, y, z, labels) if len(rows) > 1 else 0.0
+        if len(rows) < 2 or confidence < MIN_ROW_CONFIDENCE:
+            self._rows_not_beams(f"as rings they explain {confidence:.0%} of the returns", height)
             return
-        self.rows_are_beams = True
-        # every row of the cloud is a ring, those without returns too (elevation interpolated)
-        every_row = np.arange(height)
-        row_elevation = np.interp(every_row, rows, medians)
-        ring_of_row = every_row if ascending else height - 1 - every_row
-        elevations = np.sort(row_elevation)
+        self.rows_are_beams, self.method = True, "rows"
+        ascending = bool(np.all(np.diff(rank) > 0))
+        if not ascending and not bool(np.all(np.diff(rank) < 0)):
+            # rows in firing order, as lasers are numbered: ranked by elevation like a laser
+            # field (a row without returns in this scan cannot be placed)
+            self.rows_note = "rows renumbered by elevation"
+            self.order = LaserOrder(
+                {int(r): int(g) for r, g in zip(rows, rank, strict=True)},
+                np.sort(medians),
+                "rows",
+            )
+        else:
+            # every row of the cloud is a ring, those without returns too (elevation
+            # interpolated between its neighbours')
+            every_row = np.arange(height)
+            ring_of_row = every_row if ascending else height - 1 - every_row
+            self.order = LaserOrder(
+                {int(r): int(g) for r, g in zip(every_row, ring_of_row, strict=True)},
+                np.sort(np.interp(every_row, rows, medians)),
+                "rows",
+            )
+            self.missing = tuple(int(ring_of_row[r]) for r in np.setdiff1d(every_row, rows))
         table = self.sensor.beam_table
         if table is not None:
             if len(table.elevation_deg) != height:
@@ -188,17 +176,15 @@ class LogRings:
                     f"{where}: {self._table_name()} has {len(table.elevation_deg)} beams but the "
                     f"organised cloud has {height} rows; expected one beam a row"
                 )
-            elevations = table.sorted_elevations
-        self.order = LaserOrder(
-            {int(r): int(g) for r, g in zip(every_row, ring_of_row, strict=True)},
-            np.asarray(elevations, np.float64),
-            "rows",
-        )
-        self.method = "rows"
-        self.missing = tuple(int(ring_of_row[r]) for r in np.setdiff1d(every_row, rows))
-        self.table = elevations
-        if table is not None:
+            self.order = LaserOrder(
+                self.order.ring_of_laser, np.asarray(table.sorted_elevations), "rows"
+            )
             self._check_against_table(points, self.order.rings(points.row, where), where)
+        self.table = self.order.elevations
+
+    def _rows_not_beams(self, why: str, height: int) -> None:
+        self.rows_are_beams = False
+        self.rows_note = f"the organised cloud's {height} rows are not beams ({why})"
 
     def _check_against_table(self, points: ScanPoints, ring: np.ndarray, where: str) -> None:
         """ConversionError unless each ring's far returns lie within LASER_CHECK_DEG of its
@@ -301,6 +287,8 @@ class LogRings:
         """How the rings were found, for the conversion's report."""
         if self.order is not None and self.method == "rows":
             line = f"{len(self.order.elevations)} rings from the rows of the organised cloud"
+            if self.rows_note:
+                line += f", {self.rows_note}"
         elif self.order is not None:
             field = "the beam table's laser ids" if self.order.source == "table" else "elevation"
             line = f"{len(self.order.elevations)} rings from the laser numbers" + (
@@ -334,3 +322,19 @@ def _lit_rings(points: ScanPoints, ring: np.ndarray) -> int:
     return (
         int(np.sum(np.bincount(ring[far].astype(np.int64)) >= MIN_LIT_POINTS)) if far.any() else 0
     )
+
+
+def _row_elevations(points: ScanPoints) -> tuple[np.ndarray, np.ndarray]:
+    """(rows with returns, ascending; each one's median elevation, radians, of its far
+    returns, or of all of them where it has none far) of an organised scan."""
+    assert points.row is not None
+    x, y, z = points.xyz.T
+    elev = elevation(x, y, z)
+    far = np.hypot(x, y) > FAR_RANGE_M
+    rows = np.unique(points.row)
+    medians = []
+    for r in rows:
+        mine = points.row == r
+        chosen = mine & far if (mine & far).any() else mine
+        medians.append(float(np.median(elev[chosen])))
+    return rows, np.asarray(medians)
