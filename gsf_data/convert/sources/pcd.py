@@ -30,7 +30,7 @@ import numpy as np
 
 from gsf_data.convert.errors import ConversionError
 from gsf_data.convert.log_rings import LogRings
-from gsf_data.convert.scan_file import read_scan_file
+from gsf_data.convert.scan_file import ScanPoints, read_scan_file
 from gsf_data.convert.sensor_file import SensorFile
 from gsf_data.errors import GsfError
 from gsf_data.geometry.se3 import inverse
@@ -195,14 +195,15 @@ def pcd_frames(
     natural file-name order; stats["notes"] gets how times, rings and units were found."""
     files = scan_files(path)
     times = timestamps_of(files, sensor)
-    rings = _learn_rings(files, sensor)
+    rings, learnt_on = _learn_rings(files, sensor)
     clock = _SweepClock(times)
     units: str | None = sensor.intensity_units
     dropped, posed, times_dropped, no_intensity = 0, 0, 0, 0
     calibration: list[SensorCalibration] = []
     sensor_from_ego = inverse(sensor.pose())
     for frame_id, file in enumerate(files):
-        points = read_scan_file(file, sensor)
+        # the scan the rings were learnt on is not read twice
+        points = learnt_on.pop(file) if file in learnt_on else read_scan_file(file, sensor)
         try:
             ring = rings.rings(points, str(file))
         except GsfError as e:
@@ -281,13 +282,15 @@ def pcd_frames(
         )
 
 
-def _learn_rings(files: list[Path], sensor: SensorFile) -> LogRings:
-    """The log's rings, learnt on the first scan that can tell (`log_rings`)."""
+def _learn_rings(files: list[Path], sensor: SensorFile) -> tuple[LogRings, dict[Path, ScanPoints]]:
+    """The log's rings, learnt on the first scan that can tell (`log_rings`), and that scan's
+    points by its file (the frames' pass takes them instead of reading the file again)."""
     rings = LogRings(sensor)
     for file in files:
-        if rings.learn(read_scan_file(file, sensor), str(file)):
-            break
-    return rings
+        points = read_scan_file(file, sensor)
+        if rings.learn(points, str(file)):
+            return rings, {file: points}
+    return rings, {}
 
 
 class _SweepClock:
