@@ -106,7 +106,7 @@ def _echo_summary(dataset: Path, *, as_json: bool) -> None:
     "--image-size",
     default=None,
     type=ImageSize(min_pixels=8),
-    help="Pixels per camera (default: 320x180 panoramic, 384x180 stereo).",
+    help="Pixels per camera, 8 to 8192 a side (default: 320x180 panoramic, 384x180 stereo).",
 )
 @click.option(
     "--image-format",
